@@ -1,0 +1,1 @@
+"""Benchmarks (``donkey-l2d bench ...``): speed and learning targets live here, not in tests."""

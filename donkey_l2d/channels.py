@@ -1,0 +1,34 @@
+"""Vehicle memory channel names, defined once for parts, tubs, wire messages and the env.
+
+donkeycar parts talk through named memory slots; a typo in a string silently creates a new
+slot, so every module imports the names from here.
+"""
+
+#: camera frame, (120, 160, 3) uint8 RGB (donkeycar's own name)
+CAM_IMAGE = "cam/image_array"
+
+#: odometry (T265, wheel encoders or the sim): speed in m/s, pose in metres/radians with the
+#: origin at the episode's start position, tracker confidence 0..3 (T265 convention)
+SPEED = "l2d/speed"
+POSE_X = "l2d/pos_x"
+POSE_Y = "l2d/pos_y"
+YAW = "l2d/yaw"
+CONFIDENCE = "l2d/confidence"
+ODOMETRY = [SPEED, POSE_X, POSE_Y, YAW, CONFIDENCE]
+
+#: policy output: steering in [-1, 1] (+ = right, donkeycar's "angle") and speed set-point m/s
+PILOT_ANGLE = "pilot/angle"
+PILOT_SPEED = "pilot/speed"
+#: PD controller output
+PILOT_THROTTLE = "pilot/throttle"
+
+#: what reaches the actuators (donkeycar's names)
+ANGLE = "angle"
+THROTTLE = "throttle"
+
+#: sim ground truth (sim only: car-side parts must never read these)
+SIM_PROGRESS = "sim/progress"
+SIM_LAPS = "sim/laps"
+SIM_OFF_TRACK = "sim/off_track"
+SIM_LATERAL = "sim/lateral"
+SIM_TRUTH = [SIM_PROGRESS, SIM_LAPS, SIM_OFF_TRACK, SIM_LATERAL]

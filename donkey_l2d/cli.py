@@ -1,0 +1,78 @@
+"""``donkey-l2d``: the project's command line (subcommands grow with the project)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+
+from .sim.tracks import TRACK_NAMES, TrackError
+
+
+def _add_demo(sub) -> None:
+    p = sub.add_parser("demo", help="the main job: the sim car drives laps; writes plot + clip")
+    p.add_argument("--track", default="1", help=f"one of {', '.join(TRACK_NAMES)} or random:<seed>")
+    p.add_argument("--laps", type=int, default=3)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--speed", type=float, default=0.5, help="speed set-point, m/s")
+    p.add_argument("--out", default="runs", help="folder for run folders")
+    p.add_argument("--realtime", action="store_true", help="pace the loop at 20 Hz")
+
+
+def _add_bench(sub) -> None:
+    p = sub.add_parser("bench", help="benchmarks (speed and learning targets)")
+    bsub = p.add_subparsers(dest="bench", required=True)
+    s = bsub.add_parser("sim", help="simulator steps/s on one thread, physics + render")
+    s.add_argument("--steps", type=int, default=5000)
+    s.add_argument("--track", default="1")
+    s.add_argument("--json", action="store_true", help="print one JSON object")
+
+
+def _cmd_demo(args) -> int:
+    from .demo import run_demo
+
+    if args.laps < 1:
+        raise SystemExit("donkey-l2d demo: --laps must be >= 1")
+    summary = run_demo(out=args.out, track=args.track, laps=args.laps, seed=args.seed,
+                       speed=args.speed, realtime=args.realtime)
+    times = ", ".join(f"{t:.2f}" for t in summary["lap_times_s"])
+    print(f"{summary['track']}: {summary['laps']} laps in {summary['sim_time_s']} s of driving "
+          f"({summary['steps']} steps, {summary['wall_time_s']} s wall); lap times [{times}] s; "
+          f"left the track: {summary['left_track']}")
+    print(f"run folder: {summary['run_dir']}")
+    for name in summary["files"].values():
+        print(f"  {summary['run_dir']}/{name}")
+    return 0 if summary["laps"] >= args.laps and not summary["left_track"] else 1
+
+
+def _cmd_bench(args) -> int:
+    from .bench.sim import bench_sim
+
+    if args.steps < 10:
+        raise SystemExit("donkey-l2d bench sim: --steps must be >= 10")
+    result = bench_sim(steps=args.steps, track=args.track)
+    if args.json:
+        print(json.dumps(result))
+    else:
+        for k, v in result.items():
+            print(f"{k:>16}: {v}")
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="donkey-l2d", description=__doc__)
+    sub = parser.add_subparsers(dest="command", required=True)
+    _add_demo(sub)
+    _add_bench(sub)
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
+    try:
+        return {"demo": _cmd_demo, "bench": _cmd_bench}[args.command](args)
+    except (TrackError, ValueError) as e:
+        print(f"donkey-l2d: error: {e}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())
