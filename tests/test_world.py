@@ -26,7 +26,7 @@ def _expert_run(world, steps, speed=0.5, lateral_accel=None, max_throttle=0.5):
     return world.truth, off
 
 
-@pytest.mark.parametrize("track", ["1", "2", "3"])
+@pytest.mark.parametrize("track", ["1", "2", "3", "random:3", "random:8"])
 def test_expert_drives_three_laps_without_leaving(track):
     world = SimWorld(SimConfig(track=track, seed=11))
     truth, off = _expert_run(world, 1000)

@@ -49,8 +49,9 @@ TEXTURE_PX_PER_M = 200.0
 TEXTURE_MARGIN_M = 2.0
 #: Floor farther than this is hidden behind the wall (the L2D room is a few metres across).
 WALL_DISTANCE_M = 3.0
-#: Mip levels 0..MIP_LEVELS-1 (1x, 2x, 4x, 8x downsampled).  A row uses level k when its
-#: area footprint (sqrt of the texels one pixel covers) exceeds 2**k * MIP_SWITCH_TEXELS / 2.
+#: Mip levels 0..MIP_LEVELS-1 (1x, 2x, 4x, 8x downsampled).  A row uses level k >= 1 when its
+#: area footprint (sqrt of the texel area one pixel covers) is at least 2**(k-1) *
+#: MIP_SWITCH_TEXELS, i.e. level 0 up to 2x minification, then level = floor(log2(footprint)).
 MIP_LEVELS = 4
 MIP_SWITCH_TEXELS = 2.0
 #: Rows of the noise bank (a frame takes a random contiguous slice of it).
@@ -274,14 +275,14 @@ class Lighting:
         vignette = float(rng.uniform(0.15, 0.35))
         sigma = float(rng.uniform(1.5, 3.0))
         if r < cls.P_GLARE:
-            return cls(gain=float(rng.uniform(1.25, 1.5)), contrast=float(rng.uniform(0.75, 0.9)),
+            return cls(gain=float(rng.uniform(1.2, 1.4)), contrast=float(rng.uniform(0.85, 0.95)),
                        gamma=float(rng.uniform(0.9, 1.05)), cast=cast,
-                       black=float(rng.uniform(0.06, 0.14)), vignette=vignette,
+                       black=float(rng.uniform(0.04, 0.09)), vignette=vignette,
                        noise_sigma=sigma, regime="glare")
         if r < cls.P_GLARE + cls.P_DIM:
-            gain = float(rng.uniform(0.5, 0.65))
+            gain = float(rng.uniform(0.55, 0.7))
             return cls(gain=gain, contrast=float(rng.uniform(0.9, 1.1)),
-                       gamma=float(rng.uniform(0.95, 1.15)), cast=cast,
+                       gamma=float(rng.uniform(0.95, 1.1)), cast=cast,
                        black=float(rng.uniform(0.0, 0.015)), vignette=vignette,
                        noise_sigma=min(sigma / gain, 8.0), regime="dim")
         return cls(gain=float(rng.uniform(0.85, 1.15)), contrast=float(rng.uniform(0.9, 1.1)),
@@ -495,7 +496,7 @@ class CameraRenderer:
             area = np.sqrt(np.hypot(xb - xa, yb - ya) * np.hypot(xr - xl, yr - yl)) * TEXTURE_PX_PER_M
             lod = np.where(np.isfinite(area), np.log2(np.maximum(area, 1e-9) / MIP_SWITCH_TEXELS) + 1.0,
                            np.inf)
-        levels = np.clip(np.ceil(lod), 0, MIP_LEVELS - 1).astype(int)
+        levels = np.clip(np.floor(lod), 0, MIP_LEVELS - 1).astype(int)
         levels[: self.wall_row] = -1
         return levels
 

@@ -36,7 +36,8 @@ from __future__ import annotations
 import math
 import numbers
 from collections import Counter
-from typing import Any, Callable
+from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 
@@ -161,9 +162,11 @@ def _polar_params(rng: np.random.Generator, family: str) -> dict[str, Any]:
     a2_floor = 0.22 if family == "peanut" else 0.0
     dent_floor = 1.1 / (1.0 + kappa) if family == "kidney" else 0.0
     if family == "oval":
-        a, stretch, shear, dent = [u(0, .08), u(0, .04), u(0, .03), 0.0], u(.25, .55), u(-.2, .2), 0.0
+        a = [u(0, .08), u(0, .04), u(0, .03), 0.0]
+        stretch, shear, dent = u(.25, .55), u(-.2, .2), 0.0
     elif family == "peanut":
-        a, stretch, shear, dent = [u(.24, .40), u(0, .06), u(0, .05), u(0, .02)], u(0, .2), u(-.15, .15), 0.0
+        a = [u(.24, .40), u(0, .06), u(0, .05), u(0, .02)]
+        stretch, shear, dent = u(0, .2), u(-.15, .15), 0.0
     else:  # kidney
         a = [u(0, .12), u(0, .05), u(0, .03), 0.0]
         stretch, shear, dent = u(.1, .4), u(-.2, .2), dent_floor + u(.02, .2)
@@ -285,14 +288,6 @@ def _resample(Z: np.ndarray, length: float, n: int, rng: np.random.Generator) ->
     return np.column_stack([z.real, z.imag])
 
 
-def _turning_curvature(pts: np.ndarray) -> np.ndarray:
-    """Per-vertex signed curvature, the same formula as ``Track.curvature``."""
-    seg = np.roll(pts, -1, axis=0) - pts
-    h = np.arctan2(seg[:, 1], seg[:, 0])
-    slen = np.hypot(seg[:, 0], seg[:, 1])
-    return np.angle(np.exp(1j * (h - np.roll(h, 1)))) / (0.5 * (slen + np.roll(slen, 1)))
-
-
 def _fast_clearance(pts: np.ndarray, length: float, skip: float) -> float:
     """``Track.min_clearance`` for evenly spaced points, erring low at the skip boundary."""
     n = len(pts)
@@ -304,15 +299,13 @@ def _fast_clearance(pts: np.ndarray, length: float, skip: float) -> float:
     return float(np.sqrt((d.real**2 + d.imag**2).min()))
 
 
-def _reject_reason(pts: np.ndarray, length: float, width: float, kmin: float,
-                   kmax: float) -> str | None:
+def _shape_reject_reason(pts: np.ndarray, length: float, width: float) -> str | None:
+    """Cheap checks before building the ``Track`` (which tests for self-intersection)."""
     x, y = pts.T
     if np.sum(x * np.roll(y, -1) - np.roll(x, -1) * y) <= 0.0:
         return "clockwise"
-    peak = float(np.abs(_turning_curvature(pts)).max())
-    if not kmin <= peak <= kmax:
-        return "peak curvature"
-    if _fast_clearance(pts, length, CLEARANCE_SKIP_WIDTHS * width) < CLEARANCE_FACTOR * width + 1e-9:
+    need = CLEARANCE_FACTOR * width + 1e-9  # fast clearance errs low: Track's is >= need
+    if _fast_clearance(pts, length, CLEARANCE_SKIP_WIDTHS * width) < need:
         return "clearance"
     return None
 
@@ -365,19 +358,25 @@ def random_track(seed: int, width: float = DEFAULT_WIDTH_M, *,
             continue
         Z, params = drawn
         pts = _resample(Z, length, n_points, rng)
-        reason = _reject_reason(pts, length, width, kmin, kmax)
+        # the smooth curve's own peak (spectral), then the Track's estimate below, both capped
+        spectral_peak = _peak_at_length(Z, length)
+        reason = "peak curvature" if spectral_peak > kmax else None
+        reason = reason or _shape_reject_reason(pts, length, width)
         if reason is None:
             try:  # validates again, and checks for self-intersection
                 track = Track(name=f"random:{seed}", centerline=pts,
                               start=Pose(0.0, 0.0, 0.5 * math.pi), width=width)
             except TrackError:
                 reason = "self-intersection"
+        if reason is None and not kmin <= np.abs(track.curvature()).max() <= kmax:
+            reason = "peak curvature"  # the Track's own curvature estimate is the one that counts
         if reason is not None:
             failures[reason] += 1
             continue
         stats = _stats(track)
         track.meta = {"seed": seed, "generator": GENERATOR, "tries": tries, "family": family,
-                      "width_m": width, "target_peak_curvature": target, **stats,
+                      "width_m": width, "target_peak_curvature": target,
+                      "spectral_peak_curvature": spectral_peak, **stats,
                       "params": _jsonable(params)}
         return track
     raise TrackError(f"random track {seed}: no shape met the constraints in {max_tries} tries "

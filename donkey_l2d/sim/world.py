@@ -148,13 +148,21 @@ class SimWorld:
 
     def _measure_truth(self, proj) -> Truth:
         pose, prog = self._pose, self._progress
-        on = self.track.distances(self.car.footprint()) <= 0.5 * self.track.width
+        off_track = self._off_track(proj.lateral)
         marks = [0.0] + prog.lap_marks
         return Truth(t=self.t, step=self.steps, x=pose.x, y=pose.y, heading=pose.heading,
                      speed=self.car.speed, s=proj.s, lateral=proj.lateral,
                      progress=prog.total, laps=len(prog.lap_marks),
                      lap_times=tuple(b - a for a, b in zip(marks, marks[1:])),
-                     off_track=not bool(on.any()), battery=self.car.battery_level)
+                     off_track=off_track, battery=self.car.battery_level)
+
+    def _off_track(self, lateral: float) -> bool:
+        """No point of the car's outline on the band. A centre on the band settles it cheaply;
+        only a centre off it needs the outline against the whole loop."""
+        half = 0.5 * self.track.width
+        if abs(lateral) <= half:
+            return False
+        return not bool((self.track.distances(self.car.footprint()) <= half).any())
 
     # --- sensors -------------------------------------------------------------------------
     @property
