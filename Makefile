@@ -16,7 +16,7 @@ $(STAMP): setup.cfg pyproject.toml
 	@touch $@
 
 lint: $(STAMP)
-	$(BIN)/ruff check donkey_l2d tests
+	$(BIN)/ruff check donkey_l2d tests templates
 
 test: lint
 	$(BIN)/python -m pytest -q

@@ -16,8 +16,9 @@ import os
 def import_donkeycar():
     with contextlib.redirect_stdout(io.StringIO()):
         import donkeycar
-    if "LOGLEVEL" not in os.environ:
+    if "LOGLEVEL" not in os.environ:  # ours print their own progress lines
         logging.getLogger("donkeycar").setLevel(logging.WARNING)
+        logging.getLogger("donkey_l2d").setLevel(logging.WARNING)
     return donkeycar
 
 
@@ -27,3 +28,25 @@ def new_vehicle():
     from donkeycar.vehicle import Vehicle
 
     return Vehicle()
+
+
+def load_car_config(car_dir: str, myconfig: str = "myconfig.py"):
+    """config.py of ``car_dir`` overlaid by ``myconfig`` (a name beside it, or any path)."""
+    import_donkeycar()
+    from donkeycar.config import Config
+
+    cfg = Config()
+    config_path = os.path.join(car_dir, "config.py")
+    if not os.path.exists(config_path):
+        raise SystemExit(f"no config.py in {car_dir}: is this a car folder made by "
+                         "`donkey createcar --template l2d`?")
+    cfg.from_pyfile(config_path)
+    mine = myconfig if os.path.isabs(myconfig) or os.sep in myconfig else \
+        os.path.join(car_dir, myconfig)
+    if os.path.exists(mine):
+        personal = Config()
+        personal.from_pyfile(mine)
+        cfg.from_object(personal)
+    elif myconfig != "myconfig.py":
+        raise SystemExit(f"--myconfig {myconfig}: file not found")
+    return cfg

@@ -32,3 +32,23 @@ SIM_LAPS = "sim/laps"
 SIM_OFF_TRACK = "sim/off_track"
 SIM_LATERAL = "sim/lateral"
 SIM_TRUTH = [SIM_PROGRESS, SIM_LAPS, SIM_OFF_TRACK, SIM_LATERAL]
+
+#: episode bookkeeping (EpisodeManager outputs, recorded per step)
+EPISODE_STATE = "l2d/episode_state"
+EPISODE_DRIVING = "l2d/driving"
+EPISODE_STEP = "l2d/step"
+REWARD = "l2d/reward"
+TERMINAL = "l2d/terminal"
+TRUNCATED = "l2d/truncated"
+EPISODE_ID = "l2d/episode_id"
+EPISODE = [EPISODE_STATE, EPISODE_DRIVING, EPISODE_STEP, REWARD, TERMINAL, TRUNCATED, EPISODE_ID]
+POLICY_VERSION = "l2d/policy_version"
+OBS_TIME_MS = "l2d/obs_time_ms"
+
+#: disengagement detector outputs
+DISENGAGED = "l2d/disengaged"
+DARK_FRACTION = "l2d/dark_fraction"
+
+#: user inputs: start an episode, manual disengagement (web controller / joystick buttons)
+USER_START = "l2d/user_start"
+USER_STOP = "l2d/user_stop"

@@ -29,6 +29,32 @@ def _add_bench(sub) -> None:
     s.add_argument("--json", action="store_true", help="print one JSON object")
 
 
+def _add_car(sub) -> None:
+    sub.add_parser("install-template",
+                   help="make `donkey createcar --template l2d` work (idempotent)")
+    p = sub.add_parser("createcar", help="make an L2D car folder (no install-template needed)")
+    p.add_argument("--path", required=True, help="the car folder to create, e.g. ~/mycar")
+    p.add_argument("--overwrite", action="store_true", help="replace manage.py and config.py")
+
+
+def _cmd_install_template(args) -> int:
+    from .carfolder import donkeycar_templates_dir, install_template
+
+    written = install_template()
+    where = donkeycar_templates_dir()
+    print(f"l2d template {'installed in' if written else 'already up to date in'} {where}")
+    print("now: donkey createcar --path ~/mycar --template l2d")
+    return 0
+
+
+def _cmd_createcar(args) -> int:
+    from .carfolder import create_car
+
+    path = create_car(args.path, overwrite=args.overwrite)
+    print(f"L2D car ready: cd {path} && python manage.py drive --sim --model expert --episodes 1")
+    return 0
+
+
 def _cmd_demo(args) -> int:
     from .demo import run_demo
 
@@ -65,11 +91,14 @@ def main(argv: list[str] | None = None) -> int:
     sub = parser.add_subparsers(dest="command", required=True)
     _add_demo(sub)
     _add_bench(sub)
+    _add_car(sub)
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
     try:
-        return {"demo": _cmd_demo, "bench": _cmd_bench}[args.command](args)
-    except (TrackError, ValueError) as e:
+        commands = {"demo": _cmd_demo, "bench": _cmd_bench, "createcar": _cmd_createcar,
+                    "install-template": _cmd_install_template}
+        return commands[args.command](args)
+    except (TrackError, ValueError, PermissionError) as e:
         print(f"donkey-l2d: error: {e}", file=sys.stderr)
         return 2
 

@@ -1,4 +1,4 @@
 import os
 
-# the sim and tests are single-threaded by design; keep BLAS/OpenCV from oversubscribing CI's 2 cores
+# the sim and tests are single-threaded by design: no BLAS/OpenCV oversubscription on 2 cores
 os.environ.setdefault("OMP_NUM_THREADS", "1")

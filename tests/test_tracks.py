@@ -87,7 +87,8 @@ def test_unknown_track_name_lists_choices():
 @pytest.mark.parametrize("content, match", [
     ("not json at all {", "cannot read track file"),
     ('{"tracks": {}}', "non-empty 'tracks'"),
-    ('{"tracks": {"a": {"start_pose": {"x": 0, "y": 0, "heading_rad": 0}}}}', "missing or malformed"),
+    ('{"tracks": {"a": {"start_pose": {"x": 0, "y": 0, "heading_rad": 0}}}}',
+     "missing or malformed"),
     ('{"tracks": {"a": {"centerline": [[0, 0], [1, 1]], '
      '"start_pose": {"x": 0, "y": 0, "heading_rad": 0}}}}', "must be"),
 ])

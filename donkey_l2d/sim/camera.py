@@ -30,16 +30,17 @@ so the optical centre of a 160x120 image is (79.5, 59.5).
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 from functools import cached_property
-from typing import ClassVar, Sequence, Union
+from typing import ClassVar
 
 import cv2
 import numpy as np
 
 from .tracks import Pose, Track
 
-PoseLike = Union[Pose, Sequence[float]]
+PoseLike = Pose | Sequence[float]
 
 #: Texture resolution.  At 200 px/m a texel is 5 mm: finer than a frame pixel's footprint on
 #: the floor above row ~75; the rows below see 2-5 mm per pixel and show the texture slightly
@@ -92,7 +93,8 @@ class CameraModel:
     def __post_init__(self) -> None:
         if not (isinstance(self.width, int) and isinstance(self.height, int)
                 and 8 <= self.width <= 4096 and 8 <= self.height <= 4096):
-            raise ValueError(f"camera size must be integers in [8, 4096], got {self.width}x{self.height}")
+            raise ValueError("camera size must be integers in [8, 4096], "
+                             f"got {self.width}x{self.height}")
         if not (math.isfinite(self.hfov_deg) and 1.0 <= self.hfov_deg <= 170.0):
             raise ValueError(f"hfov_deg must be in [1, 170] (pinhole), got {self.hfov_deg!r}")
         if not (math.isfinite(self.height_m) and 0.01 <= self.height_m <= 5.0):
@@ -154,7 +156,8 @@ class CameraModel:
 
     def pixel_to_floor(self, u: np.ndarray | float, v: np.ndarray | float,
                        pose: PoseLike) -> tuple[np.ndarray, np.ndarray]:
-        """Floor point (x, y) in the track frame seen through pixel (u, v); NaN at/above the horizon.
+        """Floor point (x, y) in the track frame seen through pixel (u, v); NaN at or above
+        the horizon.
 
         ``u`` and ``v`` broadcast together; values outside the image are accepted.
         """
@@ -225,10 +228,10 @@ def _finite_pose(x: float, y: float, heading: float) -> tuple[float, float, floa
 class Lighting:
     """One episode's lighting and sensor state.
 
-    A scene value x (DN, luminance of the floor texture, or each channel of the wall) becomes
-    ``255 * cast[c] * tone(x)`` in channel c, times the vignetting, plus noise, where
-    ``tone(x) = black + (1 - black) * gain * clip(0.5 + contrast * (x/255 - 0.5), 0, 1) ** gamma``
-    (clipped to [0, 1]).  The floor colour (set by the texture seed) is a further per-channel
+    A scene value x (DN: the floor texture's luminance, or a channel of the wall) becomes
+    ``cast[c] * tone(x)`` in channel c, times the vignetting, plus noise, where
+    ``tone(x) = 255 * clip(black + (1 - black) * gain * clip(0.5 + contrast * (x/255 - 0.5),
+    0, 1) ** gamma, 0, 1)``.  The floor colour (set by the texture seed) is a further per-channel
     gain on the floor rows.
 
     Nominal episodes (``regime == "nominal"``, 94 %) model an indoor room under varying lamps
@@ -244,14 +247,22 @@ class Lighting:
     noise     1.5 - 3.0 DN  sensor noise sigma per channel
     ========= ============= ============================================================
 
-    With the texture's track at 25-40 DN and floor at ~150-200 DN this keeps the track below
-    ~60 DN and the floor above ~110 DN (~95 at the strip corners, with vignetting).  Two
-    harsh regimes are drawn on purpose, to stress a fixed-threshold detector:
+    What that does to the scene (``tests/test_camera.py::test_lighting_ranges``, 20000 draws;
+    texture track 32 DN / floor 175 DN, channel mean, mid-image vignetting):
 
+    * nominal: track 15-59 DN (median 34), floor 127-202 DN (median 162).  Even the worst
+      combination -- brightest track (40 DN) in its strongest channel, darkest floor (150 DN)
+      in its weakest channel at a bottom-strip corner -- keeps the track < 70 DN in 95 % of
+      episodes and the floor >= 67 DN.  A fixed "R, G, B < 70" detector on the bottom strip is
+      right in all nominal episodes at the start and off-track test poses.
     * ``"glare"`` (3 %): overexposed with veiling flare (a window, a lamp in view):
-      gain 1.25-1.5, black 0.06-0.14, contrast 0.75-0.9 -- the track rises to ~60-90 DN;
-    * ``"dim"`` (3 %): underexposed, gain 0.5-0.65, noise amplified by 1/gain (capped at
-      8 DN) -- the floor drops to ~75-130 DN, lower in the vignetted corners.
+      gain 1.2-1.4, black 0.04-0.09, contrast 0.85-0.95 -- the track rises to 54-89 DN
+      (median 69), the floor brightens to 185-235: the naive detector loses the track in
+      0-45 % of these episodes at the test start poses, depending on the track.
+    * ``"dim"`` (3 %): underexposed, gain 0.55-0.7, noise amplified by 1/gain (capped at
+      8 DN) -- the floor drops to 84-119 DN (median 102), its weakest channel to ~45-70 DN in
+      the vignetted strip corners, so some floor pixels pass for track (enough to flip the
+      detector at the off-track test pose in ~3 % of these episodes).
     """
 
     gain: float = 1.0
@@ -267,7 +278,7 @@ class Lighting:
     P_DIM: ClassVar[float] = 0.03
 
     @classmethod
-    def sample(cls, rng: np.random.Generator) -> "Lighting":
+    def sample(cls, rng: np.random.Generator) -> Lighting:
         """Draw one episode's lighting (ranges in the class docstring)."""
         r = float(rng.random())
         dc = rng.uniform(-0.06, 0.06, size=3)
@@ -316,7 +327,7 @@ def _smooth_noise(rng: np.random.Generator, shape: tuple[int, int], cell_px: flo
     return cv2.resize(coarse, (w, h), interpolation=cv2.INTER_CUBIC)
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class FloorTexture:
     """Top-down floor luminance with the track band, and how to place and colour it.
 
@@ -353,7 +364,8 @@ def build_floor_texture(track: Track, rng: np.random.Generator,
     q = 2 ** (MIP_LEVELS - 1)
     w = (int(math.ceil((x1 - x0) * px_per_m)) // q + 1) * q
     h = (int(math.ceil((y1 - y0) * px_per_m)) // q + 1) * q
-    a = np.array([[px_per_m, 0.0, -x0 * px_per_m], [0.0, -px_per_m, y1 * px_per_m], [0.0, 0.0, 1.0]])
+    a = np.array([[px_per_m, 0.0, -x0 * px_per_m], [0.0, -px_per_m, y1 * px_per_m],
+                  [0.0, 0.0, 1.0]])
 
     colour = _FLOOR_PALETTE[rng.integers(len(_FLOOR_PALETTE))] + rng.uniform(-5.0, 5.0, size=3)
     luma = float(colour @ _LUMA)
@@ -398,7 +410,9 @@ def build_wall_panorama(rng: np.random.Generator | None, rows: int, width: int,
     if rows == 0:
         return np.zeros((0, period + width, 3), np.uint8)
     if rng is None:
-        base, top_gain, bands = np.array([170.0, 168.0, 160.0]), 1.1, []
+        base, top_gain = np.array([170.0, 168.0, 160.0]), 1.1
+        bands = [(int(f * period), bw, top, base * g) for f, bw, top, g in
+                 ((0.1, 20, 4, 0.8), (0.35, 8, 0, 1.15), (0.6, 30, 8, 0.7), (0.85, 12, 2, 1.1))]
     else:
         base = rng.uniform(120.0, 210.0) + rng.uniform(-15.0, 15.0, size=3)
         top_gain = float(rng.uniform(0.95, 1.2))
@@ -435,8 +449,8 @@ class CameraRenderer:
                  lighting_variation: bool = True, noise: bool = True) -> None:
         self.track = track
         self.model = model
-        self.lighting_variation = bool(lighting_variation)
-        self.noise = bool(noise)
+        self._lighting_variation = bool(lighting_variation)
+        self._noise = bool(noise)
         tex_ss, ep_ss, noise_ss = np.random.SeedSequence(seed).spawn(3)
         self.floor = build_floor_texture(track, np.random.default_rng(tex_ss))
 
@@ -465,7 +479,9 @@ class CameraRenderer:
                                  [0.0, 0.0, 1.0]])
             row_shift = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, float(r0)], [0.0, 0.0, 1.0]])
             self._bands.append((k, to_level, hp @ row_shift, self._gray[r0:r1]))
-        self.mip_rows = {k: (int(np.nonzero(levels == k)[0][0]), int(np.nonzero(levels == k)[0][-1]))
+        #: mip level -> (first row, last row) it renders
+        self.mip_rows = {k: (int(np.nonzero(levels == k)[0][0]),
+                             int(np.nonzero(levels == k)[0][-1]))
                          for k in range(MIP_LEVELS) if np.any(levels == k)}
         self._pano_period = max(W, int(round(2.0 * math.pi * model.fx)))
         self._flags = cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP
@@ -482,6 +498,16 @@ class CameraRenderer:
         self._r2 = ((xx - model.cx) ** 2 + (yy - model.cy) ** 2) / (model.cx ** 2 + model.cy ** 2)
         self.new_episode(np.random.default_rng(ep_ss))
 
+    @property
+    def lighting_variation(self) -> bool:
+        """Whether episodes draw lighting and walls (fixed at construction)."""
+        return self._lighting_variation
+
+    @property
+    def noise(self) -> bool:
+        """Whether frames get sensor noise (fixed at construction: the bank is built for it)."""
+        return self._noise
+
     def _row_levels(self) -> np.ndarray:
         """Mip level per row from the area footprint at the centre column (-1: wall rows)."""
         m = self.model
@@ -493,9 +519,10 @@ class CameraRenderer:
         xl, yl = m.pixel_to_floor(c - 0.5, v, pose)
         xr, yr = m.pixel_to_floor(c + 0.5, v, pose)
         with np.errstate(invalid="ignore"):
-            area = np.sqrt(np.hypot(xb - xa, yb - ya) * np.hypot(xr - xl, yr - yl)) * TEXTURE_PX_PER_M
-            lod = np.where(np.isfinite(area), np.log2(np.maximum(area, 1e-9) / MIP_SWITCH_TEXELS) + 1.0,
-                           np.inf)
+            area = np.sqrt(np.hypot(xb - xa, yb - ya) * np.hypot(xr - xl, yr - yl))
+            area *= TEXTURE_PX_PER_M
+            lod = np.log2(np.maximum(area, 1e-9) / MIP_SWITCH_TEXELS) + 1.0
+            lod = np.where(np.isfinite(area), lod, np.inf)
         levels = np.clip(np.floor(lod), 0, MIP_LEVELS - 1).astype(int)
         levels[: self.wall_row] = -1
         return levels
@@ -524,7 +551,6 @@ class CameraRenderer:
             cv2.LUT(src, lut, dst=dst)
         self._border = float(lut[int(round(self.floor.floor_level))])
         self._pano_lit = np.ascontiguousarray(np.rint(lighting.tone(pano)).astype(np.uint8))
-        W, H = self.model.width, self.model.height
         vig = np.clip(1.0 - lighting.vignette * self._r2, 0.0, 1.0)[..., None]
         gain = vig * np.asarray(lighting.cast)[None, None, :]
         gain[self.wall_row:] *= np.asarray(self.floor.chroma)[None, None, :]
@@ -579,7 +605,8 @@ class CameraRenderer:
 
 # --- benchmark ---------------------------------------------------------------------------
 def benchmark(n: int = 2000, track_name: str = "1") -> dict[str, float]:
-    """Time :meth:`CameraRenderer.render` on one thread along the track with noise on."""
+    """Time :meth:`CameraRenderer.render` along the track with noise on, on one thread
+    (calls ``cv2.setNumThreads(1)``, which holds for the whole process)."""
     import time
 
     from .tracks import load_track

@@ -94,7 +94,7 @@ class CarParams:
     substeps: int = 2
 
     @classmethod
-    def from_calibration(cls, doc: dict[str, Any] | None = None, **overrides: Any) -> "CarParams":
+    def from_calibration(cls, doc: dict[str, Any] | None = None, **overrides: Any) -> CarParams:
         """Defaults with the steering map and FIR read from the calibration file itself."""
         doc = doc or _calibration()
         fit = doc["steering_curvature"]["nonlinearity"]["static_map"]["all"]["tanh_fit"]

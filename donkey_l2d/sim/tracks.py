@@ -190,8 +190,9 @@ def _track_from_entry(key: str, entry: Any, width: float) -> Track:
         sp = entry["start_pose"]
         start = Pose(float(sp["x"]), float(sp["y"]), float(sp["heading_rad"]))
     except (KeyError, TypeError, ValueError) as e:
-        raise TrackError(f"track {key!r}: missing or malformed field ({e!r}); "
-                         "needs 'centerline' [[x, y], ...] and 'start_pose' {x, y, heading_rad}") from e
+        raise TrackError(
+            f"track {key!r}: missing or malformed field ({e!r}); needs 'centerline' "
+            "[[x, y], ...] and 'start_pose' {x, y, heading_rad}") from e
     if not all(math.isfinite(v) for v in (start.x, start.y, start.heading)):
         raise TrackError(f"track {key!r}: start pose is not finite")
     meta = {k: v for k, v in entry.items() if k != "centerline"}

@@ -1,0 +1,53 @@
+"""Car folders: put the l2d template where ``donkey createcar`` looks, and make cars from it.
+
+donkeycar's ``createcar`` only looks in its own ``templates`` folder, so ``install-template``
+copies ours there (idempotent: it rewrites only files whose content differs).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import os
+from importlib import resources
+from pathlib import Path
+
+from ._donkeycar import import_donkeycar
+
+TEMPLATE_FILES = ("l2d.py", "cfg_l2d.py")
+
+
+def donkeycar_templates_dir() -> Path:
+    import_donkeycar()
+    from donkeycar.management import base
+
+    return Path(base.TEMPLATES_PATH)
+
+
+def install_template(target: Path | None = None) -> list[Path]:
+    """Copy the l2d templates into donkeycar's templates folder; returns the files written."""
+    target = target or donkeycar_templates_dir()
+    if not os.access(target, os.W_OK):
+        raise PermissionError(f"cannot write to donkeycar's templates folder {target}; "
+                              "run with the permissions of the environment donkeycar lives in")
+    written = []
+    for name in TEMPLATE_FILES:
+        src = resources.files("donkey_l2d.templates").joinpath(name).read_bytes()
+        dst = target / name
+        if not dst.exists() or dst.read_bytes() != src:
+            dst.write_bytes(src)
+            written.append(dst)
+    return written
+
+
+def create_car(path: str | os.PathLike, overwrite: bool = False, quiet: bool = False) -> Path:
+    """``donkey createcar --template l2d`` without needing ``install-template`` first."""
+    install_template()
+    from donkeycar.management.base import CreateCar
+
+    out = io.StringIO()
+    with contextlib.redirect_stdout(out):
+        CreateCar().create_car(path=str(path), template="l2d", overwrite=overwrite)
+    if not quiet:
+        print(out.getvalue().rstrip())
+    return Path(os.path.expanduser(str(path))).resolve()

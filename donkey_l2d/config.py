@@ -1,0 +1,111 @@
+"""The L2D settings of a car, read once from donkeycar's ``cfg`` (config.py + myconfig.py).
+
+Parts never read ``cfg``; the vehicle builder turns it into this checked, typed object and
+hands plain values to each part. Every field is documented in ``templates/cfg_l2d.py``; the
+defaults here are the same, so an older config.py that lacks a new setting keeps working.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from dataclasses import dataclass, fields
+from typing import Any
+
+from .tasks import TASKS
+
+
+class ConfigError(ValueError):
+    """A setting in config.py/myconfig.py that cannot work; the message names it."""
+
+
+@dataclass(frozen=True)
+class L2DSettings:
+    # simulator
+    SIM: bool = False
+    SIM_TRACK: str = "1"
+    SIM_SEED: int = 0
+    SIM_REALTIME: bool = False
+    # episodes and task
+    L2D_TASK: str = "steer"
+    L2D_MAX_EPISODE_STEPS: int = 1000
+    L2D_WARMUP_STEPS: int = 20
+    L2D_MODEL: str = "random"
+    L2D_CAR_ID: str = "car1"
+    DRIVE_LOOP_HZ: float = 20.0
+    DATA_PATH: str = "data"
+    # speed controller (paper gains, per control step)
+    PD_KP: float = 0.005
+    PD_KD: float = 0.05
+    PD_START_THROTTLE: float = 0.15
+    PD_MIN_THROTTLE: float = 0.0
+    PD_MAX_THROTTLE: float = 0.35
+    # disengagement detector
+    DETECTOR_ROWS: int = 20
+    DETECTOR_SIDE_MARGIN: int = 20
+    DETECTOR_DARK_LEVEL: int = 70
+    DETECTOR_MIN_DARK_FRACTION: float = 0.10
+    DETECTOR_DEBOUNCE: int = 2
+    # odometry on the real car: "t265" or "wheel"
+    L2D_ODOMETRY: str = "t265"
+    WHEELBASE_M: float = 0.175
+    # buttons (web controller button names, joystick button names)
+    L2D_START_BUTTON: str = "w1"
+    L2D_STOP_BUTTON: str = "w2"
+    L2D_USE_JOYSTICK: bool = False
+    L2D_JOYSTICK_START_BUTTON: str = "cross"
+    L2D_JOYSTICK_STOP_BUTTON: str = "circle"
+    WEB_CONTROL_PORT: int = 8887
+
+    @classmethod
+    def from_cfg(cls, cfg: Any, **overrides: Any) -> L2DSettings:
+        values = {}
+        for f in fields(cls):
+            value = overrides.get(f.name)
+            if value is None:
+                value = getattr(cfg, f.name, f.default)
+            values[f.name] = _coerce(f.name, value, type(f.default))
+        settings = cls(**values)
+        settings.check()
+        return settings
+
+    def check(self) -> None:
+        def need(ok: bool, name: str, why: str) -> None:
+            if not ok:
+                raise ConfigError(f"config: {name} = {getattr(self, name)!r}: {why}")
+
+        need(self.L2D_TASK in TASKS, "L2D_TASK", f"must be one of {', '.join(TASKS)}")
+        need(self.L2D_MAX_EPISODE_STEPS >= 1, "L2D_MAX_EPISODE_STEPS", "must be >= 1")
+        need(self.L2D_WARMUP_STEPS >= 0, "L2D_WARMUP_STEPS", "must be >= 0")
+        need(0 < self.DRIVE_LOOP_HZ <= 200, "DRIVE_LOOP_HZ", "must be in (0, 200]")
+        need(0 <= self.PD_MAX_THROTTLE <= 1, "PD_MAX_THROTTLE", "must be in [0, 1]")
+        need(self.PD_MIN_THROTTLE < self.PD_MAX_THROTTLE, "PD_MIN_THROTTLE",
+             "must be below PD_MAX_THROTTLE")
+        need(self.DETECTOR_DEBOUNCE >= 1, "DETECTOR_DEBOUNCE", "must be >= 1")
+        need(0 < self.DETECTOR_MIN_DARK_FRACTION < 1, "DETECTOR_MIN_DARK_FRACTION",
+             "must be in (0, 1)")
+        need(self.L2D_ODOMETRY in ("t265", "wheel"), "L2D_ODOMETRY", "must be 't265' or 'wheel'")
+        need(bool(self.L2D_CAR_ID) and "/" not in self.L2D_CAR_ID and "+" not in self.L2D_CAR_ID
+             and "#" not in self.L2D_CAR_ID, "L2D_CAR_ID",
+             "must be a non-empty name without '/', '+' or '#'")
+
+    def data_path(self, car_path: str | os.PathLike = ".") -> str:
+        return os.path.join(car_path, self.DATA_PATH)
+
+
+def _coerce(name: str, value: Any, kind: type) -> Any:
+    try:
+        if kind is bool:
+            if isinstance(value, str):
+                if value.lower() not in ("true", "false", "1", "0", "yes", "no"):
+                    raise ValueError(value)
+                return value.lower() in ("true", "1", "yes")
+            return bool(value)
+        if kind is float:
+            out = float(value)
+            if not math.isfinite(out):
+                raise ValueError(value)
+            return out
+        return kind(value)
+    except (TypeError, ValueError) as e:
+        raise ConfigError(f"config: {name} = {value!r}: expected a {kind.__name__}") from e

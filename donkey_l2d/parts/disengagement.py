@@ -1,0 +1,268 @@
+"""Disengagement detector: ends an episode when the camera stops seeing the dark track.
+
+The L2D car has no ground truth: the original code decided "off track" from the camera frame
+alone (L2D_FACTS, "MDP"): in the bottom 20 rows of the 160x120 frame minus 20 px each side
+(a 20x120 px strip just ahead of the bumper), a pixel is *dark* when R, G and B are all below
+70; the car is off track when under 10 % of the strip is dark. That was a single-frame
+decision, and humans ended the episode by hand when it failed.
+
+We keep those numbers as defaults and add what the original lacked:
+
+* a debounce: ``debounce`` consecutive candidate frames (default 2, one extra 50 ms step)
+  before declaring a disengagement, so one glitched frame does not end a good episode;
+* a latch: once disengaged, the part stays disengaged until :meth:`reset` (episode start), so
+  a car that rolls back over the tape does not "re-engage" mid-episode;
+* a ``manual`` input (a web-controller or joystick button, wired by the vehicle builder) that
+  ends the episode at once;
+* :func:`calibrate_detector`, which reads a donkeycar Tub recorded on the track and suggests a
+  ``min_dark_fraction`` for the room's lighting (and plots the dark fraction per record).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from typing import Any
+
+import numpy as np
+
+#: Original L2D detector (L2D_FACTS, "MDP"): bottom 20 rows, 20 px side margins, dark < 70,
+#: off track under 10 % dark.
+DEFAULT_ROI = (20, 20)  #: (rows_from_bottom, side_margin) in pixels
+DEFAULT_DARK_LEVEL = 70  #: DN; a pixel is dark when R, G and B are all below this
+DEFAULT_MIN_DARK_FRACTION = 0.10  #: off-track candidate when the dark fraction is below this
+#: Our addition: consecutive candidate frames before disengaging (1 = the original behaviour).
+DEFAULT_DEBOUNCE = 2
+
+#: donkeycar's camera frame: (120, 160, 3) uint8 RGB
+FRAME_SHAPE = (120, 160, 3)
+
+
+def _check_roi(roi: Any, height: int = FRAME_SHAPE[0], width: int = FRAME_SHAPE[1]
+               ) -> tuple[int, int]:
+    try:
+        rows, margin = roi
+    except (TypeError, ValueError) as e:
+        raise ValueError(f"roi must be (rows_from_bottom, side_margin), got {roi!r}") from e
+    for name, v in (("rows_from_bottom", rows), ("side_margin", margin)):
+        if isinstance(v, bool) or not isinstance(v, (int, np.integer)):
+            raise ValueError(f"roi {name} must be an integer number of pixels, got {v!r}")
+    rows, margin = int(rows), int(margin)
+    if not 1 <= rows <= height:
+        raise ValueError(f"roi rows_from_bottom must be in [1, {height}], got {rows}")
+    if not 0 <= margin < width / 2:
+        raise ValueError(f"roi side_margin must be in [0, {width // 2 - 1}] so that some "
+                         f"columns remain (frame width {width}), got {margin}")
+    return rows, margin
+
+
+def _check_dark_level(dark_level: Any) -> int:
+    if isinstance(dark_level, bool) or not isinstance(dark_level, (int, np.integer)) \
+            or not 1 <= dark_level <= 256:
+        raise ValueError(f"dark_level must be an integer DN in [1, 256] (a pixel is dark when "
+                         f"R, G and B are all below it), got {dark_level!r}")
+    return int(dark_level)
+
+
+def _check_image(image: Any) -> np.ndarray:
+    if not isinstance(image, np.ndarray):
+        raise ValueError(f"image must be a numpy array (H, W, 3) uint8 RGB, got "
+                         f"{type(image).__name__}")
+    if image.dtype != np.uint8:
+        raise ValueError(f"image must be uint8 RGB (0-255), got dtype {image.dtype}; "
+                         "convert float frames with (img * 255).astype(np.uint8)")
+    if image.ndim != 3 or image.shape[2] != 3:
+        raise ValueError(f"image must be (H, W, 3) RGB, got shape {image.shape}")
+    return image
+
+
+def dark_fraction(image: np.ndarray, roi: tuple[int, int] = DEFAULT_ROI,
+                  dark_level: int = DEFAULT_DARK_LEVEL) -> float:
+    """Fraction of the ROI's pixels whose R, G and B are all below ``dark_level``.
+
+    ``image``: (H, W, 3) uint8 RGB; ``roi``: (rows_from_bottom, side_margin) in pixels, the
+    bottom rows of the frame minus ``side_margin`` columns on each side. Raises ValueError for
+    a non-uint8 or wrongly shaped image, or an ROI that does not fit it.
+    """
+    image = _check_image(image)
+    rows, margin = _check_roi(roi, image.shape[0], image.shape[1])
+    strip = image[image.shape[0] - rows:, margin:image.shape[1] - margin]
+    # max over channels < level  <=>  all three channels < level; one pass, no bool planes
+    dark = np.count_nonzero(strip.max(axis=2) < dark_level)
+    return dark / (strip.shape[0] * strip.shape[1])
+
+
+class DisengagementDetector:
+    """Part: ``run(image, manual=False) -> (disengaged, dark_fraction)``.
+
+    ``image``: ``cam/image_array``, (120, 160, 3) uint8 RGB (any H x W x 3 uint8 frame the
+    ROI fits is accepted). ``manual``: a human's disengage button; True ends the episode at
+    once. ``disengaged`` is latched until :meth:`reset`. ``dark_fraction`` is the ROI's dark
+    fraction of this frame (NaN when there is no frame yet).
+
+    Args:
+        roi: (rows_from_bottom, side_margin) in pixels.
+        dark_level: DN; a pixel is dark when its R, G and B are all below it.
+        min_dark_fraction: off-track candidate when the dark fraction is below it, in [0, 1].
+        debounce: consecutive candidate frames needed to disengage (>= 1; 1 = the original
+            single-frame decision).
+    """
+
+    def __init__(self, roi: tuple[int, int] = DEFAULT_ROI,
+                 dark_level: int = DEFAULT_DARK_LEVEL,
+                 min_dark_fraction: float = DEFAULT_MIN_DARK_FRACTION,
+                 debounce: int = DEFAULT_DEBOUNCE) -> None:
+        self.roi = _check_roi(roi)
+        self.dark_level = _check_dark_level(dark_level)
+        try:
+            min_dark_fraction = float(min_dark_fraction)
+        except (TypeError, ValueError) as e:
+            raise ValueError(f"min_dark_fraction must be a number in [0, 1], got "
+                             f"{min_dark_fraction!r}") from e
+        if not (math.isfinite(min_dark_fraction) and 0.0 <= min_dark_fraction <= 1.0):
+            raise ValueError(f"min_dark_fraction must be in [0, 1], got {min_dark_fraction!r}")
+        self.min_dark_fraction = min_dark_fraction
+        if isinstance(debounce, bool) or not isinstance(debounce, (int, np.integer)) \
+                or debounce < 1:
+            raise ValueError(f"debounce must be an integer >= 1 (consecutive frames), got "
+                             f"{debounce!r}")
+        self.debounce = int(debounce)
+        self.reset()
+
+    def reset(self) -> None:
+        """Start of an episode: forget the latch and the candidate streak."""
+        self.disengaged = False
+        self.streak = 0  #: consecutive off-track candidate frames so far
+        self.reason: str | None = None  #: "camera" or "manual" once disengaged
+
+    def run(self, image: np.ndarray | None, manual: bool | None = False
+            ) -> tuple[bool, float]:
+        if manual and not self.disengaged:
+            self.disengaged, self.reason = True, "manual"
+        if image is None:  # the first loops, before the camera has a frame
+            return self.disengaged, math.nan
+        frac = dark_fraction(image, self.roi, self.dark_level)
+        if frac < self.min_dark_fraction:
+            self.streak += 1
+        else:
+            self.streak = 0
+        if self.streak >= self.debounce and not self.disengaged:
+            self.disengaged, self.reason = True, "camera"
+        return self.disengaged, frac
+
+    def shutdown(self) -> None:
+        """Nothing to stop: the detector drives no actuator."""
+
+
+# --- calibration ---------------------------------------------------------------------------
+def _load_frame(tub, record: dict, key: str) -> np.ndarray | None:
+    """A record's image as RGB uint8. donkeycar's Tub stores ``image_array`` inputs as JPEG
+    files under ``<tub>/images`` and its iterator yields the file name; accept an array too."""
+    value = record.get(key)
+    if value is None:
+        return None
+    if isinstance(value, np.ndarray):
+        return value
+    from PIL import Image
+
+    with Image.open(os.path.join(tub.images_base_path, value)) as img:
+        return np.asarray(img.convert("RGB"))
+
+
+def suggest_min_dark_fraction(fractions: np.ndarray, low_percentile: float = 1.0) -> float:
+    """Half the ``low_percentile`` of the on-track dark fractions.
+
+    On track the strip is mostly tape (dark fraction near 1); off track it sees bare floor
+    (near 0). The midpoint between 0 and the on-track low tail leaves equal margins to both
+    failure modes: a glitched on-track frame has to lose half of the worst usual darkness to
+    trigger, and an off-track frame has to show that much stray dark floor to be missed.
+    """
+    f = np.asarray(fractions, dtype=np.float64)
+    f = f[np.isfinite(f)]
+    if f.size == 0:
+        raise ValueError("no frames to calibrate on")
+    return round(0.5 * float(np.percentile(f, low_percentile)), 4)
+
+
+def calibrate_detector(tub_path: str | os.PathLike, out_png: str | os.PathLike | None = None,
+                       roi: tuple[int, int] = DEFAULT_ROI,
+                       dark_level: int = DEFAULT_DARK_LEVEL,
+                       min_dark_fraction: float = DEFAULT_MIN_DARK_FRACTION,
+                       image_key: str = "cam/image_array", low_percentile: float = 1.0,
+                       verbose: bool = True) -> dict:
+    """Dark fraction of every frame of a Tub recorded ON the track (drive a few clean laps).
+
+    Returns ``{"records", "percentiles" {p0, p1, p5, p50, p95, p100}, "mean",
+    "current_threshold", "below_current" (frames the current threshold would call off-track),
+    "suggested_min_dark_fraction", ...}`` and, with ``out_png``, writes a plot of the dark
+    fraction over the record index with the current and suggested thresholds. A tub that
+    also holds off-track frames still plots usefully, but then set ``low_percentile`` low
+    enough (or trim the tub) that the suggestion reflects on-track frames.
+    """
+    from .._donkeycar import import_donkeycar
+
+    roi = _check_roi(roi)
+    dark_level = _check_dark_level(dark_level)
+    if not os.path.isfile(os.path.join(tub_path, "manifest.json")):
+        raise ValueError(f"{os.fspath(tub_path)!r} is not a donkeycar tub (no manifest.json)")
+    import_donkeycar()
+    from donkeycar.parts.tub_v2 import Tub
+
+    tub = Tub(os.fspath(tub_path), read_only=True)
+    try:
+        idx, fracs = [], []
+        for rec in tub:
+            img = _load_frame(tub, rec, image_key)
+            if img is None:
+                continue
+            idx.append(int(rec.get("_index", len(idx))))
+            fracs.append(dark_fraction(img, roi, dark_level))
+    finally:
+        tub.close()
+    if not fracs:
+        raise ValueError(f"tub {os.fspath(tub_path)!r} has no records with {image_key!r}")
+    f = np.asarray(fracs)
+    pct = {f"p{p:g}": round(float(np.percentile(f, p)), 4) for p in (0, 1, 5, 50, 95, 100)}
+    result = {
+        "tub": os.fspath(tub_path), "records": int(f.size), "roi": list(roi),
+        "dark_level": dark_level, "percentiles": pct, "mean": round(float(f.mean()), 4),
+        "current_threshold": float(min_dark_fraction),
+        "below_current": int(np.count_nonzero(f < min_dark_fraction)),
+        "low_percentile": low_percentile,
+        "suggested_min_dark_fraction": suggest_min_dark_fraction(f, low_percentile),
+        "plot": None,
+    }
+    if out_png is not None:
+        result["plot"] = _plot_calibration(np.asarray(idx), f, result, out_png)
+    if verbose:
+        print(f"{result['records']} frames, dark fraction percentiles {pct}; "
+              f"{result['below_current']} below the current threshold {min_dark_fraction}; "
+              f"suggested min_dark_fraction {result['suggested_min_dark_fraction']}")
+    return result
+
+
+def _plot_calibration(idx: np.ndarray, f: np.ndarray, result: dict,
+                      out_png: str | os.PathLike) -> str:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(8, 3.2), dpi=100)
+    try:
+        ax.plot(idx, f, lw=0.8, color="tab:blue", label="dark fraction")
+        ax.axhline(result["current_threshold"], color="tab:red", ls="--",
+                   label=f"current threshold {result['current_threshold']:.3f}")
+        ax.axhline(result["suggested_min_dark_fraction"], color="tab:green", ls=":",
+                   label=f"suggested {result['suggested_min_dark_fraction']:.3f}")
+        ax.set_ylim(-0.02, 1.02)
+        ax.set_xlabel("record index")
+        ax.set_ylabel("dark fraction of ROI")
+        ax.set_title(f"{os.path.basename(result['tub'])}: ROI {result['roi']}, "
+                     f"dark < {result['dark_level']}")
+        ax.legend(loc="lower left", fontsize=8)
+        fig.tight_layout()
+        fig.savefig(out_png)
+    finally:
+        plt.close(fig)
+    return os.fspath(out_png)

@@ -1,0 +1,59 @@
+"""The pilot part: runs a policy (inference only) and swaps weights only between episodes."""
+
+from __future__ import annotations
+
+import logging
+import math
+import threading
+
+import numpy as np
+
+from ..tasks import Task
+
+logger = logging.getLogger(__name__)
+
+
+class PilotPart:
+    """Part: ``run(image, speed, driving) -> (angle, speed_setpoint, policy_version)``.
+
+    Outside DRIVING it outputs straight and zero speed, and it resets the policy when an
+    episode begins. ``offer(policy)`` (from any thread, e.g. the network link) queues a new
+    policy; it takes over at the next episode start, never mid-episode.
+    """
+
+    def __init__(self, policy, task: Task) -> None:
+        self.policy = policy
+        self.task = task
+        self._next = None
+        self._lock = threading.Lock()
+        self._was_driving = False
+
+    def offer(self, policy) -> None:
+        with self._lock:
+            self._next = policy
+
+    def _begin_episode(self) -> None:
+        with self._lock:
+            if self._next is not None:
+                self.policy, self._next = self._next, None
+                logger.info("pilot: now driving %s v%d", self.policy.name, self.policy.version)
+        self.policy.reset()
+
+    def run(self, image: np.ndarray | None, speed: float | None, driving: bool | None
+            ) -> tuple[float, float, int]:
+        if not driving or image is None:
+            self._was_driving = False
+            return 0.0, 0.0, self.policy.version
+        if not self._was_driving:
+            self._begin_episode()
+            self._was_driving = True
+        v = speed if speed is not None and math.isfinite(speed) else 0.0
+        steering, speed_action = self.policy.act(image, v)
+        if not (math.isfinite(steering) and math.isfinite(speed_action)):
+            raise ValueError(f"policy {self.policy.name} returned a non-finite action "
+                             f"({steering!r}, {speed_action!r})")
+        steering = min(max(float(steering), -1.0), 1.0)
+        return steering, self.task.speed_setpoint(speed_action), self.policy.version
+
+    def shutdown(self) -> None:
+        pass

@@ -1,0 +1,125 @@
+"""One donkeycar Tub per episode, published atomically.
+
+Readers (the uploader, the trainer, ``donkey tubclean``) must only ever see whole episodes: a
+half-written tub from a crash would poison a replay buffer. The tub is written under
+``<data>/.partial-<id>`` and renamed to ``<data>/episode-<time>-<id>`` once its last record is
+in; ``os.rename`` within one folder is atomic on POSIX. Leftover partial folders are deleted
+at start-up.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import shutil
+import time
+from pathlib import Path
+
+from .. import channels as ch
+from .._donkeycar import import_donkeycar
+
+logger = logging.getLogger(__name__)
+
+#: Tub schema: (record key, donkeycar type). Record t holds observation t, the action taken
+#: on it, and the reward/terminal/truncated that action earned (see parts/episode.py).
+TUB_SCHEMA: list[tuple[str, str]] = [
+    (ch.CAM_IMAGE, "image_array"),
+    (ch.SPEED, "float"),
+    (ch.POSE_X, "float"),
+    (ch.POSE_Y, "float"),
+    (ch.YAW, "float"),
+    (ch.PILOT_ANGLE, "float"),
+    (ch.PILOT_SPEED, "float"),
+    (ch.PILOT_THROTTLE, "float"),
+    (ch.REWARD, "float"),
+    (ch.TERMINAL, "boolean"),
+    (ch.TRUNCATED, "boolean"),
+    (ch.EPISODE_STEP, "int"),
+    (ch.POLICY_VERSION, "int"),
+    (ch.OBS_TIME_MS, "int"),
+]
+#: the recorder's part inputs: the manager's outputs, then the step's data
+RECORDER_INPUTS = [ch.EPISODE_STATE, ch.EPISODE_STEP, ch.REWARD, ch.TERMINAL, ch.TRUNCATED,
+                   ch.EPISODE_ID, ch.CAM_IMAGE, ch.SPEED, ch.POSE_X, ch.POSE_Y, ch.YAW,
+                   ch.PILOT_ANGLE, ch.PILOT_SPEED, ch.PILOT_THROTTLE, ch.POLICY_VERSION]
+PARTIAL_PREFIX = ".partial-"
+
+
+class EpisodeRecorder:
+    """Part: ``run(*RECORDER_INPUTS)``; finished tubs go to ``finished`` and ``on_episode``.
+
+    ``metadata``: extra ``key: value`` strings stored in each tub's manifest (car id, task,
+    track, agent). ``on_episode(path, summary)`` is called with every finished tub.
+    """
+
+    def __init__(self, data_dir: str | os.PathLike, metadata: dict[str, str] | None = None,
+                 on_episode=None) -> None:
+        import_donkeycar()
+        from donkeycar.parts.tub_v2 import Tub
+
+        self._Tub = Tub
+        self.data_dir = Path(data_dir)
+        self.data_dir.mkdir(parents=True, exist_ok=True)
+        self.metadata = dict(metadata or {})
+        self.on_episode = on_episode
+        self.tub = None
+        self._partial: Path | None = None
+        self._pending: dict | None = None
+        self._records = 0
+        self.finished: list[Path] = []
+        for stale in self.data_dir.glob(PARTIAL_PREFIX + "*"):
+            logger.warning("removing partial episode %s left by an earlier run", stale.name)
+            shutil.rmtree(stale, ignore_errors=True)
+
+    def run(self, state, step, reward, terminal, truncated, episode_id, image, speed, x, y, yaw,
+            angle, speed_setpoint, throttle, policy_version) -> None:
+        if self._pending is not None and reward is not None:
+            self._write(reward, bool(terminal), bool(truncated))
+        if terminal or truncated:
+            self._finish(episode_id)
+            return
+        if step is not None and step >= 0 and image is not None:
+            if self.tub is None:
+                self._open(episode_id)
+            self._pending = {
+                ch.CAM_IMAGE: image, ch.SPEED: speed, ch.POSE_X: x, ch.POSE_Y: y, ch.YAW: yaw,
+                ch.PILOT_ANGLE: angle, ch.PILOT_SPEED: speed_setpoint, ch.PILOT_THROTTLE: throttle,
+                ch.EPISODE_STEP: step, ch.POLICY_VERSION: int(policy_version or 0),
+                ch.OBS_TIME_MS: int(time.time() * 1000),
+            }
+
+    def _open(self, episode_id: str) -> None:
+        self._partial = self.data_dir / f"{PARTIAL_PREFIX}{episode_id}"
+        meta = [f"{k}:{v}" for k, v in {**self.metadata, "episode_id": episode_id}.items()]
+        keys, types = zip(*TUB_SCHEMA)
+        self.tub = self._Tub(str(self._partial), inputs=list(keys), types=list(types),
+                             metadata=meta, max_catalog_len=2000)
+        self._records = 0
+
+    def _write(self, reward: float, terminal: bool, truncated: bool) -> None:
+        record = dict(self._pending, **{ch.REWARD: float(reward), ch.TERMINAL: terminal,
+                                         ch.TRUNCATED: truncated})
+        self.tub.write_record(record)
+        self._records += 1
+        self._pending = None
+
+    def _finish(self, episode_id: str) -> None:
+        self._pending = None
+        if self.tub is None:
+            return
+        self.tub.close()
+        self.tub = None
+        final = self.data_dir / f"episode-{time.strftime('%Y%m%d-%H%M%S')}-{episode_id[:12]}"
+        os.rename(self._partial, final)
+        self.finished.append(final)
+        logger.info("episode tub %s: %d records", final.name, self._records)
+        if self.on_episode is not None:
+            self.on_episode(final)
+
+    def shutdown(self) -> None:
+        """An unfinished episode is not an episode: drop it rather than publish half of it."""
+        if self.tub is not None:
+            self.tub.close()
+            self.tub = None
+            shutil.rmtree(self._partial, ignore_errors=True)
+            logger.info("dropped the unfinished episode at shutdown")

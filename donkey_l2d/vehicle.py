@@ -1,0 +1,224 @@
+"""The L2D vehicle: the one builder that reads the car's config and wires the parts.
+
+``manage.py drive`` (from ``templates/l2d.py``) calls :func:`drive`; keeping the wiring here
+rather than in the car folder means a plugin upgrade reaches existing cars.
+
+Loop order, the same for the real car and the sim:
+camera -> odometry -> buttons -> disengagement detector -> episode manager -> pilot ->
+PD speed controller -> safety gate -> actuators -> episode recorder.
+"""
+
+from __future__ import annotations
+
+import logging
+import signal
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from . import channels as ch
+from ._donkeycar import new_vehicle
+from .agents import PolicyContext, make_policy
+from .config import ConfigError, L2DSettings
+from .hardware import HardwareError
+from .parts.disengagement import DisengagementDetector
+from .parts.episode import EpisodeManager
+from .parts.pilot import PilotPart
+from .parts.recorder import RECORDER_INPUTS, EpisodeRecorder
+from .parts.safety import SafetyGate
+from .parts.speed_controller import PDSpeedController
+from .tasks import get_task
+
+logger = logging.getLogger(__name__)
+
+
+class VehicleError(RuntimeError):
+    """The vehicle cannot start or failed while driving; the message says why."""
+
+
+@dataclass
+class DriveResult:
+    episodes: list[dict] = field(default_factory=list)
+    tubs: list[Path] = field(default_factory=list)
+    loops: int = 0
+    wall_s: float = 0.0
+
+
+@dataclass
+class _Built:
+    vehicle: Any
+    manager: EpisodeManager
+    recorder: EpisodeRecorder
+    pilot: PilotPart
+    parts: list = field(default_factory=list)
+    world: Any = None
+
+
+def drive(cfg: Any, model: str | None = None, sim: bool | None = None, track: str | None = None,
+          episodes: int | None = None, car_path: str | Path = ".", quiet: bool = False
+          ) -> DriveResult:
+    """Build the vehicle from ``cfg`` and drive until ``episodes`` have ended (or Ctrl-C).
+
+    Raises :class:`VehicleError` or :class:`ConfigError` with one clear message for anything
+    that stops the car from starting; nothing is left running then.
+    """
+    settings = L2DSettings.from_cfg(cfg, SIM=sim, SIM_TRACK=track, L2D_MODEL=model)
+    if episodes is not None and episodes < 1:
+        raise ConfigError(f"--episodes must be >= 1, got {episodes}")
+    built = _build(settings, cfg, episodes, Path(car_path), quiet)
+    rate = settings.DRIVE_LOOP_HZ if (not settings.SIM or settings.SIM_REALTIME) else 100_000
+    return _run(built, rate)
+
+
+# --- building ----------------------------------------------------------------------------
+def _build(s: L2DSettings, cfg: Any, episodes: int | None, car_path: Path, quiet: bool) -> _Built:
+    started: list = []
+    try:
+        return _assemble(s, cfg, episodes, car_path, quiet, started)
+    except Exception:
+        for part in reversed(started):
+            _shutdown(part)
+        raise
+
+
+def _assemble(s, cfg, episodes, car_path, quiet, started) -> _Built:
+    task = get_task(s.L2D_TASK)
+    veh = new_vehicle()
+    world = None
+    if s.SIM:
+        from .sim.parts import SimActuator, SimCamera, SimOdometry
+        from .sim.world import SimConfig, SimWorld
+
+        world = SimWorld(SimConfig(track=s.SIM_TRACK, seed=s.SIM_SEED))
+    policy = make_policy(s.L2D_MODEL, PolicyContext(task=task, seed=s.SIM_SEED, world=world))
+
+    if s.SIM:
+        sensors = [(SimCamera(world), [], [ch.CAM_IMAGE], False),
+                   (SimOdometry(world), [], ch.ODOMETRY, False)]
+    else:
+        from .hardware import make_camera, make_real_odometry
+
+        odometry = make_real_odometry(s)  # first: the T265 is what an L2D car most often lacks
+        started.append(odometry)
+        sensors = [(make_camera(cfg), [], [ch.CAM_IMAGE], True),
+                   (odometry, [], ch.ODOMETRY, True)]
+    for part, inputs, outputs, threaded in sensors:
+        if part not in started:
+            started.append(part)
+        veh.add(part, inputs=inputs, outputs=outputs, threaded=threaded)
+    odometry = sensors[1][0]
+    if not s.SIM:
+        from .hardware import add_buttons
+
+        add_buttons(veh, s, started)
+
+    detector = DisengagementDetector(
+        roi=(s.DETECTOR_ROWS, s.DETECTOR_SIDE_MARGIN), dark_level=s.DETECTOR_DARK_LEVEL,
+        min_dark_fraction=s.DETECTOR_MIN_DARK_FRACTION, debounce=s.DETECTOR_DEBOUNCE)
+    pd = PDSpeedController(kp=s.PD_KP, kd=s.PD_KD, start_throttle=s.PD_START_THROTTLE,
+                           min_throttle=s.PD_MIN_THROTTLE, max_throttle=s.PD_MAX_THROTTLE,
+                           period_s=1.0 / s.DRIVE_LOOP_HZ)
+    pilot = PilotPart(policy, task)
+
+    def on_reset() -> None:
+        if world is not None:
+            world.reset()
+        elif hasattr(odometry, "reset_origin"):
+            odometry.reset_origin()
+        detector.reset()
+        pd.reset()
+
+    manager = EpisodeManager(task, max_steps=s.L2D_MAX_EPISODE_STEPS,
+                             warmup_steps=s.L2D_WARMUP_STEPS, auto_start=s.SIM,
+                             max_episodes=episodes, on_reset=on_reset)
+    recorder = EpisodeRecorder(
+        s.data_path(car_path),
+        metadata={"car_id": s.L2D_CAR_ID, "task": task.name, "model": s.L2D_MODEL,
+                  "world": f"sim {world.track.name}" if world else "real"})
+    veh.add(detector, inputs=[ch.CAM_IMAGE, ch.USER_STOP],
+            outputs=[ch.DISENGAGED, ch.DARK_FRACTION])
+    veh.add(manager, inputs=[ch.DISENGAGED, ch.SPEED, ch.USER_START, ch.USER_STOP],
+            outputs=ch.EPISODE)
+    veh.add(pilot, inputs=[ch.CAM_IMAGE, ch.SPEED, ch.EPISODE_DRIVING],
+            outputs=[ch.PILOT_ANGLE, ch.PILOT_SPEED, ch.POLICY_VERSION])
+    veh.add(pd, inputs=[ch.PILOT_SPEED, ch.SPEED], outputs=[ch.PILOT_THROTTLE])
+    veh.add(SafetyGate(max_throttle=s.PD_MAX_THROTTLE),
+            inputs=[ch.PILOT_ANGLE, ch.PILOT_THROTTLE, ch.EPISODE_DRIVING, ch.SPEED],
+            outputs=[ch.ANGLE, ch.THROTTLE])
+    if s.SIM:
+        actuators = [(SimActuator(world), [ch.ANGLE, ch.THROTTLE], False)]
+    else:
+        from .hardware import make_actuators
+
+        actuators = make_actuators(cfg)
+    for part, inputs, threaded in actuators:
+        started.append(part)
+        veh.add(part, inputs=inputs, threaded=threaded)
+    veh.add(recorder, inputs=RECORDER_INPUTS)
+    _report_episodes(manager, recorder, veh, quiet)
+    return _Built(veh, manager, recorder, pilot, started, world)
+
+
+def _report_episodes(manager: EpisodeManager, recorder: EpisodeRecorder, veh, quiet: bool
+                     ) -> None:
+    """Print one line per episode and stop the loop after the last one."""
+    def on_episode(path: Path) -> None:
+        summary = manager.history[-1]
+        if not quiet:
+            how = "disengaged" if summary["terminal"] else "time limit"
+            print(f"episode {len(manager.history)}: {summary['steps']} steps, return "
+                  f"{summary['return']:.1f} ({how}) -> {path}", flush=True)
+        if manager.done:
+            veh.on = False
+
+    recorder.on_episode = on_episode
+
+
+# --- running -----------------------------------------------------------------------------
+def _run(built: _Built, rate_hz: float) -> DriveResult:
+    interrupted = {"signal": None}
+
+    def on_signal(signum, frame):  # SIGTERM must stop the car like Ctrl-C does
+        interrupted["signal"] = signum
+        raise KeyboardInterrupt
+
+    previous = signal.signal(signal.SIGTERM, on_signal)
+    t0 = time.perf_counter()
+    try:
+        result = built.vehicle.start(rate_hz=rate_hz)
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+    out = DriveResult(list(built.manager.history), list(built.recorder.finished),
+                      wall_s=time.perf_counter() - t0)
+    if result is None:
+        # Vehicle.start() returns None after swallowing an exception or a Ctrl-C
+        if interrupted["signal"] is not None:
+            raise VehicleError(f"stopped by signal {interrupted['signal']}")
+        raise VehicleError("the vehicle loop stopped on an error (traceback above) or Ctrl-C; "
+                           "the car was stopped")
+    out.loops = result[0] if result else 0
+    return out
+
+
+def _shutdown(part) -> None:
+    try:
+        part.shutdown()
+    except Exception as e:  # shutting down must go on for the other parts
+        logger.warning("shutdown of %s failed: %s", type(part).__name__, e)
+
+
+def main_drive(cfg: Any, args: dict) -> int:
+    """Entry for ``manage.py drive`` (docopt ``args``): one clear line and non-zero on error."""
+    try:
+        episodes = int(args["--episodes"]) if args.get("--episodes") else None
+        result = drive(cfg, model=args.get("--model"), sim=True if args.get("--sim") else None,
+                       track=args.get("--track"), episodes=episodes,
+                       car_path=Path(getattr(cfg, "CAR_PATH", ".")))
+    except (ConfigError, VehicleError, HardwareError, ValueError) as e:
+        print(f"drive: error: {e}", file=sys.stderr)
+        return 2
+    print(f"drove {len(result.episodes)} episode(s) in {result.wall_s:.1f} s; tubs in "
+          f"{result.tubs[0].parent if result.tubs else '-'}")
+    return 0
