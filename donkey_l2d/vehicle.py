@@ -37,6 +37,16 @@ logger = logging.getLogger(__name__)
 class VehicleError(RuntimeError):
     """The vehicle cannot start or failed while driving; the message says why."""
 
+    exit_code = 1
+
+
+class Interrupted(VehicleError):
+    """Ctrl-C or SIGTERM: the car was stopped on request."""
+
+    def __init__(self, message: str, exit_code: int) -> None:
+        super().__init__(message)
+        self.exit_code = exit_code
+
 
 @dataclass
 class DriveResult:
@@ -184,20 +194,24 @@ def _run(built: _Built, rate_hz: float) -> DriveResult:
         interrupted["signal"] = signum
         raise KeyboardInterrupt
 
-    previous = signal.signal(signal.SIGTERM, on_signal)
+    previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGTERM, signal.SIGINT)}
     t0 = time.perf_counter()
     try:
         result = built.vehicle.start(rate_hz=rate_hz)
     finally:
-        signal.signal(signal.SIGTERM, previous)
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
     out = DriveResult(list(built.manager.history), list(built.recorder.finished),
                       wall_s=time.perf_counter() - t0)
     if result is None:
         # Vehicle.start() returns None after swallowing an exception or a Ctrl-C
-        if interrupted["signal"] is not None:
-            raise VehicleError(f"stopped by signal {interrupted['signal']}")
-        raise VehicleError("the vehicle loop stopped on an error (traceback above) or Ctrl-C; "
-                           "the car was stopped")
+        sig = interrupted["signal"]
+        if sig is not None:
+            name = signal.Signals(sig).name
+            raise Interrupted(f"stopped by {name} after {len(out.episodes)} episode(s); "
+                              "throttle 0", exit_code=128 + sig)
+        raise VehicleError("the vehicle loop stopped on an error (traceback above); all parts "
+                           "were shut down and the throttle set to 0")
     out.loops = result[0] if result else 0
     return out
 
@@ -216,7 +230,10 @@ def main_drive(cfg: Any, args: dict) -> int:
         result = drive(cfg, model=args.get("--model"), sim=True if args.get("--sim") else None,
                        track=args.get("--track"), episodes=episodes,
                        car_path=Path(getattr(cfg, "CAR_PATH", ".")))
-    except (ConfigError, VehicleError, HardwareError, ValueError) as e:
+    except VehicleError as e:
+        print(f"drive: {'' if isinstance(e, Interrupted) else 'error: '}{e}", file=sys.stderr)
+        return e.exit_code
+    except (ConfigError, HardwareError, ValueError) as e:
         print(f"drive: error: {e}", file=sys.stderr)
         return 2
     print(f"drove {len(result.episodes)} episode(s) in {result.wall_s:.1f} s; tubs in "

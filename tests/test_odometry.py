@@ -513,6 +513,21 @@ def test_wheel_full_lock_circle(steering, side):
     assert speed > 0.5  # the camera point swings around the rear axle
 
 
+def test_wheel_front_axle_encoder_covers_more_distance_per_lap():
+    """donkeycar's Bicycle measures the front axle, which runs on a wider circle in a bend."""
+    rear, front = WheelOdometry(cam_offset_m=0.0), WheelOdometry(cam_offset_m=0.0,
+                                                                 encoder_axle="front")
+    kappa = rear.curvature(-1.0)
+    lap_rear = 2 * math.pi / kappa
+    lap_front = lap_rear * math.hypot(1.0, kappa * od.WHEELBASE_M)  # R_front = hypot(R, L)
+    for odo, lap in ((rear, lap_rear), (front, lap_front)):
+        _, x, y, yaw, _ = drive(odo, lap, -1.0)[-1]
+        assert (x, y) == (pytest.approx(0.0, abs=1e-9), pytest.approx(0.0, abs=1e-9))
+        assert approx_angle(yaw, math.pi / 2, 1e-9)
+    with pytest.raises(ValueError, match="encoder_axle"):
+        WheelOdometry(encoder_axle="middle")
+
+
 def test_wheel_reset_origin_and_distance_glitch():
     odo = WheelOdometry(curvature_per_unit=-2.0, steering_trim=0.0)
     drive(odo, 1.0, -0.5)  # some left arc
@@ -564,8 +579,8 @@ def test_factory():
     t265 = make_odometry("t265", rs_module=rs, stale_after_s=0.5)
     assert isinstance(t265, T265Odometry) and t265.stale_after_s == 0.5
     t265.shutdown()
-    wheel = make_odometry("Wheel", cam_offset_m=0.0)
-    assert isinstance(wheel, WheelOdometry) and wheel.cam_offset_m == 0.0
+    wheel = make_odometry("Wheel", wheelbase=0.2)  # as donkey_l2d.hardware calls it
+    assert isinstance(wheel, WheelOdometry) and wheel.wheelbase == 0.2
     world = SimWorld(SimConfig(track="1", seed=0))
     assert isinstance(make_odometry("sim", world=world), SimOdometry)
     with pytest.raises(ValueError, match="world="):

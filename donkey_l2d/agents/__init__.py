@@ -56,5 +56,4 @@ def make_policy(name: str, context: PolicyContext) -> Policy:
 
 
 def _load_builtins() -> None:
-    if not _REGISTRY:
-        from . import simple  # noqa: F401  (registers random and expert)
+    from . import simple  # noqa: F401  (importing registers random and expert, once)

@@ -87,9 +87,11 @@ class _Perturbation:
 
 
 def _drive(world: SimWorld, expert: ExpertDriver, detector: DisengagementDetector,
-           perturb: _Perturbation, max_steps: int) -> _Episode:
+           perturb: _Perturbation, max_steps: int, seed: int) -> _Episode:
+    """One episode; the driving (hence lighting, noise, departures) does not depend on the
+    detector, so detector settings compare on identical episodes."""
     pd = PDSpeedController()
-    world.reset()
+    world.reset(seed=seed)
     detector.reset()
     regime = _regime(world)
     alarm = departure = None
@@ -108,7 +110,7 @@ def _drive(world: SimWorld, expert: ExpertDriver, detector: DisengagementDetecto
             on_track += 1
         if disengaged and alarm is None:
             alarm = t.step
-        if departure is not None and (alarm is not None or t.step - departure >= LATE_HORIZON):
+        if departure is not None and t.step - departure >= LATE_HORIZON:
             break
     return _Episode(perturb.kind, regime, world.truth.step, on_track, alarm, departure)
 
@@ -169,19 +171,22 @@ def _run_track(track: str, episodes: int, clean_episodes: int, clean_steps: int,
     world = SimWorld(SimConfig(track=track, seed=seed * 1000 + _track_offset(track)))
     expert = ExpertDriver(world.track, world.car.p)
     detector = DisengagementDetector(**detector_kwargs)
-    rng = np.random.default_rng([seed, 7919])
+    rng = np.random.default_rng([seed, _track_offset(track)])
     eps = []
-    for i in range(episodes):
-        kind = "hold" if i % 2 == 0 else "drift"
-        start = int(rng.integers(20, max(21, max_steps // 2)))
-        eps.append(_drive(world, expert, detector, _Perturbation(rng, kind, start), max_steps))
-    for _ in range(clean_episodes):
-        eps.append(_drive(world, expert, detector, _Perturbation(rng, "clean", 0), clean_steps))
+    for i in range(episodes + clean_episodes):
+        ep_seed = int(rng.integers(2**31))
+        if i < episodes:
+            kind = "hold" if i % 2 == 0 else "drift"
+            start = int(rng.integers(20, max(21, max_steps // 2)))
+            perturb, steps = _Perturbation(rng, kind, start), max_steps
+        else:
+            perturb, steps = _Perturbation(rng, "clean", 0), clean_steps
+        eps.append(_drive(world, expert, detector, perturb, steps, ep_seed))
     return eps
 
 
 def bench_detector(tracks: tuple[str, ...] = ("1", "2", "3"), episodes: int = 40,
-                   clean_episodes: int = 4, clean_steps: int = 1000, max_steps: int = 1000,
+                   clean_episodes: int = 5, clean_steps: int = 1000, max_steps: int = 1000,
                    seed: int = 0, detector_kwargs: dict | None = None) -> dict:
     """Catch rate within 2 steps and false positives per 1000 on-track steps, per track and
     overall (module docstring). ``episodes`` departure episodes (half holds, half drifts) and

@@ -45,6 +45,8 @@ STEER_CURVATURE_W = 0.576
 
 #: camera/T265 point ahead of the rear axle, as in ``donkey_l2d.sim.car.CarParams.cam_offset``
 CAM_OFFSET_M = 0.15
+#: HSP 94186 wheelbase, as in ``CarParams.wheelbase`` and the l2d car template
+WHEELBASE_M = 0.175
 
 BUILD_HINT = (
     "pip install 'donkey-l2d[t265]'; T265 support needs librealsense 2.53.1 built from source "
@@ -117,7 +119,7 @@ class _Origin:
 
 def _import_error(exc: BaseException) -> OdometryError:
     msg = str(exc)
-    if False:
+    if "libusb" in msg.lower():
         return OdometryError(
             f"pyrealsense2 is installed but cannot load the system library libusb-1.0 ({msg}): "
             "install it (Debian / Raspberry Pi OS: sudo apt-get install libusb-1.0-0) and retry")
@@ -381,25 +383,37 @@ class WheelOdometry:
             ``curvature_per_unit * (u - trim)`` 1/m, signed: negative because a positive
             command turns right (the facts' linear fit is about -2.07).
         cam_offset_m: reported point ahead of the rear axle (0 reports the rear axle).
+        wheelbase: rear to front axle (m); used when ``encoder_axle="front"``.
+        encoder_axle: where the distance is measured. ``"rear"``: an encoder on the motor,
+            the drive shaft or a rear wheel. ``"front"``: the front axle's midpoint, the
+            convention of donkeycar's own ``Bicycle``; in a bend that point runs on a wider
+            circle, so its distance is scaled by cos(steer angle), tan(steer) = curvature *
+            wheelbase, to get the rear axle's.
         max_step_m: a distance jump larger than this in one loop (encoder restart, glitch)
             is dropped from the pose rather than teleporting the car.
     """
 
     def __init__(self, steering_trim: float = STEER_TRIM, curvature_per_unit: float | None = None,
-                 cam_offset_m: float = CAM_OFFSET_M, max_step_m: float = 1.0) -> None:
+                 cam_offset_m: float = CAM_OFFSET_M, wheelbase: float = WHEELBASE_M,
+                 encoder_axle: str = "rear", max_step_m: float = 1.0) -> None:
         for name, value in (("steering_trim", steering_trim), ("cam_offset_m", cam_offset_m),
-                            ("max_step_m", max_step_m)):
+                            ("wheelbase", wheelbase), ("max_step_m", max_step_m)):
             if not math.isfinite(value):
                 raise ValueError(f"WheelOdometry: {name} must be finite, got {value!r}")
         if curvature_per_unit is not None and not math.isfinite(curvature_per_unit):
             raise ValueError(f"WheelOdometry: curvature_per_unit must be finite or None, "
                              f"got {curvature_per_unit!r}")
-        if cam_offset_m < 0 or max_step_m <= 0:
-            raise ValueError(f"WheelOdometry: need cam_offset_m >= 0 and max_step_m > 0, got "
-                             f"{cam_offset_m}, {max_step_m}")
+        if cam_offset_m < 0 or max_step_m <= 0 or wheelbase <= 0:
+            raise ValueError(f"WheelOdometry: need cam_offset_m >= 0, wheelbase > 0 and "
+                             f"max_step_m > 0, got {cam_offset_m}, {wheelbase}, {max_step_m}")
+        if encoder_axle not in ("rear", "front"):
+            raise ValueError(f"WheelOdometry: encoder_axle must be 'rear' or 'front', "
+                             f"got {encoder_axle!r}")
         self.steering_trim = float(steering_trim)
         self.curvature_per_unit = curvature_per_unit
         self.cam_offset_m = float(cam_offset_m)
+        self.wheelbase = float(wheelbase)
+        self.encoder_axle = encoder_axle
         self.max_step_m = float(max_step_m)
         self._last_distance: float | None = None
         self._kappa = 0.0
@@ -446,6 +460,8 @@ class WheelOdometry:
                 logger.warning("WheelOdometry: dropped a %.2f m distance jump in one loop "
                                "(encoder restart?)", ds)
             else:
+                if self.encoder_axle == "front":
+                    ds /= math.hypot(1.0, self._kappa * self.wheelbase)  # ds * cos(steer)
                 self._advance(ds, self._kappa)
         self._last_distance = float(distance)
         x, y, yaw = self._pose()

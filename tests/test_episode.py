@@ -1,0 +1,80 @@
+"""The episode state machine: transitions, rewards, terminal vs truncation, never blocking."""
+
+import pytest
+
+from donkey_l2d.parts.episode import EpisodeManager, State
+from donkey_l2d.tasks import get_task
+
+
+def _loop(m, n, **kw):
+    return [m.run(**kw) for _ in range(n)]
+
+
+def test_waits_for_start_then_warms_up_then_drives():
+    m = EpisodeManager(warmup_steps=3)
+    state, driving, *_ = m.run()
+    assert state == State.READY and not driving
+    assert all(not out[1] for out in _loop(m, 5))  # no start signal: never drives
+    resets = []
+    m.on_reset = lambda: resets.append(1)
+    outs = [m.run(start=True)] + _loop(m, 3)
+    assert [o[0] for o in outs] == ["warmup", "warmup", "warmup", "driving"]
+    assert [o[1] for o in outs] == [False, False, False, True]
+    assert outs[-1][2] == 0 and outs[-1][3] is None  # first driving step: nothing paid yet
+    assert resets == [1]
+
+
+def test_task1_rewards_and_disengagement_is_terminal():
+    m = EpisodeManager(warmup_steps=0, auto_start=True)
+    outs = _loop(m, 5, speed=0.5)
+    assert [o[3] for o in outs] == [None, 1.0, 1.0, 1.0, 1.0]
+    end = m.run(disengaged=True, speed=0.5)
+    state, driving, step, reward, terminal, truncated, eid = end
+    assert (state, driving, reward, terminal, truncated) == ("ended", False, -10.0, True, False)
+    assert m.history[-1] == {"episode_id": eid, "steps": 5, "return": -6.0, "terminal": True}
+
+
+def test_time_limit_is_truncation_not_terminal():
+    m = EpisodeManager(warmup_steps=0, auto_start=True, max_steps=10)
+    outs = _loop(m, 11)
+    assert sum(o[1] for o in outs) == 10  # ten actions
+    last = outs[-1]
+    assert last[4] is False and last[5] is True and last[3] == 1.0
+    assert m.history[-1]["return"] == 10.0
+
+
+def test_manual_stop_ends_the_episode_at_once():
+    m = EpisodeManager(warmup_steps=0, auto_start=True)
+    _loop(m, 3)
+    out = m.run(stop=True)
+    assert out[0] == "ended" and out[4] is True
+
+
+def test_task3_reward_is_proportional_to_speed():
+    task = get_task("speed")
+    m = EpisodeManager(task, warmup_steps=0, auto_start=True)
+    m.run(speed=0.0)
+    assert m.run(speed=0.8)[3] == pytest.approx(0.8 / task.max_speed)
+    assert m.run(speed=task.max_speed)[3] == pytest.approx(1.0)
+    assert m.run(disengaged=True, speed=0.8)[3] == pytest.approx(-10 * 0.8 / task.max_speed)
+
+
+def test_waits_for_weights_and_stops_after_max_episodes():
+    ready = {"ok": False}
+    m = EpisodeManager(warmup_steps=0, auto_start=True, max_episodes=2,
+                       ready_check=lambda: ready["ok"])
+    assert m.run()[0] == "waiting_weights"
+    ready["ok"] = True
+    for _ in range(2):
+        assert m.run()[1] is True
+        assert m.run(disengaged=True)[0] == "ended"
+    assert m.done
+    assert all(o[0] == "ready" and not o[1] for o in _loop(m, 5))  # no third episode
+    assert len({h["episode_id"] for h in m.history}) == 2
+
+
+def test_bad_arguments():
+    with pytest.raises(ValueError, match="max_steps"):
+        EpisodeManager(max_steps=0)
+    with pytest.raises(ValueError, match="unknown task"):
+        EpisodeManager(task="fly")

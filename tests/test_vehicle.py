@@ -1,0 +1,157 @@
+"""The L2D car as a user runs it: createcar, then `python manage.py drive ...` in the car folder."""
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from donkey_l2d import channels as ch
+from donkey_l2d._donkeycar import import_donkeycar
+from donkey_l2d.agents import register_policy
+from donkey_l2d.carfolder import create_car
+from donkey_l2d.parts.recorder import PARTIAL_PREFIX
+from donkey_l2d.vehicle import VehicleError, drive
+
+import_donkeycar()
+from donkeycar.parts.tub_v2 import Tub  # noqa: E402
+
+BIN = Path(sys.executable).parent
+
+
+@pytest.fixture(scope="module")
+def car(tmp_path_factory):
+    return create_car(tmp_path_factory.mktemp("cars") / "mycar", quiet=True)
+
+
+def _manage(car, *args, timeout=120):
+    return subprocess.run([sys.executable, "manage.py", "drive", *args], cwd=car,
+                          capture_output=True, text=True, timeout=timeout)
+
+
+def _tubs(car):
+    return sorted((car / "data").glob("episode-*"))
+
+
+def _records(path):
+    tub = Tub(str(path), read_only=True)
+    records = list(tub)
+    tub.close()
+    return records
+
+
+def _clear(car):
+    for p in (car / "data").iterdir():
+        subprocess.run(["rm", "-rf", str(p)], check=True)
+
+
+def test_expert_drives_one_full_episode_into_one_tub(car):
+    _clear(car)
+    res = _manage(car, "--model=expert", "--sim", "--episodes=1")
+    assert res.returncode == 0, res.stderr
+    (tub,) = _tubs(car)
+    records = _records(tub)
+    assert len(records) == 1000
+    assert sum(r[ch.REWARD] for r in records) == 1000.0
+    assert records[-1][ch.TRUNCATED] and not any(r[ch.TERMINAL] for r in records)
+    assert "episode 1: 1000 steps, return 1000.0 (time limit)" in res.stdout
+
+
+def test_random_policy_ends_three_episodes_by_disengagement(car):
+    _clear(car)
+    res = _manage(car, "--model=random", "--sim", "--episodes=3")
+    assert res.returncode == 0, res.stderr
+    tubs = _tubs(car)
+    assert len(tubs) == 3
+    for tub in tubs:
+        records = _records(tub)
+        assert records[-1][ch.TERMINAL] and records[-1][ch.REWARD] == -10.0
+        assert len(records) < 1000
+
+
+def test_unknown_model_is_one_clear_error(car):
+    _clear(car)
+    res = _manage(car, "--model=nosuchmodel", "--sim")
+    assert res.returncode != 0
+    assert res.stderr.strip().splitlines() == [
+        "drive: error: unknown model 'nosuchmodel'; choose one of: expert, random"]
+    assert not _tubs(car)
+
+
+def test_real_car_without_t265_is_one_clear_error(car):
+    res = _manage(car, "--model=random")
+    assert res.returncode != 0
+    lines = res.stderr.strip().splitlines()
+    assert len(lines) == 1 and "pyrealsense2" in lines[0] and "2.53.1" in lines[0], lines
+
+
+def test_expert_needs_the_sim(car):
+    res = _manage(car, "--model=expert")
+    assert res.returncode != 0 and "--sim" in res.stderr
+
+
+def test_donkey_createcar_with_the_installed_template(tmp_path):
+    subprocess.run([BIN / "donkey-l2d", "install-template"], check=True, capture_output=True)
+    again = subprocess.run([BIN / "donkey-l2d", "install-template"], check=True,
+                           capture_output=True, text=True)
+    assert "already up to date" in again.stdout  # idempotent
+    res = subprocess.run([BIN / "donkey", "createcar", "--path", str(tmp_path / "c"),
+                          "--template", "l2d"], capture_output=True, text=True)
+    assert res.returncode == 0, res.stderr
+    assert "from donkey_l2d.vehicle import main_drive" in (tmp_path / "c" / "manage.py").read_text()
+    assert "L2D_MODEL" in (tmp_path / "c" / "config.py").read_text()
+    assert "# SIM = False" in (tmp_path / "c" / "myconfig.py").read_text()
+
+
+def test_sigterm_stops_the_car_and_leaves_only_whole_episodes(car):
+    _clear(car)
+    (car / "rt.py").write_text("SIM_REALTIME = True\n")
+    proc = subprocess.Popen([sys.executable, "manage.py", "drive", "--model=expert", "--sim",
+                             "--myconfig=rt.py"], cwd=car, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    time.sleep(4.0)
+    proc.send_signal(signal.SIGTERM)
+    out, err = proc.communicate(timeout=30)
+    assert proc.returncode == 128 + signal.SIGTERM, err
+    assert "stopped by SIGTERM" in err and "Traceback" not in err
+    assert not list((car / "data").glob(PARTIAL_PREFIX + "*"))
+    assert not _tubs(car)  # the episode in progress was not published half-done
+
+
+class _Cfg:
+    SIM = True
+    L2D_WARMUP_STEPS = 0
+
+
+class _Exploding:
+    name, version = "exploding", 0
+
+    def __init__(self):
+        self.calls = 0
+
+    def reset(self):
+        pass
+
+    def act(self, image, speed):
+        self.calls += 1
+        if self.calls > 30:
+            raise RuntimeError("boom")
+        return 0.0, 0.0
+
+
+def test_a_part_exception_stops_the_car_and_is_an_error(tmp_path, capfd):
+    register_policy("exploding-test", lambda ctx: _Exploding())
+    with pytest.raises(VehicleError, match="stopped on an error"):
+        drive(_Cfg(), model="exploding-test", episodes=1, car_path=tmp_path, quiet=True)
+    assert "boom" in capfd.readouterr().err  # donkeycar printed the traceback
+    assert not list((tmp_path / "data").glob(PARTIAL_PREFIX + "*"))
+    assert not list((tmp_path / "data").glob("episode-*"))
+
+
+def test_drive_in_process_returns_the_episodes(tmp_path):
+    result = drive(_Cfg(), model="random", episodes=2, car_path=tmp_path, quiet=True)
+    assert len(result.episodes) == 2 and len(result.tubs) == 2
+    assert all(os.path.isdir(t) for t in result.tubs)
