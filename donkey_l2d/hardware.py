@@ -52,15 +52,32 @@ def make_camera(cfg: Any):
                         "use PICAM, WEBCAM, CVCAM or MOCK")
 
 
-def make_real_odometry(settings: L2DSettings):
-    from .parts.odometry import OdometryError, make_odometry
+def make_real_odometry(cfg: Any, settings: L2DSettings) -> list[tuple[Any, list, list, bool]]:
+    """Odometry parts as (part, inputs, outputs, threaded); the last one outputs ours.
+
+    ``t265``: one threaded part. ``wheel``: donkeycar's own encoder pose estimator
+    (``BicyclePose``, configured by its ENCODER_* settings) feeding ``WheelOdometry``.
+    """
+    from .parts.odometry import OdometryError, WheelOdometry, make_odometry
 
     try:
-        if settings.L2D_ODOMETRY == "wheel":
-            return make_odometry("wheel", wheelbase=settings.WHEELBASE_M)
-        return make_odometry("t265")
+        if settings.L2D_ODOMETRY == "t265":
+            return [(make_odometry("t265"), [], ch.ODOMETRY, True)]
+        import_donkeycar()
+        from donkeycar.parts.pose import BicyclePose
+
+        encoder = BicyclePose(cfg, 0.01)
+        wheel = WheelOdometry(wheelbase=settings.WHEELBASE_M)
     except OdometryError as e:
         raise HardwareError(f"odometry: {e}") from e
+    except Exception as e:
+        raise HardwareError(f"wheel odometry: {type(e).__name__}: {e}; check the ENCODER_* "
+                            "settings (donkeycar docs: odometry) or use L2D_ODOMETRY = 't265'"
+                            ) from e
+    return [(encoder, [ch.THROTTLE, ch.ANGLE, None],
+             ["enc/distance", "enc/speed", "pos/x", "pos/y", "pos/angle", "vel/x", "vel/y",
+              "vel/angle", "nul/timestamp"], True),
+            (wheel, ["enc/distance", "enc/speed", ch.ANGLE], ch.ODOMETRY, False)]
 
 
 class ButtonMap:

@@ -110,15 +110,14 @@ def _assemble(s, cfg, episodes, car_path, quiet, started) -> _Built:
     else:
         from .hardware import make_camera, make_real_odometry
 
-        odometry = make_real_odometry(s)  # first: the T265 is what an L2D car most often lacks
-        started.append(odometry)
-        sensors = [(make_camera(cfg), [], [ch.CAM_IMAGE], True),
-                   (odometry, [], ch.ODOMETRY, True)]
+        odometry_parts = make_real_odometry(cfg, s)  # first: an L2D car most often lacks a T265
+        started.extend(p for p, *_ in odometry_parts)
+        camera = make_camera(cfg)
+        started.append(camera)
+        sensors = [(camera, [], [ch.CAM_IMAGE], True), *odometry_parts]
     for part, inputs, outputs, threaded in sensors:
-        if part not in started:
-            started.append(part)
         veh.add(part, inputs=inputs, outputs=outputs, threaded=threaded)
-    odometry = sensors[1][0]
+    odometry = sensors[-1][0]
     if not s.SIM:
         from .hardware import add_buttons
 

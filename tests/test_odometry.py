@@ -282,6 +282,16 @@ def test_stale_pose_reports_nan_speed_and_zero_confidence_so_the_pd_stops():
     assert odo.run()[0] == pytest.approx(0.4) and odo.run()[4] == 3  # recovers
 
 
+def test_lost_tracking_reports_nan_speed():
+    """Tracker confidence 0: the T265's velocity is a guess, so the PD must not use it."""
+    rs = FakeRealsense(poses=[pose(v=(0.0, 0.0, -0.5), confidence=0)])
+    odo = T265Odometry(rs_module=rs, clock=FakeClock())
+    speed, _, _, _, conf = odo.run()
+    assert math.isnan(speed) and conf == 0
+    rs.script.append(pose(v=(0.0, 0.0, -0.5), confidence=1))
+    assert odo.run()[0] == pytest.approx(0.5)
+
+
 def forward_source(speed=0.5):
     """Endless poses of a car driving straight ahead (T265 -Z) at ``speed`` from now on."""
     t0 = time.monotonic()

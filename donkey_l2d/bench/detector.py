@@ -142,7 +142,7 @@ def _summarise(eps: list[_Episode]) -> dict:
             "lead_steps_median": float(np.median(leads)) if leads.size else None,
             "lead_steps_max_anticipated": (float(leads[leads <= LEAD_WINDOW].max())
                                            if (leads <= LEAD_WINDOW).any() else None),
-            "caught_by_an_earlier_false_alarm": len(early),
+            "caught_by_a_spurious_alarm": len(early),
             "on_track_steps": pert_on,
             "false_alarms": len(pert_fa),
             "fp_per_1000": _per_1000(len(pert_fa), pert_on),
@@ -155,7 +155,7 @@ def _summarise(eps: list[_Episode]) -> dict:
             "false_alarms": len(clean_fa), "fp_per_1000": _per_1000(len(clean_fa), clean_on),
         },
         "lighting": dict(Counter(e.regime for e in eps)),
-        "false_alarm_lighting": dict(Counter(e.regime for e in eps
+        "spurious_false_alarm_lighting": dict(Counter(e.regime for e in eps
                                              if e.false_alarm and (e.lead is None
                                                                    or e.lead > LEAD_WINDOW))),
     }

@@ -24,6 +24,7 @@ import math
 import os
 from typing import Any
 
+import cv2
 import numpy as np
 
 #: Original L2D detector (L2D_FACTS, "MDP"): bottom 20 rows, 20 px side margins, dark < 70,
@@ -85,10 +86,21 @@ def dark_fraction(image: np.ndarray, roi: tuple[int, int] = DEFAULT_ROI,
     a non-uint8 or wrongly shaped image, or an ROI that does not fit it.
     """
     image = _check_image(image)
-    rows, margin = _check_roi(roi, image.shape[0], image.shape[1])
-    strip = image[image.shape[0] - rows:, margin:image.shape[1] - margin]
-    # max over channels < level  <=>  all three channels < level; one pass, no bool planes
-    dark = np.count_nonzero(strip.max(axis=2) < dark_level)
+    roi = _check_roi(roi, image.shape[0], image.shape[1])
+    return _dark_fraction(image, roi, _check_dark_level(dark_level))
+
+
+def _dark_fraction(image: np.ndarray, roi: tuple[int, int], dark_level: int) -> float:
+    """:func:`dark_fraction` on checked arguments. ``cv2.inRange`` does the all-channels test
+    in one pass (~4 us for 20x120 px; numpy's ``(strip < level).all(-1)`` takes ~45 us)."""
+    rows, margin = roi
+    h, w = image.shape[:2]
+    if rows > h or 2 * margin >= w:
+        raise ValueError(f"roi (rows_from_bottom={rows}, side_margin={margin}) does not fit a "
+                         f"{h}x{w} image")
+    strip = image[h - rows:, margin:w - margin]
+    top = dark_level - 1  # inRange bounds are inclusive: dark = 0 <= value <= level - 1
+    dark = cv2.countNonZero(cv2.inRange(strip, (0, 0, 0), (top, top, top)))
     return dark / (strip.shape[0] * strip.shape[1])
 
 
@@ -141,7 +153,7 @@ class DisengagementDetector:
             self.disengaged, self.reason = True, "manual"
         if image is None:  # the first loops, before the camera has a frame
             return self.disengaged, math.nan
-        frac = dark_fraction(image, self.roi, self.dark_level)
+        frac = _dark_fraction(_check_image(image), self.roi, self.dark_level)
         if frac < self.min_dark_fraction:
             self.streak += 1
         else:
@@ -169,19 +181,31 @@ def _load_frame(tub, record: dict, key: str) -> np.ndarray | None:
         return np.asarray(img.convert("RGB"))
 
 
-def suggest_min_dark_fraction(fractions: np.ndarray, low_percentile: float = 1.0) -> float:
-    """Half the ``low_percentile`` of the on-track dark fractions.
+def suggest_min_dark_fraction(fractions: np.ndarray, low_percentile: float = 1.0,
+                              cap: float = DEFAULT_MIN_DARK_FRACTION) -> float:
+    """``min(cap, 0.5 * percentile(on-track fractions, low_percentile))``.
 
-    On track the strip is mostly tape (dark fraction near 1); off track it sees bare floor
-    (near 0). The midpoint between 0 and the on-track low tail leaves equal margins to both
-    failure modes: a glitched on-track frame has to lose half of the worst usual darkness to
-    trigger, and an off-track frame has to show that much stray dark floor to be missed.
+    On track the strip is mostly tape (dark fraction near 1); fully off it sees bare floor
+    (near 0). Half the on-track low tail leaves equal margins to both sides: an on-track frame
+    must lose half of the usual worst darkness to trigger, and a frame off the track must show
+    that much dark floor to be missed. The cap (the paper's 0.10 by default) keeps the
+    suggestion from moving the decision point itself: a higher threshold would end episodes
+    while the strip still half sees the tape, i.e. with the whole car still on the band (in
+    the sim the 0.10 detector already fires a median 6 steps before the car's last corner
+    leaves the band). So calibration only ever *lowers* the threshold, for lighting in which
+    the tape looks lighter than ``dark_level``.
     """
     f = np.asarray(fractions, dtype=np.float64)
     f = f[np.isfinite(f)]
     if f.size == 0:
         raise ValueError("no frames to calibrate on")
-    return round(0.5 * float(np.percentile(f, low_percentile)), 4)
+    if not 0.0 <= low_percentile <= 100.0:
+        raise ValueError(f"low_percentile must be in [0, 100], got {low_percentile!r}")
+    return round(min(float(cap), 0.5 * float(np.percentile(f, low_percentile))), 4)
+
+
+#: A suggestion below this means the tape itself is not "dark" in this lighting.
+MIN_USEFUL_THRESHOLD = 0.02
 
 
 def calibrate_detector(tub_path: str | os.PathLike, out_png: str | os.PathLike | None = None,
@@ -230,14 +254,28 @@ def calibrate_detector(tub_path: str | os.PathLike, out_png: str | os.PathLike |
         "below_current": int(np.count_nonzero(f < min_dark_fraction)),
         "low_percentile": low_percentile,
         "suggested_min_dark_fraction": suggest_min_dark_fraction(f, low_percentile),
+        "warnings": [],
         "plot": None,
     }
+    if result["below_current"]:
+        result["warnings"].append(
+            f"{result['below_current']} frames are below the current threshold "
+            f"{min_dark_fraction}: if the car was on the track for them, the detector would "
+            "have ended those episodes; use the suggested threshold")
+    if result["suggested_min_dark_fraction"] < MIN_USEFUL_THRESHOLD:
+        result["warnings"].append(
+            f"the on-track strip is rarely darker than {dark_level} DN in this lighting (p"
+            f"{low_percentile:g} dark fraction {np.percentile(f, low_percentile):.3f}): raise "
+            "dark_level (check the tape's RGB values in a frame) rather than the threshold, "
+            "or make sure the tub holds on-track frames only")
     if out_png is not None:
         result["plot"] = _plot_calibration(np.asarray(idx), f, result, out_png)
     if verbose:
         print(f"{result['records']} frames, dark fraction percentiles {pct}; "
               f"{result['below_current']} below the current threshold {min_dark_fraction}; "
               f"suggested min_dark_fraction {result['suggested_min_dark_fraction']}")
+        for w in result["warnings"]:
+            print(f"warning: {w}")
     return result
 
 

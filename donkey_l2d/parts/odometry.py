@@ -322,8 +322,10 @@ class T265Odometry:
             fresh = (not self._closed and self._last_pose_t is not None
                      and self._clock() - self._last_pose_t <= self.stale_after_s)
             x, y, yaw = self._origin.apply(*self._raw)
-            speed = self._speed if fresh else NAN
             confidence = self._confidence if fresh else 0
+            # tracker confidence 0 means the T265 has lost tracking: its velocity is a guess,
+            # and a guessed speed must not drive the PD controller
+            speed = self._speed if fresh and confidence > 0 else NAN
         return float(speed), float(x), float(y), float(yaw), int(confidence)
 
     def run(self) -> Odometry:

@@ -1,0 +1,34 @@
+#!/usr/bin/env python3
+"""
+An L2D car: learns to drive with reinforcement learning (donkey-l2d).
+
+Usage:
+    manage.py drive [--model=<name|file>] [--sim] [--track=<track>] [--episodes=<n>] [--myconfig=<file>]
+    manage.py (-h | --help)
+
+Options:
+    -h --help              Show this screen.
+    --model=<name|file>    The policy to drive with: random, expert (sim only), or an agent
+                           name / weights file. Default: L2D_MODEL in config.py/myconfig.py.
+    --sim                  Drive the embedded simulator instead of the real car (also: SIM = True).
+    --track=<track>        Sim track: 1, 2, 3 or random:<seed>. Default: SIM_TRACK.
+    --episodes=<n>         Stop cleanly after n episodes. Default: run until Ctrl-C.
+    --myconfig=<file>      Settings that override config.py [default: myconfig.py].
+
+The wiring lives in the donkey-l2d package (donkey_l2d.vehicle), so upgrading the plugin
+upgrades this car; this file only parses the command line.
+"""
+import os
+import sys
+
+from docopt import docopt
+
+from donkey_l2d._donkeycar import load_car_config
+from donkey_l2d.vehicle import main_drive
+
+if __name__ == "__main__":
+    args = docopt(__doc__)
+    car_dir = os.path.dirname(os.path.abspath(__file__))
+    cfg = load_car_config(car_dir, args["--myconfig"])
+    if args["drive"]:
+        sys.exit(main_drive(cfg, args))
