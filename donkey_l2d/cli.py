@@ -27,6 +27,21 @@ def _add_bench(sub) -> None:
     s.add_argument("--steps", type=int, default=5000)
     s.add_argument("--track", default="1")
     s.add_argument("--json", action="store_true", help="print one JSON object")
+    d = bsub.add_parser("detector", help="disengagement detector vs the sim's ground truth")
+    d.add_argument("--tracks", default="1,2,3", help="comma-separated tracks")
+    d.add_argument("--episodes", type=int, default=40, help="departure episodes per track")
+    d.add_argument("--clean-episodes", type=int, default=5, help="clean expert episodes per track")
+    d.add_argument("--seed", type=int, default=0)
+    d.add_argument("--json", action="store_true", help="print one JSON object")
+
+
+def _add_detector(sub) -> None:
+    p = sub.add_parser("calibrate-detector",
+                       help="dark fraction over a tub recorded on the track: pick a threshold")
+    p.add_argument("tub", help="a tub folder (drive a few clean laps first)")
+    p.add_argument("--plot", default=None, help="PNG to write (default: <tub>/dark_fraction.png)")
+    p.add_argument("--dark-level", type=int, default=70)
+    p.add_argument("--min-dark-fraction", type=float, default=0.10)
 
 
 def _add_car(sub) -> None:
@@ -72,13 +87,39 @@ def _cmd_demo(args) -> int:
     return 0 if summary["laps"] >= args.laps and not summary["left_track"] else 1
 
 
+def _cmd_calibrate_detector(args) -> int:
+    from pathlib import Path
+
+    from .parts.disengagement import calibrate_detector
+
+    tub = Path(args.tub)
+    if not (tub / "manifest.json").exists():
+        raise ValueError(f"{tub} is not a donkeycar tub (no manifest.json)")
+    plot = args.plot or str(tub / "dark_fraction.png")
+    calibrate_detector(tub, out_png=plot, dark_level=args.dark_level,
+                       min_dark_fraction=args.min_dark_fraction)
+    print(f"plot: {plot}")
+    return 0
+
+
 def _cmd_bench(args) -> int:
+    if args.bench == "detector":
+        from .bench.detector import bench_detector
+
+        tracks = tuple(t.strip() for t in args.tracks.split(",") if t.strip())
+        result = bench_detector(tracks=tracks, episodes=args.episodes,
+                                clean_episodes=args.clean_episodes, seed=args.seed)
+        return _print_result(result, args.json)
     from .bench.sim import bench_sim
 
     if args.steps < 10:
         raise SystemExit("donkey-l2d bench sim: --steps must be >= 10")
     result = bench_sim(steps=args.steps, track=args.track)
-    if args.json:
+    return _print_result(result, args.json)
+
+
+def _print_result(result: dict, as_json: bool) -> int:
+    if as_json:
         print(json.dumps(result))
     else:
         for k, v in result.items():
@@ -92,11 +133,13 @@ def main(argv: list[str] | None = None) -> int:
     _add_demo(sub)
     _add_bench(sub)
     _add_car(sub)
+    _add_detector(sub)
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
     try:
         commands = {"demo": _cmd_demo, "bench": _cmd_bench, "createcar": _cmd_createcar,
-                    "install-template": _cmd_install_template}
+                    "install-template": _cmd_install_template,
+                    "calibrate-detector": _cmd_calibrate_detector}
         return commands[args.command](args)
     except (TrackError, ValueError, PermissionError) as e:
         print(f"donkey-l2d: error: {e}", file=sys.stderr)

@@ -3,7 +3,9 @@ the sim's ground truth, and the calibration tool on a real donkeycar Tub."""
 
 from __future__ import annotations
 
+import json
 import math
+import time
 
 import numpy as np
 import pytest
@@ -21,11 +23,6 @@ from donkey_l2d.parts.speed_controller import PDSpeedController
 from donkey_l2d.sim.expert import ExpertDriver
 from donkey_l2d.sim.parts import ExpertPilot, SimActuator, SimCamera, SimOdometry, SimTruth
 from donkey_l2d.sim.world import SimConfig, SimWorld
-
-#: channels for the detector (proposed for donkey_l2d.channels; local until they land there)
-DISENGAGED = "l2d/disengaged"
-DARK_FRACTION = "l2d/dark_fraction"
-MANUAL = "user/disengage"
 
 DARK, LIGHT = 30, 180
 
@@ -66,7 +63,7 @@ def test_dark_fraction_roi_is_bottom_rows_minus_side_margins():
     (np.zeros((120, 160), np.uint8), r"\(H, W, 3\)"),
     (np.zeros((120, 160, 4), np.uint8), r"\(H, W, 3\)"),
     ([[0, 0, 0]], "numpy array"),
-    (np.zeros((10, 30, 3), np.uint8), "does not fit"),
+    (np.zeros((10, 30, 3), np.uint8), "10x30 frame"),
 ])
 def test_bad_image_is_a_clear_error(bad, match):
     with pytest.raises(ValueError, match=match):
@@ -182,8 +179,6 @@ def test_custom_roi_and_level():
 
 
 def test_fast_enough_for_the_20hz_loop():
-    import time
-
     det = DisengagementDetector()
     img = np.random.default_rng(0).integers(0, 256, (120, 160, 3), dtype=np.uint8)
     det.run(img)
@@ -228,20 +223,30 @@ class _Log:
         self.rows.append((disengaged, frac, off_track))
 
 
+class _SlowStartCamera(SimCamera):
+    """The sim camera with no frame on the first 2 loops, as a threaded camera starts."""
+
+    loops = 0
+
+    def run(self):
+        self.loops += 1
+        return super().run() if self.loops > 2 else None
+
+
 def _vehicle(world, button_at=10_000, swerve_at=10_000):
     veh, log = new_vehicle(), _Log()
     det = DisengagementDetector()
-    # the detector first: on loop 1 it sees no frame yet, as a threaded camera's first loops
-    veh.add(_Button(button_at), outputs=[MANUAL])
-    veh.add(det, inputs=[ch.CAM_IMAGE, MANUAL], outputs=[DISENGAGED, DARK_FRACTION])
-    veh.add(SimCamera(world), outputs=[ch.CAM_IMAGE])
+    veh.add(_Button(button_at), outputs=[ch.USER_STOP])
+    veh.add(_SlowStartCamera(world), outputs=[ch.CAM_IMAGE])
+    veh.add(det, inputs=[ch.CAM_IMAGE, ch.USER_STOP],
+            outputs=[ch.DISENGAGED, ch.DARK_FRACTION])
     veh.add(SimOdometry(world), outputs=ch.ODOMETRY)
     veh.add(ExpertPilot(world), inputs=[ch.SPEED], outputs=[ch.PILOT_ANGLE, ch.PILOT_SPEED])
     veh.add(_Swerve(swerve_at), inputs=[ch.PILOT_ANGLE], outputs=[ch.PILOT_ANGLE])
     veh.add(PDSpeedController(), inputs=[ch.PILOT_SPEED, ch.SPEED], outputs=[ch.PILOT_THROTTLE])
     veh.add(SimActuator(world), inputs=[ch.PILOT_ANGLE, ch.PILOT_THROTTLE])
     veh.add(SimTruth(world), outputs=ch.SIM_TRUTH)
-    veh.add(log, inputs=[DISENGAGED, DARK_FRACTION, ch.SIM_OFF_TRACK])
+    veh.add(log, inputs=[ch.DISENGAGED, ch.DARK_FRACTION, ch.SIM_OFF_TRACK])
     return veh, det, log
 
 
@@ -250,10 +255,9 @@ def test_detector_in_a_vehicle_stays_engaged_on_track_and_takes_the_button():
     veh, det, log = _vehicle(world, button_at=150)
     loops, _ = veh.start(rate_hz=100_000, max_loop_count=160)
     assert loops == 160 and len(log.rows) == 160
-    first = log.rows[0]
-    assert first[0] is False and math.isnan(first[1])
+    assert all(r[0] is False and math.isnan(r[1]) for r in log.rows[:2])  # no frame yet
     assert not any(r[0] for r in log.rows[:149]) and all(r[0] for r in log.rows[149:])
-    assert min(r[1] for r in log.rows[1:]) > 0.5  # on the tape all along
+    assert min(r[1] for r in log.rows[2:]) > 0.5  # on the tape all along
     assert not any(r[2] for r in log.rows) and det.reason == "manual"
 
 
@@ -261,7 +265,7 @@ def test_detector_in_a_vehicle_catches_the_car_leaving():
     world = SimWorld(SimConfig(track="2", seed=3))
     veh, det, log = _vehicle(world, swerve_at=60)
     veh.start(rate_hz=100_000, max_loop_count=200)
-    # the detector runs before the actuator: loop i's detector output sees loop i-1's step
+    # loop i's frame shows the car after loop i-1's step; the truth logged is after step i
     off = [i for i, r in enumerate(log.rows) if r[2]]
     fired = [i for i, r in enumerate(log.rows) if r[0]]
     assert off and fired, (off[:1], fired[:1])
@@ -276,8 +280,6 @@ def test_catches_departures_within_two_steps():
     assert dep["departures"] == 18, dep
     assert dep["catch_rate_within_2"] >= 0.9, r["per_track"]
     assert dep["spurious_false_alarms"] <= 1, r["per_track"]
-    import json
-
     json.dumps(r)
 
 

@@ -50,10 +50,11 @@ def _check_roi(roi: Any, height: int = FRAME_SHAPE[0], width: int = FRAME_SHAPE[
             raise ValueError(f"roi {name} must be an integer number of pixels, got {v!r}")
     rows, margin = int(rows), int(margin)
     if not 1 <= rows <= height:
-        raise ValueError(f"roi rows_from_bottom must be in [1, {height}], got {rows}")
+        raise ValueError(f"roi rows_from_bottom must be in [1, {height}] for a {height}x{width} "
+                         f"frame, got {rows}")
     if not 0 <= margin < width / 2:
-        raise ValueError(f"roi side_margin must be in [0, {width // 2 - 1}] so that some "
-                         f"columns remain (frame width {width}), got {margin}")
+        raise ValueError(f"roi side_margin must be in [0, {(width - 1) // 2}] for a "
+                         f"{height}x{width} frame (some columns must remain), got {margin}")
     return rows, margin
 
 
@@ -97,7 +98,7 @@ def _dark_fraction(image: np.ndarray, roi: tuple[int, int], dark_level: int) -> 
     h, w = image.shape[:2]
     if rows > h or 2 * margin >= w:
         raise ValueError(f"roi (rows_from_bottom={rows}, side_margin={margin}) does not fit a "
-                         f"{h}x{w} image")
+                         f"{h}x{w} frame")
     strip = image[h - rows:, margin:w - margin]
     top = dark_level - 1  # inRange bounds are inclusive: dark = 0 <= value <= level - 1
     dark = cv2.countNonZero(cv2.inRange(strip, (0, 0, 0), (top, top, top)))
@@ -227,6 +228,8 @@ def calibrate_detector(tub_path: str | os.PathLike, out_png: str | os.PathLike |
 
     roi = _check_roi(roi)
     dark_level = _check_dark_level(dark_level)
+    if not 0.0 <= low_percentile <= 100.0:
+        raise ValueError(f"low_percentile must be in [0, 100], got {low_percentile!r}")
     if not os.path.isfile(os.path.join(tub_path, "manifest.json")):
         raise ValueError(f"{os.fspath(tub_path)!r} is not a donkeycar tub (no manifest.json)")
     import_donkeycar()

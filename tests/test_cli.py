@@ -1,0 +1,32 @@
+"""`donkey-l2d calibrate-detector` and `bench detector` as a user runs them."""
+
+import json
+
+from donkey_l2d.cli import main
+from donkey_l2d.vehicle import drive
+
+
+class _Cfg:
+    SIM = True
+    L2D_WARMUP_STEPS = 0
+    L2D_MAX_EPISODE_STEPS = 120
+
+
+def test_calibrate_detector_on_a_recorded_tub(tmp_path, capsys):
+    result = drive(_Cfg(), model="expert", episodes=1, car_path=tmp_path, quiet=True)
+    (tub,) = result.tubs
+    assert main(["calibrate-detector", str(tub)]) == 0
+    out = capsys.readouterr().out
+    assert "120 frames" in out and "suggested min_dark_fraction" in out
+    assert (tub / "dark_fraction.png").stat().st_size > 5000
+    assert main(["calibrate-detector", str(tmp_path / "nothing")]) == 2
+
+
+def test_bench_detector_small(capsys):
+    rc = main(["bench", "detector", "--tracks", "2", "--episodes", "2", "--clean-episodes", "0",
+               "--json"])
+    assert rc == 0
+    result = json.loads(capsys.readouterr().out)
+    dep = result["per_track"]["2"]["departures"]
+    assert dep["departures"] == 2 and dep["caught_within_2"] + dep["late"] + dep["missed"] == 2
+    assert 0.0 <= dep["catch_rate_within_2"] <= 1.0
