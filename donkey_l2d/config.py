@@ -89,6 +89,24 @@ class L2DSettings:
              and "#" not in self.L2D_CAR_ID, "L2D_CAR_ID",
              "must be a non-empty name without '/', '+' or '#'")
 
+    def control_parts(self):
+        """(PD controller, safety gate, disengagement detector) from these settings: the one
+        place the car (vehicle.py) and the gymnasium env build them, so they cannot drift."""
+        from .parts.disengagement import DisengagementDetector
+        from .parts.safety import SafetyGate
+        from .parts.speed_controller import PDSpeedController
+
+        pd = PDSpeedController(kp=self.PD_KP, kd=self.PD_KD, start_throttle=self.PD_START_THROTTLE,
+                               min_throttle=self.PD_MIN_THROTTLE,
+                               max_throttle=self.PD_MAX_THROTTLE,
+                               period_s=1.0 / self.DRIVE_LOOP_HZ)
+        gate = SafetyGate(max_throttle=self.PD_MAX_THROTTLE)
+        detector = DisengagementDetector(
+            roi=(self.DETECTOR_ROWS, self.DETECTOR_SIDE_MARGIN),
+            dark_level=self.DETECTOR_DARK_LEVEL,
+            min_dark_fraction=self.DETECTOR_MIN_DARK_FRACTION, debounce=self.DETECTOR_DEBOUNCE)
+        return pd, gate, detector
+
     def data_path(self, car_path: str | os.PathLike = ".") -> str:
         return os.path.join(car_path, self.DATA_PATH)
 

@@ -23,12 +23,9 @@ from ._donkeycar import new_vehicle
 from .agents import PolicyContext, make_policy
 from .config import ConfigError, L2DSettings
 from .hardware import HardwareError
-from .parts.disengagement import DisengagementDetector
 from .parts.episode import EpisodeManager
 from .parts.pilot import PilotPart
 from .parts.recorder import RECORDER_INPUTS, EpisodeRecorder
-from .parts.safety import SafetyGate
-from .parts.speed_controller import PDSpeedController
 from .tasks import get_task
 
 logger = logging.getLogger(__name__)
@@ -123,12 +120,7 @@ def _assemble(s, cfg, episodes, car_path, quiet, started) -> _Built:
 
         add_buttons(veh, s, started)
 
-    detector = DisengagementDetector(
-        roi=(s.DETECTOR_ROWS, s.DETECTOR_SIDE_MARGIN), dark_level=s.DETECTOR_DARK_LEVEL,
-        min_dark_fraction=s.DETECTOR_MIN_DARK_FRACTION, debounce=s.DETECTOR_DEBOUNCE)
-    pd = PDSpeedController(kp=s.PD_KP, kd=s.PD_KD, start_throttle=s.PD_START_THROTTLE,
-                           min_throttle=s.PD_MIN_THROTTLE, max_throttle=s.PD_MAX_THROTTLE,
-                           period_s=1.0 / s.DRIVE_LOOP_HZ)
+    pd, gate, detector = s.control_parts()
     pilot = PilotPart(policy, task)
 
     def on_reset() -> None:
@@ -153,8 +145,7 @@ def _assemble(s, cfg, episodes, car_path, quiet, started) -> _Built:
     veh.add(pilot, inputs=[ch.CAM_IMAGE, ch.SPEED, ch.EPISODE_DRIVING],
             outputs=[ch.PILOT_ANGLE, ch.PILOT_SPEED, ch.POLICY_VERSION])
     veh.add(pd, inputs=[ch.PILOT_SPEED, ch.SPEED], outputs=[ch.PILOT_THROTTLE])
-    veh.add(SafetyGate(max_throttle=s.PD_MAX_THROTTLE),
-            inputs=[ch.PILOT_ANGLE, ch.PILOT_THROTTLE, ch.EPISODE_DRIVING, ch.SPEED],
+    veh.add(gate, inputs=[ch.PILOT_ANGLE, ch.PILOT_THROTTLE, ch.EPISODE_DRIVING, ch.SPEED],
             outputs=[ch.ANGLE, ch.THROTTLE])
     if s.SIM:
         actuators = [(SimActuator(world), [ch.ANGLE, ch.THROTTLE], False)]

@@ -13,7 +13,6 @@ import donkey_l2d.envs as l2d_envs
 from donkey_l2d.bench.detector import CATCH_STEPS, LEAD_WINDOW
 from donkey_l2d.config import L2DSettings
 from donkey_l2d.envs import L2DEnv
-from donkey_l2d.envs.l2d_env import car_parts
 from donkey_l2d.sim.expert import ExpertDriver
 from donkey_l2d.sim.world import SimConfig, SimWorld
 from donkey_l2d.tasks import Preprocess, get_task
@@ -239,7 +238,7 @@ def test_env_step_is_the_car_parts_in_the_car_order():
     got = _run(env, actions)
     task = get_task("speed")
     world = SimWorld(SimConfig(track="3"))
-    pd, gate, detector = car_parts(L2DSettings())
+    pd, gate, detector = L2DSettings().control_parts()
     obs = world.reset(seed=11)
     for (steering, speed_action), (e_obs, e_reward, e_term, _, e_info) in zip(actions, got):
         setpoint = task.speed_setpoint(speed_action)

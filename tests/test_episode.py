@@ -26,6 +26,7 @@ def test_waits_for_start_then_warms_up_then_drives():
 
 def test_task1_rewards_and_disengagement_is_terminal():
     m = EpisodeManager(warmup_steps=0, auto_start=True)
+    m.run()  # the start loop
     outs = _loop(m, 5, speed=0.5)
     assert [o[3] for o in outs] == [None, 1.0, 1.0, 1.0, 1.0]
     end = m.run(disengaged=True, speed=0.5)
@@ -36,7 +37,7 @@ def test_task1_rewards_and_disengagement_is_terminal():
 
 def test_time_limit_is_truncation_not_terminal():
     m = EpisodeManager(warmup_steps=0, auto_start=True, max_steps=10)
-    outs = _loop(m, 11)
+    outs = _loop(m, 12)
     assert sum(o[1] for o in outs) == 10  # ten actions
     last = outs[-1]
     assert last[4] is False and last[5] is True and last[3] == 1.0
@@ -45,7 +46,7 @@ def test_time_limit_is_truncation_not_terminal():
 
 def test_manual_stop_ends_the_episode_at_once():
     m = EpisodeManager(warmup_steps=0, auto_start=True)
-    _loop(m, 3)
+    _loop(m, 4)
     out = m.run(stop=True)
     assert out[0] == "ended" and out[4] is True
 
@@ -53,6 +54,7 @@ def test_manual_stop_ends_the_episode_at_once():
 def test_task3_reward_is_proportional_to_speed():
     task = get_task("speed")
     m = EpisodeManager(task, warmup_steps=0, auto_start=True)
+    m.run()
     m.run(speed=0.0)
     assert m.run(speed=0.8)[3] == pytest.approx(0.8 / task.max_speed)
     assert m.run(speed=task.max_speed)[3] == pytest.approx(1.0)
@@ -66,6 +68,7 @@ def test_waits_for_weights_and_stops_after_max_episodes():
     assert m.run()[0] == "waiting_weights"
     ready["ok"] = True
     for _ in range(2):
+        assert m.run()[0] == "warmup"
         assert m.run()[1] is True
         assert m.run(disengaged=True)[0] == "ended"
     assert m.done
@@ -78,3 +81,11 @@ def test_bad_arguments():
         EpisodeManager(max_steps=0)
     with pytest.raises(ValueError, match="unknown task"):
         EpisodeManager(task="fly")
+
+
+def test_the_start_loop_never_drives_even_without_warmup():
+    """The loop that starts an episode read its sensors before on_reset: it must not act."""
+    m = EpisodeManager(warmup_steps=0, auto_start=True)
+    first, second = m.run(), m.run()
+    assert first[0] == "warmup" and not first[1]
+    assert second[0] == "driving" and second[1] and second[2] == 0

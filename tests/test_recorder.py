@@ -66,7 +66,7 @@ def test_shutdown_drops_the_unfinished_episode_and_restart_cleans_up(tmp_path):
 def test_truncated_episode_and_image_round_trip(tmp_path):
     m = EpisodeManager(warmup_steps=0, auto_start=True, max_steps=4)
     rec = EpisodeRecorder(tmp_path)
-    _drive(m, rec, 5)
+    _drive(m, rec, 6)  # the start loop, 4 actions, the end
     _, records = _read(rec.finished[0])
     assert len(records) == 4 and records[-1][ch.TRUNCATED] and not records[-1][ch.TERMINAL]
     from PIL import Image
@@ -79,6 +79,6 @@ def test_truncated_episode_and_image_round_trip(tmp_path):
 def test_reward_for_last_action_comes_with_the_end(tmp_path, n):
     m = EpisodeManager(warmup_steps=0, auto_start=True)
     rec = EpisodeRecorder(tmp_path)
-    _drive(m, rec, n + 1, disengage_at=n)
+    _drive(m, rec, n + 2, disengage_at=n + 1)
     _, records = _read(rec.finished[0])
     assert [r[ch.REWARD] for r in records] == [-10.0]

@@ -57,9 +57,7 @@ from gymnasium import spaces
 
 from .. import channels as ch
 from ..config import L2DSettings
-from ..parts.disengagement import DisengagementDetector, dark_fraction
-from ..parts.safety import SafetyGate
-from ..parts.speed_controller import PDSpeedController
+from ..parts.disengagement import dark_fraction
 from ..sim.camera import CameraModel
 from ..sim.world import Observation, SimConfig, SimWorld, Truth
 from ..tasks import MAX_EPISODE_STEPS, Preprocess, Task, get_task
@@ -99,20 +97,6 @@ def _check_track(track: Any, track_seed: Any) -> tuple[str, int | None]:
                              f"track={track!r}, track_seed={track_seed!r}")
         track_seed = _check_int("track_seed", track_seed, 0)
     return key, track_seed
-
-
-def car_parts(settings: L2DSettings) -> tuple[PDSpeedController, SafetyGate,
-                                              DisengagementDetector]:
-    """The car's control parts, built from ``settings`` exactly as ``vehicle.py`` builds them."""
-    s = settings
-    pd = PDSpeedController(kp=s.PD_KP, kd=s.PD_KD, start_throttle=s.PD_START_THROTTLE,
-                           min_throttle=s.PD_MIN_THROTTLE, max_throttle=s.PD_MAX_THROTTLE,
-                           period_s=1.0 / s.DRIVE_LOOP_HZ)
-    gate = SafetyGate(max_throttle=s.PD_MAX_THROTTLE)
-    detector = DisengagementDetector(
-        roi=(s.DETECTOR_ROWS, s.DETECTOR_SIDE_MARGIN), dark_level=s.DETECTOR_DARK_LEVEL,
-        min_dark_fraction=s.DETECTOR_MIN_DARK_FRACTION, debounce=s.DETECTOR_DEBOUNCE)
-    return pd, gate, detector
 
 
 def truth_info(t: Truth) -> dict[str, Any]:
@@ -169,7 +153,7 @@ class L2DEnv(gym.Env):
         self.settings = settings if settings is not None else L2DSettings()
         self.settings.check()
         self._sim_config = sim_config if sim_config is not None else SimConfig()
-        self.pd, self.gate, self.detector = car_parts(self.settings)
+        self.pd, self.gate, self.detector = self.settings.control_parts()
         self.preprocess = Preprocess()
         self.action_space = spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)
         self.observation_space = self._make_observation_space()

@@ -103,23 +103,26 @@ class EpisodeManager:
                  ) -> StepOutput:
         if self.state in (State.ENDED, State.UPLOADING):
             self.state = State.READY
+        just_started = False
         if self.state in (State.READY, State.WAITING_WEIGHTS):
-            self._maybe_start(start)
+            just_started = self._maybe_start(start)
         if self.state == State.WARMUP:
-            if self.warmup_left > 0:
-                self.warmup_left -= 1
+            # the start loop never drives: this loop's sensors were read before on_reset
+            if self.warmup_left > 0 or just_started:
+                self.warmup_left = max(self.warmup_left - 1, 0)
                 return self._out(driving=False)
             self.state = State.DRIVING
         if self.state == State.DRIVING:
             return self._drive(disengaged or stop, speed)
         return self._out(driving=False)
 
-    def _maybe_start(self, start: bool) -> None:
+    def _maybe_start(self, start: bool) -> bool:
+        """True when an episode began in this loop."""
         if self.done:
-            return
+            return False
         if not self.ready_check():
             self.state = State.WAITING_WEIGHTS
-            return
+            return False
         self.state = State.READY
         if start or self.auto_start:
             self._new_episode_fields()
@@ -128,6 +131,8 @@ class EpisodeManager:
                 self.on_reset()
             self.state = State.WARMUP
             logger.info("episode %s: warm-up", self.episode_id[:8])
+            return True
+        return False
 
     def _drive(self, disengaged: bool, speed: float | None) -> StepOutput:
         self.step += 1
