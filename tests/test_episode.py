@@ -89,3 +89,18 @@ def test_the_start_loop_never_drives_even_without_warmup():
     first, second = m.run(), m.run()
     assert first[0] == "warmup" and not first[1]
     assert second[0] == "driving" and second[1] and second[2] == 0
+
+
+def test_uploading_holds_the_next_episode_without_blocking():
+    busy = {"n": 3}
+
+    def uploading():
+        busy["n"] -= 1
+        return busy["n"] >= 0
+
+    m = EpisodeManager(warmup_steps=0, auto_start=True, upload_check=uploading)
+    m.run()
+    m.run()
+    assert m.run(disengaged=True)[0] == "ended"
+    states = [m.run()[0] for _ in range(5)]
+    assert states == ["uploading", "uploading", "uploading", "warmup", "driving"]

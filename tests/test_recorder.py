@@ -49,6 +49,7 @@ def test_one_tub_per_episode_with_aligned_rewards(tmp_path):
     assert len(partial) == 1
     assert [p.name for p in tmp_path.iterdir() if p.name.startswith("episode-")] == \
         [rec.finished[0].name]
+    rec.shutdown()
 
 
 def test_shutdown_drops_the_unfinished_episode_and_restart_cleans_up(tmp_path):

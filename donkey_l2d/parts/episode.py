@@ -52,7 +52,8 @@ class EpisodeManager:
     truncated, episode_id)``.
 
     ``start``: a start request (web-controller or joystick button on a real car; the sim sets
-    ``auto_start``). ``stop``: a manual disengagement, ends a driving episode at once (same
+    ``auto_start``). ``upload_check``: returns True while the finished episode is still being
+    handed over (the state is UPLOADING meanwhile; the loop keeps running). ``stop``: a manual disengagement, ends a driving episode at once (same
     as a detector disengagement: terminal). ``ready_check``: returns False while the policy
     waits for weights. ``on_reset``: called when a new episode begins (sim: reset the world;
     car: re-zero odometry) and ``on_end(summary)`` when it ends. ``max_episodes`` stops
@@ -62,6 +63,7 @@ class EpisodeManager:
     def __init__(self, task: Task | str = "steer", max_steps: int = MAX_EPISODE_STEPS,
                  warmup_steps: int = 20, auto_start: bool = False, max_episodes: int | None = None,
                  ready_check: Callable[[], bool] | None = None,
+                 upload_check: Callable[[], bool] | None = None,
                  on_reset: Callable[[], None] | None = None,
                  on_end: Callable[[dict], None] | None = None) -> None:
         if max_steps < 1 or warmup_steps < 0:
@@ -75,6 +77,7 @@ class EpisodeManager:
         self.auto_start = auto_start
         self.max_episodes = max_episodes
         self.ready_check = ready_check or (lambda: True)
+        self.upload_check = upload_check
         self.on_reset = on_reset
         self.on_end = on_end
         self.episodes_done = 0
@@ -102,7 +105,8 @@ class EpisodeManager:
     def _advance(self, disengaged: bool, speed: float | None, start: bool, stop: bool
                  ) -> StepOutput:
         if self.state in (State.ENDED, State.UPLOADING):
-            self.state = State.READY
+            uploading = self.upload_check is not None and self.upload_check()
+            self.state = State.UPLOADING if uploading else State.READY
         just_started = False
         if self.state in (State.READY, State.WAITING_WEIGHTS):
             just_started = self._maybe_start(start)
