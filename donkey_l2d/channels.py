@@ -52,3 +52,8 @@ DARK_FRACTION = "l2d/dark_fraction"
 #: user inputs: start an episode, manual disengagement (web controller / joystick buttons)
 USER_START = "l2d/user_start"
 USER_STOP = "l2d/user_stop"
+
+#: the car-trainer link
+LINK_CONNECTED = "link/connected"
+LINK_WEIGHTS_VERSION = "link/weights_version"
+LINK_PENDING = "link/pending_episodes"

@@ -56,6 +56,13 @@ class L2DSettings:
     L2D_JOYSTICK_START_BUTTON: str = "cross"
     L2D_JOYSTICK_STOP_BUTTON: str = "circle"
     WEB_CONTROL_PORT: int = 8887
+    # link to the trainer
+    L2D_BROKER_URL: str = ""
+    L2D_BROKER_USERNAME: str = ""
+    L2D_BROKER_PASSWORD_FILE: str = ""
+    L2D_BROKER_TLS_CA: str = ""
+    TRAIN_WHILE_DRIVING: bool = False
+    L2D_RESEND_AFTER_S: float = 30.0
 
     @classmethod
     def from_cfg(cls, cfg: Any, **overrides: Any) -> L2DSettings:

@@ -41,6 +41,13 @@ class Task:
         a = min(max(float(action_speed), -1.0), 1.0)
         return self.min_speed + 0.5 * (a + 1.0) * (self.max_speed - self.min_speed)
 
+    def speed_action(self, setpoint: float) -> float:
+        """Inverse of :meth:`speed_setpoint` (0 for Task 1, whose policies do not set speed)."""
+        if not self.controls_speed:
+            return 0.0
+        span = self.max_speed - self.min_speed
+        return min(max(2.0 * (float(setpoint) - self.min_speed) / span - 1.0, -1.0), 1.0)
+
     def reward(self, measured_speed: float, disengaged: bool) -> float:
         """Reward of one step. Task 1: +1, or -10 on disengagement. Task 3: speed / max,
         or -10 x speed / max on disengagement."""

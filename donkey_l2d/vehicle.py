@@ -64,14 +64,15 @@ class _Built:
 
 
 def drive(cfg: Any, model: str | None = None, sim: bool | None = None, track: str | None = None,
-          episodes: int | None = None, car_path: str | Path = ".", quiet: bool = False
-          ) -> DriveResult:
+          episodes: int | None = None, car_path: str | Path = ".", quiet: bool = False,
+          broker: str | None = None) -> DriveResult:
     """Build the vehicle from ``cfg`` and drive until ``episodes`` have ended (or Ctrl-C).
 
     Raises :class:`VehicleError` or :class:`ConfigError` with one clear message for anything
     that stops the car from starting; nothing is left running then.
     """
-    settings = L2DSettings.from_cfg(cfg, SIM=sim, SIM_TRACK=track, L2D_MODEL=model)
+    settings = L2DSettings.from_cfg(cfg, SIM=sim, SIM_TRACK=track, L2D_MODEL=model,
+                                    L2D_BROKER_URL=broker)
     if episodes is not None and episodes < 1:
         raise ConfigError(f"--episodes must be >= 1, got {episodes}")
     built = _build(settings, cfg, episodes, Path(car_path), quiet)
@@ -131,9 +132,11 @@ def _assemble(s, cfg, episodes, car_path, quiet, started) -> _Built:
         detector.reset()
         pd.reset()
 
+    link = _add_link(veh, s, policy, pilot, car_path, started)
     manager = EpisodeManager(task, max_steps=s.L2D_MAX_EPISODE_STEPS,
                              warmup_steps=s.L2D_WARMUP_STEPS, auto_start=s.SIM,
-                             max_episodes=episodes, on_reset=on_reset)
+                             max_episodes=episodes, on_reset=on_reset,
+                             ready_check=link.ready if link else None)
     recorder = EpisodeRecorder(
         s.data_path(car_path),
         metadata={"car_id": s.L2D_CAR_ID, "task": task.name, "model": s.L2D_MODEL,
@@ -157,14 +160,57 @@ def _assemble(s, cfg, episodes, car_path, quiet, started) -> _Built:
         started.append(part)
         veh.add(part, inputs=inputs, threaded=threaded)
     veh.add(recorder, inputs=RECORDER_INPUTS)
-    _report_episodes(manager, recorder, veh, quiet)
+    _report_episodes(manager, recorder, veh, quiet, link)
     return _Built(veh, manager, recorder, pilot, started, world)
 
 
-def _report_episodes(manager: EpisodeManager, recorder: EpisodeRecorder, veh, quiet: bool
-                     ) -> None:
-    """Print one line per episode and stop the loop after the last one."""
+class _LinkGate:
+    """When may the next episode start? Only with weights from the trainer, and (unless
+    TRAIN_WHILE_DRIVING) only with weights newer than the last episode drove with."""
+
+    def __init__(self, link, pilot: PilotPart, train_while_driving: bool) -> None:
+        self.link = link
+        self.pilot = pilot
+        self.train_while_driving = train_while_driving
+        self.driven = -1
+
+    def ready(self) -> bool:
+        if self.link.weights_version < 0:
+            return False
+        return self.train_while_driving or self.pilot.newest_version > self.driven
+
+    def episode_done(self, path: Path) -> None:
+        self.driven = self.pilot.policy.version
+        self.link.submit(path, self.driven)
+
+
+def _add_link(veh, s: L2DSettings, policy, pilot: PilotPart, car_path: Path, started: list):
+    if not s.L2D_BROKER_URL:
+        return None
+    if not hasattr(policy, "spec"):
+        raise ConfigError(f"model {s.L2D_MODEL!r} does not learn, so it needs no trainer: "
+                          "drop --broker / L2D_BROKER_URL, or drive a trainable model")
+    from .parts.link import CarLink
+
+    password = None
+    if s.L2D_BROKER_PASSWORD_FILE:
+        password = Path(s.L2D_BROKER_PASSWORD_FILE).expanduser().read_text().splitlines()[0]
+    link = CarLink(s.L2D_BROKER_URL, s.L2D_CAR_ID, s.data_path(car_path), agent=s.L2D_MODEL,
+                   spec=policy.spec(), on_weights=pilot.offer_weights,
+                   username=s.L2D_BROKER_USERNAME or None, password=password,
+                   tls_ca=s.L2D_BROKER_TLS_CA or None, resend_after_s=s.L2D_RESEND_AFTER_S)
+    started.append(link)
+    veh.add(link, outputs=[ch.LINK_CONNECTED, ch.LINK_WEIGHTS_VERSION, ch.LINK_PENDING],
+            threaded=True)
+    return _LinkGate(link, pilot, s.TRAIN_WHILE_DRIVING)
+
+
+def _report_episodes(manager: EpisodeManager, recorder: EpisodeRecorder, veh, quiet: bool,
+                     link: _LinkGate | None) -> None:
+    """Print one line per episode, hand it to the link, and stop after the last one."""
     def on_episode(path: Path) -> None:
+        if link is not None:
+            link.episode_done(path)
         summary = manager.history[-1]
         if not quiet:
             how = "disengaged" if summary["terminal"] else "time limit"
@@ -219,6 +265,7 @@ def main_drive(cfg: Any, args: dict) -> int:
         episodes = int(args["--episodes"]) if args.get("--episodes") else None
         result = drive(cfg, model=args.get("--model"), sim=True if args.get("--sim") else None,
                        track=args.get("--track"), episodes=episodes,
+                       broker=args.get("--broker"),
                        car_path=Path(getattr(cfg, "CAR_PATH", ".")))
     except VehicleError as e:
         print(f"drive: {'' if isinstance(e, Interrupted) else 'error: '}{e}", file=sys.stderr)

@@ -3,7 +3,7 @@
 An L2D car: learns to drive with reinforcement learning (donkey-l2d).
 
 Usage:
-    manage.py drive [--model=<name|file>] [--sim] [--track=<track>] [--episodes=<n>] [--myconfig=<file>]
+    manage.py drive [--model=<name|file>] [--sim] [--track=<track>] [--episodes=<n>] [--broker=<url>] [--myconfig=<file>]
     manage.py (-h | --help)
 
 Options:
@@ -13,6 +13,8 @@ Options:
     --sim                  Drive the embedded simulator instead of the real car (also: SIM = True).
     --track=<track>        Sim track: 1, 2, 3 or random:<seed>. Default: SIM_TRACK.
     --episodes=<n>         Stop cleanly after n episodes. Default: run until Ctrl-C.
+    --broker=<url>         The trainer's MQTT broker, mqtt://host:port or mqtts://host:port.
+                           Default: L2D_BROKER_URL. Credentials come from myconfig.py only.
     --myconfig=<file>      Settings that override config.py [default: myconfig.py].
 
 The wiring lives in the donkey-l2d package (donkey_l2d.vehicle), so upgrading the plugin

@@ -77,7 +77,7 @@ def test_unknown_model_is_one_clear_error(car):
     res = _manage(car, "--model=nosuchmodel", "--sim")
     assert res.returncode != 0
     assert res.stderr.strip().splitlines() == [
-        "drive: error: unknown model 'nosuchmodel'; choose one of: expert, random"]
+        "drive: error: unknown model 'nosuchmodel'; choose one of: example, expert, random"]
     assert not _tubs(car)
 
 

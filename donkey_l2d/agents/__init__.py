@@ -1,45 +1,40 @@
-"""Agents, found by name through one registry (``manage.py drive --model``, the trainer and the
-benchmarks all use it).
+"""Agents, found by name through one registry (``manage.py drive --model``,
+``donkey-l2d-trainer --agent`` and the benchmarks all use it).
 
-A *policy* is the inference half that runs on the car: ``reset()`` at each episode start and
-``act(image, speed) -> (steering, speed_action)``, both in [-1, 1]. It must stay small and
-CPU-only; the training half (learner) lives with the trainer and is never imported here.
+An agent registers an :class:`~donkey_l2d.agents.base.AgentSpec`: a policy factory for the car
+(small, CPU-only, no training code) and, for agents that learn, a learner factory for the
+trainer. See ``agents/example.py`` for the template of a new agent.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any, Protocol
+from typing import Any
 
-import numpy as np
+from .base import AgentSpec, Learner, Policy
 
-
-class Policy(Protocol):
-    name: str
-    version: int  #: the weights version it drives with (0: no weights, e.g. random)
-
-    def reset(self) -> None: ...
-
-    def act(self, image: np.ndarray, speed: float) -> tuple[float, float]: ...
+_REGISTRY: dict[str, AgentSpec] = {}
 
 
 @dataclass(frozen=True)
 class PolicyContext:
-    """What a factory may use to build a policy: the task, a seed, and (sim only) the world."""
+    """What a policy factory may use: the task, a seed, and (sim only) the world."""
 
     task: Any
     seed: int = 0
     world: Any = None
 
 
-_REGISTRY: dict[str, Callable[[PolicyContext], Policy]] = {}
+def register_agent(spec: AgentSpec) -> None:
+    if spec.name in _REGISTRY:
+        raise ValueError(f"agent {spec.name!r} is already registered")
+    _REGISTRY[spec.name] = spec
 
 
 def register_policy(name: str, factory: Callable[[PolicyContext], Policy]) -> None:
-    if name in _REGISTRY:
-        raise ValueError(f"policy {name!r} is already registered")
-    _REGISTRY[name] = factory
+    """A policy that does not learn (random, expert, test doubles)."""
+    register_agent(AgentSpec(name=name, make_policy=factory))
 
 
 def policy_names() -> list[str]:
@@ -47,13 +42,26 @@ def policy_names() -> list[str]:
     return sorted(_REGISTRY)
 
 
-def make_policy(name: str, context: PolicyContext) -> Policy:
-    """Build a registered policy; an unknown name is one clear error listing the known ones."""
+def get_agent(name: str) -> AgentSpec:
     _load_builtins()
     if name not in _REGISTRY:
         raise ValueError(f"unknown model {name!r}; choose one of: {', '.join(sorted(_REGISTRY))}")
-    return _REGISTRY[name](context)
+    return _REGISTRY[name]
+
+
+def make_policy(name: str, context: PolicyContext) -> Policy:
+    """Build a registered policy; an unknown name is one clear error listing the known ones."""
+    return get_agent(name).make_policy(context)
+
+
+def make_learner(name: str, task: Any, preset: str | None = None, seed: int = 0) -> Learner:
+    spec = get_agent(name)
+    if spec.make_learner is None:
+        learners = sorted(n for n, s in _REGISTRY.items() if s.make_learner is not None)
+        raise ValueError(f"agent {name!r} does not learn; trainable agents: {', '.join(learners)}")
+    return spec.make_learner(task=task, preset=preset, seed=seed)
 
 
 def _load_builtins() -> None:
-    from . import simple  # noqa: F401  (importing registers random and expert, once)
+    # importing registers them, once
+    from . import example, simple  # noqa: F401

@@ -47,11 +47,7 @@ class ExpertPolicy:
     def act(self, image: np.ndarray, speed: float) -> tuple[float, float]:
         t = self.world.truth
         steering, setpoint = self.driver.act(t.x, t.y, t.heading, speed)
-        task = self.task
-        if not task.controls_speed:
-            return steering, 0.0
-        span = task.max_speed - task.min_speed
-        return steering, float(np.clip(2.0 * (setpoint - task.min_speed) / span - 1.0, -1, 1))
+        return steering, self.task.speed_action(setpoint)
 
 
 def _expert(ctx: PolicyContext) -> ExpertPolicy:

@@ -52,12 +52,13 @@ class EpisodeManager:
     truncated, episode_id)``.
 
     ``start``: a start request (web-controller or joystick button on a real car; the sim sets
-    ``auto_start``). ``upload_check``: returns True while the finished episode is still being
-    handed over (the state is UPLOADING meanwhile; the loop keeps running). ``stop``: a manual disengagement, ends a driving episode at once (same
-    as a detector disengagement: terminal). ``ready_check``: returns False while the policy
-    waits for weights. ``on_reset``: called when a new episode begins (sim: reset the world;
-    car: re-zero odometry) and ``on_end(summary)`` when it ends. ``max_episodes`` stops
-    starting new episodes (``done`` turns True once the last one has ended).
+    ``auto_start``). ``stop``: a manual disengagement, ends a driving episode at once (same
+    as a detector disengagement: terminal). ``upload_check``: returns True while the finished
+    episode is still being handed over (the state is UPLOADING meanwhile; the loop keeps
+    running). ``ready_check``: returns False while the policy waits for weights.
+    ``on_reset``: called when a new episode begins (sim: reset the world; car: re-zero
+    odometry) and ``on_end(summary)`` when it ends. ``max_episodes`` stops starting new
+    episodes (``done`` turns True once the last one has ended).
     """
 
     def __init__(self, task: Task | str = "steer", max_steps: int = MAX_EPISODE_STEPS,

@@ -25,18 +25,36 @@ class PilotPart:
         self.policy = policy
         self.task = task
         self._next = None
+        self._next_weights = None
         self._lock = threading.Lock()
         self._was_driving = False
 
     def offer(self, policy) -> None:
+        """Queue a whole new policy object for the next episode."""
         with self._lock:
             self._next = policy
+
+    def offer_weights(self, tensors: dict, version: int) -> None:
+        """Queue validated weights for the current policy (from the link's thread)."""
+        with self._lock:
+            self._next_weights = (tensors, version)
+
+    @property
+    def newest_version(self) -> int:
+        """The weights version the next episode will drive with."""
+        with self._lock:
+            if self._next_weights is not None:
+                return self._next_weights[1]
+            return (self._next or self.policy).version
 
     def _begin_episode(self) -> None:
         with self._lock:
             if self._next is not None:
                 self.policy, self._next = self._next, None
-                logger.info("pilot: now driving %s v%d", self.policy.name, self.policy.version)
+            if self._next_weights is not None:
+                self.policy.load_weights(*self._next_weights)
+                self._next_weights = None
+        logger.info("pilot: driving %s v%d", self.policy.name, self.policy.version)
         self.policy.reset()
 
     def run(self, image: np.ndarray | None, speed: float | None, driving: bool | None

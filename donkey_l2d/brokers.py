@@ -1,0 +1,373 @@
+"""MQTT brokers and clients for the car-trainer link: URL parsing, a paho client factory, and
+an in-process broker (amqtt) so the main job needs nothing installed.
+
+- `parse_broker_url("mqtt://host:1883")` -> `BrokerURL`; credentials are never part of a URL.
+- `make_client(url, client_id, ...)` -> an unconnected paho-mqtt 2 client (MQTT 3.1.1,
+  persistent session, reconnect backoff). The caller sets callbacks, subscribes in
+  `on_connect` (so a reconnect re-subscribes), then calls `connect_async` + `loop_start`.
+- `EmbeddedBroker(port=0, users=None)`: amqtt on its own asyncio loop in a daemon thread.
+
+For production links use mosquitto (persistence across broker restarts, TLS, ACLs); the
+embedded broker is for the demo, single-machine runs and tests. What amqtt 0.12 does and does
+not do for our use is listed in `EmbeddedBroker`'s docstring.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import shutil
+import tempfile
+import threading
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+from urllib.parse import urlsplit
+
+import paho.mqtt.client as mqtt
+from amqtt.plugins.base import BaseAuthPlugin
+
+CREDENTIALS_ERROR = (
+    "credentials come from config (L2D_BROKER_USERNAME / password file), "
+    "never from the command line or URL"
+)
+_DEFAULT_PORTS = {"mqtt": 1883, "mqtts": 8883}
+
+#: paho reconnect backoff, seconds: first retry after MIN, doubling up to MAX
+RECONNECT_MIN_DELAY_S = 0.5
+RECONNECT_MAX_DELAY_S = 10.0
+
+#: loggers amqtt (and its state machine library) write to; INFO/DEBUG is one line per packet
+_AMQTT_LOGGERS = ("amqtt", "transitions")
+
+_log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class BrokerURL:
+    """Where the broker listens. `tls` is True for `mqtts://`."""
+
+    host: str
+    port: int
+    tls: bool = False
+
+    @property
+    def scheme(self) -> str:
+        return "mqtts" if self.tls else "mqtt"
+
+    def __str__(self) -> str:
+        host = f"[{self.host}]" if ":" in self.host else self.host
+        return f"{self.scheme}://{host}:{self.port}"
+
+
+def parse_broker_url(url: str) -> BrokerURL:
+    """Parse `mqtt://host[:port]` (default 1883) or `mqtts://host[:port]` (TLS, default 8883).
+
+    Raises ValueError for another scheme, a missing host, a bad port, a path/query, or any
+    user name or password in the URL. Error messages never repeat the URL (it may hold a
+    password).
+    """
+    if not isinstance(url, str):
+        raise ValueError(f"broker URL must be a string like mqtt://host:1883, got {type(url)}")
+    parts = urlsplit(url.strip())
+    # any "@" (also in "user:pw@host" without a scheme): a broker URL never needs one
+    if "@" in url or parts.username is not None or parts.password is not None:
+        raise ValueError(f"broker URL must not hold a user name or password: {CREDENTIALS_ERROR}")
+    scheme = parts.scheme.lower()
+    if scheme not in _DEFAULT_PORTS:
+        raise ValueError(
+            f"broker URL scheme must be mqtt:// or mqtts:// (TLS), got {parts.scheme!r}: "
+            "write it as mqtt://host:1883"
+        )
+    if not parts.hostname:
+        raise ValueError("broker URL has no host: write it as mqtt://host:1883")
+    try:
+        port = parts.port
+    except ValueError as exc:  # non-numeric or out of 0..65535
+        raise ValueError(f"broker URL port must be 1..65535 ({exc})") from None
+    if port is None:
+        if parts.netloc.endswith(":"):
+            raise ValueError("broker URL has an empty port: write mqtt://host:1883 or mqtt://host")
+        port = _DEFAULT_PORTS[scheme]
+    if not 1 <= port <= 65535:
+        raise ValueError(f"broker URL port must be 1..65535, got {port}")
+    if parts.path not in ("", "/") or parts.query or parts.fragment:
+        raise ValueError("broker URL must be only scheme://host:port, without path or query")
+    return BrokerURL(host=parts.hostname, port=port, tls=scheme == "mqtts")
+
+
+def make_client(
+    url: BrokerURL,
+    client_id: str,
+    username: str | None = None,
+    password: str | None = None,
+    tls_ca: str | None = None,
+    clean_session: bool = False,
+) -> mqtt.Client:
+    """A paho-mqtt 2 client for `url`, configured but not connected.
+
+    Args:
+        url: from `parse_broker_url`; `url.tls` turns on TLS.
+        client_id: stable id (e.g. `l2d-car1`): with `clean_session=False` the broker keeps
+            this id's subscriptions and queues its QoS 1 messages while it is offline.
+        username, password: broker credentials, from config (never from a URL).
+        tls_ca: CA bundle (PEM) to verify the broker's certificate; None uses the system CAs.
+        clean_session: False (default) for a persistent session.
+
+    Protocol MQTT 3.1.1 (amqtt speaks nothing newer), callback API VERSION2, reconnect backoff
+    0.5 s doubling to 10 s. Set callbacks, subscribe inside `on_connect` (a persistent session
+    may be lost, e.g. a broker restart without persistence), then `connect_async(url.host,
+    url.port, keepalive)` and `loop_start()`; the loop thread reconnects by itself.
+    """
+    if not isinstance(url, BrokerURL):
+        raise TypeError(f"url must be a BrokerURL (use parse_broker_url), got {type(url)}")
+    if not client_id and not clean_session:
+        raise ValueError("a persistent session (clean_session=False) needs a non-empty client_id")
+    if password is not None and username is None:
+        raise ValueError("a password was given without a username")
+    client = mqtt.Client(
+        callback_api_version=mqtt.CallbackAPIVersion.VERSION2,
+        client_id=client_id,
+        clean_session=clean_session,
+        protocol=mqtt.MQTTv311,
+    )
+    client.reconnect_delay_set(min_delay=RECONNECT_MIN_DELAY_S, max_delay=RECONNECT_MAX_DELAY_S)
+    if url.tls:
+        client.tls_set(ca_certs=tls_ca)
+    if username is not None:
+        client.username_pw_set(username, password)
+    return client
+
+
+class _AcceptAllAuthPlugin(BaseAuthPlugin):
+    """amqtt auth plugin for an open broker that still keeps persistent sessions.
+
+    amqtt's own AnonymousAuthPlugin (allow_anonymous=True) marks every session anonymous, and
+    amqtt then neither queues QoS 1 messages for such a session while it is offline nor keeps
+    the session (amqtt/broker.py `_run_broadcast`, `_session_monitor`). Accepting without that
+    mark gives anonymous clients the MQTT 3.1.1 persistent-session behaviour.
+    """
+
+    @dataclass
+    class Config:
+        """No options."""
+
+    async def authenticate(self, *, session: Any) -> bool:
+        return True
+
+
+def _write_password_file(path: Path, users: dict[str, str]) -> None:
+    """`user:argon2-hash` lines, the format amqtt's FileAuthPlugin reads (it verifies Argon2,
+    and legacy sha512-crypt only on Python < 3.13)."""
+    from pwdlib import PasswordHash  # amqtt's own dependency
+    from pwdlib.hashers.argon2 import Argon2Hasher
+
+    hasher = PasswordHash((Argon2Hasher(),))
+    path.touch(mode=0o600)
+    path.write_text("".join(f"{name}:{hasher.hash(pw)}\n" for name, pw in users.items()))
+
+
+def _check_users(users: dict[str, str]) -> None:
+    if not users:
+        raise ValueError("users must be None (open broker) or a non-empty {name: password}")
+    for name, pw in users.items():
+        if not isinstance(name, str) or not name or ":" in name or any(c.isspace() for c in name):
+            raise ValueError(f"user name {name!r} must be a non-empty string without ':' or spaces")
+        if not isinstance(pw, str) or not pw or "\n" in pw:
+            raise ValueError(f"user {name!r} needs a non-empty one-line password string")
+
+
+class EmbeddedBroker:
+    """An amqtt 0.12 MQTT 3.1.1 broker on its own asyncio loop in a daemon thread.
+
+    Args:
+        host: address to bind; 127.0.0.1 (default) keeps it off the network.
+        port: TCP port; 0 picks a free one (read it from `port` / `url` after `start`).
+        users: {username: password}. With it, only those credentials are accepted (anonymous
+            and wrong passwords get CONNACK 5 "not authorized"); a temporary Argon2 password
+            file is written for amqtt and removed on `stop`. Without it, anyone may connect.
+        log_level: level for amqtt's loggers (they log every packet at INFO/DEBUG).
+
+    Checked against amqtt 0.12.1 (tests/test_brokers.py):
+    - QoS 1 publish/subscribe, retained messages to later subscribers, and QoS 1 messages
+      queued for an offline persistent-session client (clean_session=False, same client id)
+      all work, with or without `users`. Without `users` this class installs an accept-all
+      auth plugin: amqtt's own AnonymousAuthPlugin marks sessions anonymous, and for those
+      amqtt answers session_present=1 yet queues nothing while the client is offline, and
+      drops the session about 1 s after it disconnects.
+    - Everything is in memory: `stop` loses sessions, queued and retained messages. A restart
+      is a new, empty broker; clients must re-subscribe in `on_connect` (as make_client says).
+    - Messages queued for an offline client are delivered with the retain flag set, and are
+      delivered at the subscription's QoS rather than min(publish QoS, subscription QoS).
+    - On every CONNECT amqtt also sends the client (at QoS 0, retain flag set) the retained
+      messages of every topic filter that *any* client has subscribed to, whether or not this
+      client subscribed to it; so a client may also get one retained message twice (on
+      CONNECT and on its SUBSCRIBE). Check the topic in `on_message` (or route with
+      `message_callback_add`) and tolerate duplicates, as QoS 1 requires anyway.
+    - Occasionally (a client disconnecting while the broker still drains bytes to it) amqtt
+      leaves the server-side socket unclosed until garbage collection.
+    - A TCP connection that closes without sending CONNECT (a port probe) is logged at ERROR
+      and amqtt never closes its transport (it leaks until garbage collection); probe with an
+      MQTT CONNECT instead.
+    - No TLS here (amqtt can, but we do not configure certificates), no ACLs, no MQTT 5.
+    """
+
+    def __init__(
+        self,
+        host: str = "127.0.0.1",
+        port: int = 0,
+        users: dict[str, str] | None = None,
+        log_level: int = logging.WARNING,
+    ) -> None:
+        if not isinstance(port, int) or not 0 <= port <= 65535:
+            raise ValueError(f"port must be 0 (pick a free one) or 1..65535, got {port!r}")
+        if users is not None:
+            _check_users(users)
+        self.host = host
+        self._requested_port = port
+        self._port: int | None = None
+        self._users = dict(users) if users else None
+        self._log_level = log_level
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self._thread: threading.Thread | None = None
+        self._broker: Any = None
+        self._tmpdir: Path | None = None
+        self._lock = threading.Lock()
+
+    # -- public API ------------------------------------------------------------------------
+    @property
+    def port(self) -> int:
+        if self._port is None:
+            raise RuntimeError("EmbeddedBroker.port is known only after start()")
+        return self._port
+
+    @property
+    def url(self) -> str:
+        host = f"[{self.host}]" if ":" in self.host else self.host
+        return f"mqtt://{host}:{self.port}"
+
+    @property
+    def running(self) -> bool:
+        return self._broker is not None
+
+    def start(self, timeout: float = 10.0) -> EmbeddedBroker:
+        """Start the broker; return once its port accepts TCP connections.
+
+        Raises RuntimeError if it is not serving within `timeout` seconds or fails to bind.
+        Calling it on a running broker does nothing.
+        """
+        with self._lock:
+            if self._broker is not None:
+                return self
+            for name in _AMQTT_LOGGERS:
+                logging.getLogger(name).setLevel(self._log_level)
+            try:
+                config = self._config()
+                self._loop = asyncio.new_event_loop()
+                self._thread = threading.Thread(
+                    target=self._run_loop, args=(self._loop,), name="l2d-mqtt-broker", daemon=True
+                )
+                self._thread.start()
+                self._broker, self._port = self._wait_started(config, timeout)
+            except BaseException:
+                self._stop_locked(timeout)
+                raise
+            return self
+
+    def _wait_started(self, config: dict[str, Any], timeout: float) -> tuple[Any, int]:
+        where = f"{self.host}:{self._requested_port}"
+        future = asyncio.run_coroutine_threadsafe(self._astart(config), self._loop)
+        try:
+            return future.result(timeout)
+        except TimeoutError:
+            future.cancel()
+            raise RuntimeError(
+                f"embedded MQTT broker did not start on {where} within {timeout} s"
+            ) from None
+        except Exception as exc:
+            raise RuntimeError(
+                f"embedded MQTT broker failed to start on {where}: {exc!r} "
+                "(port already in use? pass port=0 to pick a free one)"
+            ) from exc
+
+    def stop(self, timeout: float = 10.0) -> None:
+        """Shut the broker down, stop its thread, remove its temp files. Idempotent."""
+        with self._lock:
+            self._stop_locked(timeout)
+
+    def __enter__(self) -> EmbeddedBroker:
+        return self.start()
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+    def __repr__(self) -> str:
+        where = self.url if self._port is not None else f"{self.host}:{self._requested_port}"
+        return f"EmbeddedBroker({where}, auth={self._users is not None}, running={self.running})"
+
+    # -- internals -------------------------------------------------------------------------
+    def _config(self) -> dict[str, Any]:
+        if self._users is None:
+            auth = {f"{__name__}._AcceptAllAuthPlugin": {}}
+        else:
+            self._tmpdir = Path(tempfile.mkdtemp(prefix="l2d-amqtt-"))
+            pwfile = self._tmpdir / "passwd"
+            _write_password_file(pwfile, self._users)
+            auth = {"amqtt.plugins.authentication.FileAuthPlugin": {"password_file": str(pwfile)}}
+        host = f"[{self.host}]" if ":" in self.host else self.host
+        return {
+            "listeners": {"default": {"type": "tcp", "bind": f"{host}:{self._requested_port}"}},
+            # only the auth plugin: no $SYS plugin (needs psutil), no per-packet logger plugins
+            "plugins": auth,
+        }
+
+    @staticmethod
+    def _run_loop(loop: asyncio.AbstractEventLoop) -> None:
+        asyncio.set_event_loop(loop)
+        try:
+            loop.run_forever()
+        finally:
+            pending = [t for t in asyncio.all_tasks(loop) if not t.done()]
+            for task in pending:
+                task.cancel()
+            if pending:
+                loop.run_until_complete(asyncio.gather(*pending, return_exceptions=True))
+            loop.run_until_complete(loop.shutdown_asyncgens())
+            loop.close()
+
+    async def _astart(self, config: dict[str, Any]) -> tuple[Any, int]:
+        from amqtt.broker import Broker
+
+        broker = Broker(config, loop=asyncio.get_running_loop())
+        await broker.start()
+        # amqtt has no public accessor for the bound address; its listeners are asyncio.Server
+        # objects in Broker._servers (amqtt 0.12). A serving server's socket is listening, so
+        # TCP connections are accepted from here on. (No TCP probe: amqtt logs an ERROR for
+        # every connection that closes without sending CONNECT.)
+        server = broker._servers["default"].instance
+        if not server.is_serving():
+            await broker.shutdown()
+            raise RuntimeError("amqtt started but its listener is not serving")
+        return broker, server.sockets[0].getsockname()[1]
+
+    def _stop_locked(self, timeout: float) -> None:
+        loop, thread, broker = self._loop, self._thread, self._broker
+        self._broker = None
+        if loop is not None and broker is not None and not loop.is_closed():
+            future = asyncio.run_coroutine_threadsafe(broker.shutdown(), loop)
+            try:
+                future.result(timeout)
+            except Exception as exc:  # still stop the loop and thread below
+                _log.warning("embedded MQTT broker did not shut down cleanly: %r", exc)
+        if loop is not None and not loop.is_closed():
+            with contextlib.suppress(RuntimeError):
+                loop.call_soon_threadsafe(loop.stop)
+        if thread is not None:
+            thread.join(timeout)
+            if thread.is_alive():
+                _log.warning("embedded MQTT broker thread still running after %s s", timeout)
+        self._loop, self._thread = None, None
+        if self._tmpdir is not None:
+            shutil.rmtree(self._tmpdir, ignore_errors=True)
+            self._tmpdir = None

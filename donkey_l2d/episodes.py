@@ -1,0 +1,45 @@
+"""Episode tubs -> arrays for learners (trainer side), through donkeycar's own Tub reader."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+from PIL import Image
+
+from . import channels as ch
+from ._donkeycar import import_donkeycar
+from .agents.base import Episode
+from .tasks import Task
+
+
+def load_episode(tub_dir: str | os.PathLike, task: Task) -> Episode:
+    """Read a finished episode tub (see parts/recorder.py for its schema)."""
+    import_donkeycar()
+    from donkeycar.parts.tub_v2 import Tub
+
+    tub_dir = Path(tub_dir)
+    tub = Tub(str(tub_dir), read_only=True)
+    try:
+        records = list(tub)
+        meta = dict(tub.manifest.metadata)
+    finally:
+        tub.close()
+    if not records:
+        raise ValueError(f"{tub_dir}: the tub holds no records")
+    images = np.stack([np.asarray(Image.open(tub_dir / "images" / r[ch.CAM_IMAGE]).convert("RGB"))
+                       for r in records])
+
+    def col(key, dtype):
+        return np.array([r[key] for r in records], dtype=dtype)
+
+    actions = np.stack([col(ch.PILOT_ANGLE, np.float32),
+                        np.array([task.speed_action(r[ch.PILOT_SPEED]) for r in records],
+                                 np.float32)], axis=1)
+    return Episode(episode_id=meta.get("episode_id", tub_dir.name), images=images,
+                   speeds=col(ch.SPEED, np.float32), actions=actions,
+                   rewards=col(ch.REWARD, np.float32), terminal=col(ch.TERMINAL, bool),
+                   truncated=col(ch.TRUNCATED, bool),
+                   policy_version=int(records[0].get(ch.POLICY_VERSION, 0)),
+                   car_id=meta.get("car_id", ""))

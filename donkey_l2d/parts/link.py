@@ -1,0 +1,187 @@
+"""The car's end of the car-trainer link: episodes out, weights in, never blocking the loop.
+
+Fixes what the original L2D link got wrong: QoS 1 and a persistent session instead of QoS 0;
+subscriptions made in ``on_connect`` so a reconnect re-subscribes; episodes stay on the car's
+disk until the trainer acks them (a ``.l2d_acked`` marker), so after a crash or a broker outage
+they are sent again, and the trainer drops duplicates by episode id; weights are validated
+against the policy's own tensor spec before the pilot may use them; nothing is pickled.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+from .. import protocol
+from ..brokers import make_client, parse_broker_url
+
+logger = logging.getLogger(__name__)
+
+ACKED = ".l2d_acked"
+REJECTED = ".l2d_rejected"
+
+
+class CarLink:
+    """Threaded part: ``run_threaded() -> (connected, weights_version, pending_episodes)``.
+
+    ``on_weights(tensors, version)`` is called (from the network thread) with every valid new
+    weights message; invalid ones are logged and counted in ``rejected_weights``.
+    """
+
+    def __init__(self, broker_url: str, car_id: str, data_dir: str | Path, agent: str,
+                 spec: dict, on_weights: Callable[[dict, int], None] | None = None,
+                 username: str | None = None, password: str | None = None,
+                 tls_ca: str | None = None, limits: protocol.Limits | None = None,
+                 resend_after_s: float = 30.0, flush_timeout_s: float = 10.0) -> None:
+        self.url = parse_broker_url(broker_url)
+        self.car_id = car_id
+        self.data_dir = Path(data_dir)
+        self.agent = agent
+        self.spec = spec
+        self.on_weights = on_weights
+        self.limits = limits or protocol.Limits()
+        self.resend_after_s = resend_after_s
+        self.flush_timeout_s = flush_timeout_s
+        self.connected = threading.Event()
+        self.weights_version = -1
+        self.rejected_weights = 0
+        self._lock = threading.Lock()
+        self._pending: dict[str, tuple[Path, int]] = {}  #: episode id -> (tub, policy version)
+        self._sent_at: dict[str, float] = {}
+        self._stop = threading.Event()
+        self.client = make_client(self.url, client_id=f"l2d-car-{car_id}", username=username,
+                                  password=password, tls_ca=tls_ca)
+        offline = protocol.Status(role="car", state="offline", car_id=car_id).encode()
+        self.client.will_set(protocol.status_topic(car_id), offline, qos=1, retain=True)
+        self.client.on_connect = self._on_connect
+        self.client.on_disconnect = lambda *a, **k: self.connected.clear()
+        self.client.on_message = self._on_message
+        self._recover()
+        self.client.connect_async(self.url.host, self.url.port, keepalive=20)
+        self.client.loop_start()
+        self._sender = threading.Thread(target=self._send_loop, name="l2d-link", daemon=True)
+        self._sender.start()
+
+    # --- episodes ------------------------------------------------------------------------------
+    def _recover(self) -> None:
+        """Episodes on disk without an ack (a crash, an outage) are sent again."""
+        for tub in sorted(self.data_dir.glob("episode-*")):
+            if not (tub / ACKED).exists() and not (tub / REJECTED).exists():
+                try:
+                    self.submit(tub)
+                except protocol.ProtocolError as e:
+                    logger.warning("cannot send %s: %s", tub.name, e.reason)
+
+    def submit(self, tub: Path, policy_version: int | None = None) -> None:
+        """Queue a finished episode tub for upload (returns at once)."""
+        eid = protocol.episode_id_of(tub)
+        version = policy_version if policy_version is not None else protocol.policy_version_of(tub)
+        with self._lock:
+            self._pending[eid] = (Path(tub), version)
+
+    @property
+    def pending(self) -> int:
+        with self._lock:
+            return len(self._pending)
+
+    def _send_loop(self) -> None:
+        while not self._stop.wait(0.05):
+            if not self.connected.is_set():
+                continue
+            now = time.monotonic()
+            with self._lock:
+                due = [(eid, tub, v) for eid, (tub, v) in self._pending.items()
+                       if now - self._sent_at.get(eid, -1e9) > self.resend_after_s]
+            for eid, tub, version in due:
+                try:
+                    msg = protocol.pack_episode(tub, car_id=self.car_id, agent=self.agent,
+                                                policy_version=version, limits=self.limits)
+                except protocol.ProtocolError as e:
+                    logger.error("episode %s cannot be sent: %s", tub.name, e.reason)
+                    self._mark(eid, REJECTED)
+                    continue
+                self.client.publish(protocol.episodes_topic(self.car_id), msg, qos=1)
+                self._sent_at[eid] = now
+
+    def _mark(self, eid: str, marker: str) -> None:
+        with self._lock:
+            entry = self._pending.pop(eid, None)
+            self._sent_at.pop(eid, None)
+        if entry is not None:
+            (entry[0] / marker).touch()
+
+    # --- network thread ------------------------------------------------------------------------
+    def _on_connect(self, client, userdata, flags, reason_code, properties=None) -> None:
+        if reason_code.is_failure:
+            logger.error("broker refused the car: %s", reason_code)
+            return
+        client.subscribe([(protocol.weights_topic(self.car_id), 1),
+                          (protocol.ack_topic(self.car_id), 1)])
+        online = protocol.Status(role="car", state="online", car_id=self.car_id).encode()
+        client.publish(protocol.status_topic(self.car_id), online, qos=1, retain=True)
+        with self._lock:  # whatever was in flight may be lost with the old connection
+            self._sent_at.clear()
+        self.connected.set()
+
+    def _on_message(self, client, userdata, msg) -> None:
+        if msg.topic == protocol.ack_topic(self.car_id):
+            self._on_ack(bytes(msg.payload))
+        elif msg.topic == protocol.weights_topic(self.car_id):
+            self._on_weights(bytes(msg.payload))
+
+    def _on_ack(self, payload: bytes) -> None:
+        try:
+            ack = protocol.Ack.decode(payload)
+        except protocol.ProtocolError as e:
+            logger.warning("ignored a bad ack: %s", e.reason)
+            return
+        if ack.status in ("stored", "duplicate"):
+            self._mark(ack.episode_id, ACKED)
+        elif ack.episode_id:
+            logger.error("trainer rejected episode %s: %s", ack.episode_id[:8], ack.reason)
+            self._mark(ack.episode_id, REJECTED)
+
+    def _on_weights(self, payload: bytes) -> None:
+        try:
+            header, tensors = protocol.unpack_weights(payload, expected_agent=self.agent,
+                                                      expected_spec=self.spec,
+                                                      limits=self.limits)
+        except protocol.ProtocolError as e:
+            self.rejected_weights += 1
+            logger.error("refused weights: %s (the current policy keeps driving)", e.reason)
+            return
+        if header.policy_version <= self.weights_version:
+            return
+        self.weights_version = header.policy_version
+        if self.on_weights is not None:
+            self.on_weights(tensors, header.policy_version)
+
+    # --- part --------------------------------------------------------------------------------
+    def update(self) -> None:
+        """donkeycar's thread hook: the work happens in paho's and the sender's threads."""
+        self._stop.wait()
+
+    def run_threaded(self) -> tuple[bool, int, int]:
+        return self.connected.is_set(), self.weights_version, self.pending
+
+    def run(self) -> tuple[bool, int, int]:
+        return self.run_threaded()
+
+    def shutdown(self) -> None:
+        """Give the last episode a moment to reach the trainer (it stays on disk and is sent
+        again next time if not), then say offline and disconnect."""
+        if self._stop.is_set():
+            return
+        deadline = time.monotonic() + self.flush_timeout_s
+        while self.pending and self.connected.is_set() and time.monotonic() < deadline:
+            time.sleep(0.05)
+        self._stop.set()
+        offline = protocol.Status(role="car", state="offline", car_id=self.car_id).encode()
+        if self.connected.is_set():
+            self.client.publish(protocol.status_topic(self.car_id), offline, qos=1,
+                                retain=True).wait_for_publish(timeout=2.0)
+        self.client.disconnect()
+        self.client.loop_stop()

@@ -1,0 +1,199 @@
+"""``donkey-l2d-trainer``: the workstation service that trains the car's policy over MQTT.
+
+Network thread (paho's loop) -> bounded queue -> one worker thread that verifies, stores and
+trains (``TrainerCore``) -> acks and retained weights back on the car's topics. Training never
+runs inside a paho callback, so the connection stays alive during long updates.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import queue
+import signal
+import sys
+import threading
+from pathlib import Path
+
+from .. import protocol
+from ..brokers import EmbeddedBroker, make_client, parse_broker_url
+from .core import TrainerCore
+
+logger = logging.getLogger("donkey_l2d.trainer")
+
+
+class TrainerService:
+    """Serves one car id, or every car with ``car_id=None`` (one replay for all)."""
+
+    def __init__(self, core: TrainerCore, broker_url: str, car_id: str | None = "car1",
+                 username: str | None = None, password: str | None = None,
+                 tls_ca: str | None = None, max_episodes: int | None = None,
+                 quiet: bool = False) -> None:
+        self.core = core
+        self.car_id = car_id
+        self.max_episodes = max_episodes
+        self.quiet = quiet
+        self.inbox: queue.Queue = queue.Queue(maxsize=32)
+        self.stopped = threading.Event()
+        self.connected = threading.Event()
+        self.episodes_trained = 0
+        url = parse_broker_url(broker_url)
+        self.client = make_client(url, client_id=f"l2d-trainer-{car_id or 'all'}",
+                                  username=username, password=password, tls_ca=tls_ca)
+        self.url = url
+        self.client.on_connect = self._on_connect
+        self.client.on_message = self._on_message
+        self.client.on_disconnect = lambda *a, **k: self.connected.clear()
+
+    # --- network thread ----------------------------------------------------------------------
+    def _episodes_filter(self) -> str:
+        return protocol.episodes_topic(self.car_id) if self.car_id else "l2d/+/episodes"
+
+    def _on_connect(self, client, userdata, flags, reason_code, properties=None) -> None:
+        if reason_code.is_failure:
+            logger.error("broker refused the trainer: %s", reason_code)
+            return
+        client.subscribe(self._episodes_filter(), qos=1)
+        client.subscribe(self._status_filter(), qos=1)
+        self.connected.set()
+        if self.car_id:
+            self.inbox.put(("hello", self.car_id, b""))
+
+    def _status_filter(self) -> str:
+        return protocol.status_topic(self.car_id) if self.car_id else "l2d/+/status"
+
+    def _on_message(self, client, userdata, msg) -> None:
+        try:
+            car_id = protocol.car_id_from_topic(msg.topic)
+        except protocol.ProtocolError as e:
+            logger.warning("ignored a message on %s: %s", msg.topic, e.reason)
+            return
+        kind = "status" if msg.topic.endswith("/status") else "episode"
+        try:
+            self.inbox.put_nowait((kind, car_id, bytes(msg.payload)))
+        except queue.Full:  # the car keeps it on disk and sends it again without an ack
+            logger.warning("inbox full: dropped an episode from %s (it will be re-sent)", car_id)
+
+    def _publish_weights(self, car_id: str, message: bytes) -> None:
+        self.client.publish(protocol.weights_topic(car_id), message, qos=1, retain=True)
+
+    # --- worker ------------------------------------------------------------------------------
+    def _work(self) -> None:
+        while not self.stopped.is_set():
+            try:
+                kind, car_id, payload = self.inbox.get(timeout=0.2)
+            except queue.Empty:
+                continue
+            if kind != "episode":  # a car came online (or we did): it needs weights to drive
+                if kind == "hello" or self._car_online(payload):
+                    self._publish_weights(car_id, self.core.weights_message())
+                continue
+            out = self.core.handle_episode(payload, car_id)
+            self.client.publish(protocol.ack_topic(car_id), out.ack.encode(), qos=1)
+            if out.weights is not None:
+                self._publish_weights(car_id, out.weights)
+                self.episodes_trained += 1
+                self._report(car_id, out)
+                if self.max_episodes and self.episodes_trained >= self.max_episodes:
+                    self.stopped.set()
+
+    @staticmethod
+    def _car_online(payload: bytes) -> bool:
+        try:
+            status = protocol.Status.decode(payload)
+        except protocol.ProtocolError:
+            return False
+        return status.role == "car" and status.state == "online"
+
+    def _report(self, car_id: str, out) -> None:
+        if self.quiet:
+            return
+        losses = " ".join(f"{k.split('/')[-1]}={v:.3g}" for k, v in out.metrics.items())
+        print(f"[{car_id}] episode {len(self.core.index)}: return {out.episode_return:.1f}, "
+              f"{out.steps} steps (total {self.core.total_steps}); trained "
+              f"{out.train_s:.2f} s -> policy v{self.core.policy_version}  {losses}", flush=True)
+
+    # --- lifecycle -----------------------------------------------------------------------------
+    def run(self, connect_timeout: float = 15.0) -> int:
+        """Serve until ``max_episodes`` are trained or SIGTERM/SIGINT; checkpoint; return 0."""
+        self.client.connect_async(self.url.host, self.url.port, keepalive=30)
+        self.client.loop_start()
+        if not self.connected.wait(connect_timeout):
+            self.client.loop_stop()
+            raise RuntimeError(f"cannot reach the broker at {self.url.host}:{self.url.port} "
+                               f"within {connect_timeout:.0f} s (is it running? credentials?)")
+        if not self.quiet:
+            print(f"trainer: agent {self.core.agent}, policy v{self.core.policy_version}, "
+                  f"{len(self.core.index)} episodes so far; waiting for "
+                  f"{self._episodes_filter()} on {self.url.host}:{self.url.port}", flush=True)
+        worker = threading.Thread(target=self._work, name="l2d-trainer-worker", daemon=True)
+        worker.start()
+        try:
+            while not self.stopped.wait(0.5):
+                pass
+        finally:
+            self.stopped.set()
+            worker.join(timeout=600)  # let the current update finish: it then checkpoints
+            self.client.loop_stop()
+            self.client.disconnect()
+        return 0
+
+
+def _parse(argv: list[str] | None) -> argparse.Namespace:
+    p = argparse.ArgumentParser(prog="donkey-l2d-trainer", description=__doc__.splitlines()[0])
+    p.add_argument("--agent", required=True, help="agent name (see donkey_l2d.agents)")
+    p.add_argument("--broker", default=None, help="mqtt://host:port or mqtts://host:port")
+    p.add_argument("--embedded-broker", action="store_true",
+                   help="start an in-process broker on 127.0.0.1 (no install needed)")
+    p.add_argument("--port", type=int, default=1883, help="embedded broker port")
+    group = p.add_mutually_exclusive_group()
+    group.add_argument("--car-id", default="car1")
+    group.add_argument("--all-cars", action="store_true", help="serve every car id")
+    p.add_argument("--data-dir", default="trainer-data")
+    p.add_argument("--task", default="steer", choices=["steer", "speed"])
+    p.add_argument("--preset", default=None)
+    p.add_argument("--updates", type=int, default=None, help="updates per episode")
+    p.add_argument("--max-episodes", type=int, default=None)
+    p.add_argument("--username", default=None)
+    p.add_argument("--password-file", default=None, help="file whose first line is the password")
+    p.add_argument("--tls-ca", default=None)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--quiet", action="store_true")
+    return p.parse_args(argv)
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = _parse(argv)
+    logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
+    if bool(args.broker) == bool(args.embedded_broker):
+        print("donkey-l2d-trainer: give exactly one of --broker URL or --embedded-broker",
+              file=sys.stderr)
+        return 2
+    broker = None
+    try:
+        password = None
+        if args.password_file:
+            password = Path(args.password_file).read_text().splitlines()[0]
+        if args.embedded_broker:
+            broker = EmbeddedBroker(port=args.port)
+            broker.start()
+        core = TrainerCore(args.agent, args.data_dir, task=args.task, preset=args.preset,
+                           updates=args.updates, seed=args.seed)
+        service = TrainerService(core, broker.url if broker else args.broker,
+                                 car_id=None if args.all_cars else args.car_id,
+                                 username=args.username, password=password,
+                                 tls_ca=args.tls_ca, max_episodes=args.max_episodes,
+                                 quiet=args.quiet)
+        signal.signal(signal.SIGTERM, lambda *a: service.stopped.set())
+        signal.signal(signal.SIGINT, lambda *a: service.stopped.set())
+        return service.run()
+    except (ValueError, RuntimeError, OSError) as e:
+        print(f"donkey-l2d-trainer: error: {e}", file=sys.stderr)
+        return 2
+    finally:
+        if broker is not None:
+            broker.stop()
+
+
+if __name__ == "__main__":
+    sys.exit(main())

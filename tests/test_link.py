@@ -1,0 +1,201 @@
+"""Car and trainer over a real mosquitto, as real processes: the L2D loop end to end, and what
+happens when the broker or the trainer dies, when messages are malformed, and with auth on."""
+
+import filecmp
+import json
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from donkey_l2d import protocol
+from donkey_l2d.carfolder import create_car
+from donkey_l2d.parts.link import ACKED, CarLink
+
+BIN = Path(sys.executable).parent
+FAST = "L2D_WARMUP_STEPS = 2\nL2D_MAX_EPISODE_STEPS = 60\nL2D_RESEND_AFTER_S = 3.0\n"
+
+
+def _trainer(url, data_dir, *extra):
+    return subprocess.Popen([BIN / "donkey-l2d-trainer", "--agent", "example", "--broker", url,
+                             "--data-dir", str(data_dir), *extra],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+def _car(tmp_path, myconfig=FAST):
+    car = create_car(tmp_path / "car", quiet=True)
+    (car / "fast.py").write_text(myconfig)
+    return car
+
+
+def _drive(car, url, episodes, timeout=120, **popen):
+    return subprocess.Popen([sys.executable, "manage.py", "drive", "--model=example", "--sim",
+                             f"--episodes={episodes}", f"--broker={url}", "--myconfig=fast.py"],
+                            cwd=car, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            **popen)
+
+
+def _state(data_dir):
+    return json.loads((Path(data_dir) / "checkpoint" / "state.json").read_text())
+
+
+def _files(tub):
+    return sorted(p.relative_to(tub) for p in tub.rglob("*") if p.is_file()
+                  and not p.name.startswith("."))
+
+
+def test_five_episodes_and_five_weight_versions(mosquitto, tmp_path):
+    trainer = _trainer(mosquitto.url, tmp_path / "trainer", "--max-episodes", "5")
+    car = _car(tmp_path)
+    run = _drive(car, mosquitto.url, 5)
+    out, err = run.communicate(timeout=120)
+    assert run.returncode == 0, err
+    t_out, t_err = trainer.communicate(timeout=60)
+    assert trainer.returncode == 0, t_err
+    car_tubs = sorted((car / "data").glob("episode-*"))
+    trainer_tubs = sorted((tmp_path / "trainer" / "episodes").glob("episode-*"))
+    assert [t.name for t in car_tubs] == [t.name for t in trainer_tubs] and len(car_tubs) == 5
+    for mine, theirs in zip(car_tubs, trainer_tubs):
+        assert (mine / ACKED).exists()
+        assert _files(mine) == _files(theirs)
+        match, mismatch, errors = filecmp.cmpfiles(mine, theirs, _files(mine), shallow=False)
+        assert not mismatch and not errors
+    versions = sorted(protocol.policy_version_of(t) for t in car_tubs)
+    assert versions == [0, 1, 2, 3, 4]  # each episode drove with the weights of the one before
+    assert _state(tmp_path / "trainer")["policy_version"] == 5
+    assert t_out.count("-> policy v") == 5
+
+
+def test_broker_outage_loses_and_duplicates_nothing(mosquitto, tmp_path):
+    trainer = _trainer(mosquitto.url, tmp_path / "trainer", "--max-episodes", "4")
+    car = _car(tmp_path)
+    run = _drive(car, mosquitto.url, 4)
+    deadline = time.monotonic() + 60
+    while not list((car / "data").glob("episode-*")) and time.monotonic() < deadline:
+        time.sleep(0.02)
+    mosquitto.kill()  # mid-run: the first upload or the next weights are in flight
+    time.sleep(1.5)
+    mosquitto.restart()
+    _, err = run.communicate(timeout=120)
+    assert run.returncode == 0, err
+    trainer.communicate(timeout=60)
+    index = _state(tmp_path / "trainer")["index"]
+    car_ids = [protocol.episode_id_of(t) for t in sorted((car / "data").glob("episode-*"))]
+    assert len(index) == len(set(index)) == 4
+    assert sorted(index) == sorted(car_ids)
+
+
+def test_trainer_killed_and_restarted_resumes(mosquitto, tmp_path):
+    data = tmp_path / "trainer"
+    trainer = _trainer(mosquitto.url, data)
+    car = _car(tmp_path)
+    run = _drive(car, mosquitto.url, 4)
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline:
+        if (data / "checkpoint" / "state.json").exists() and len(_state(data)["index"]) >= 2:
+            break
+        time.sleep(0.05)
+    trainer.send_signal(signal.SIGKILL)
+    trainer.wait(timeout=10)
+    killed_at = len(_state(data)["index"])
+    trainer = _trainer(mosquitto.url, data, "--max-episodes", str(4 - killed_at))
+    _, err = run.communicate(timeout=120)
+    assert run.returncode == 0, err
+    t_out, _ = trainer.communicate(timeout=60)
+    state = _state(data)
+    assert f"policy v{killed_at}, {killed_at} episodes so far" in t_out  # it resumed
+    assert len(state["index"]) == len(set(state["index"])) == 4
+    assert state["policy_version"] == 4
+
+
+def _weights(version, W=None):
+    W = np.zeros((2, 102), np.float32) if W is None else W
+    return protocol.pack_weights({"W": W, "log_std": np.zeros(2, np.float32)}, agent="example",
+                                 policy_version=version, config_hash="x")
+
+
+def test_malformed_weights_are_refused_and_the_old_policy_keeps_driving(mosquitto, tmp_path):
+    from brokers import Peer
+
+    got = []
+    spec = {"W": ("float32", (2, 102)), "log_std": ("float32", (2,))}
+    link = CarLink(mosquitto.url, "car1", tmp_path, agent="example", spec=spec,
+                   on_weights=lambda t, v: got.append(v))
+    assert link.connected.wait(10)
+    bad_nan = np.zeros((2, 102), np.float32)
+    bad_nan[0, 3] = np.nan
+    bad = [b"garbage", b"", __import__("pickle").dumps({"W": 1}),
+           protocol.pack_weights({"W": np.zeros((3, 102), np.float32),
+                                  "log_std": np.zeros(2, np.float32)}, "example", 1, "x"),
+           protocol.pack_weights({"W": np.zeros((2, 102), np.float64),
+                                  "log_std": np.zeros(2, np.float32)}, "example", 1, "x"),
+           protocol.pack_weights({"V": np.zeros((2, 102), np.float32),
+                                  "log_std": np.zeros(2, np.float32)}, "example", 1, "x"),
+           _weights(1)[:-5], protocol.pack_weights({"W": np.zeros((2, 102), np.float32),
+                                                   "log_std": np.zeros(2, np.float32)},
+                                                  "sac", 1, "x")]
+    with Peer(mosquitto.url, "evil", ()) as peer:
+        for msg in bad:
+            peer.publish(protocol.weights_topic("car1"), msg)
+        deadline = time.monotonic() + 10
+        while link.rejected_weights < len(bad) - 1 and time.monotonic() < deadline:
+            time.sleep(0.02)
+        peer.publish(protocol.weights_topic("car1"), _weights(3))
+        deadline = time.monotonic() + 10
+        while not got and time.monotonic() < deadline:
+            time.sleep(0.02)
+    link.shutdown()
+    assert link.rejected_weights >= len(bad) - 1  # a NaN-free float64 W also fails the spec
+    assert got == [3] and link.weights_version == 3
+
+
+def test_malformed_episodes_are_rejected_and_the_trainer_keeps_serving(mosquitto, tmp_path):
+    from brokers import Peer
+
+    trainer = _trainer(mosquitto.url, tmp_path / "trainer", "--max-episodes", "1")
+    with Peer(mosquitto.url, "evil", [protocol.ack_topic("car1")]) as peer:
+        time.sleep(1.0)  # the trainer subscribes
+        for msg in (b"garbage", __import__("pickle").dumps([1, 2]), b"L2DE\x00\x00\x00\x02{}"):
+            peer.publish(protocol.episodes_topic("car1"), msg)
+        acks = [protocol.Ack.decode(r.payload) for r in peer.get_n(3, timeout=15)]
+    assert [a.status for a in acks] == ["rejected"] * 3 and all(a.reason for a in acks)
+    car = _car(tmp_path)
+    run = _drive(car, mosquitto.url, 1)
+    _, err = run.communicate(timeout=120)
+    assert run.returncode == 0, err
+    trainer.communicate(timeout=60)
+    assert len(_state(tmp_path / "trainer")["index"]) == 1
+
+
+def test_auth_keeps_strangers_out(mosquitto_auth, tmp_path):
+    url = mosquitto_auth.url
+    (tmp_path / "pw").write_text("pw-trainer\n")
+    wrong = subprocess.run([BIN / "donkey-l2d-trainer", "--agent", "example", "--broker", url,
+                            "--data-dir", str(tmp_path / "t0"), "--username", "trainer",
+                            "--password-file", str(tmp_path / "nope")], capture_output=True,
+                           text=True, timeout=60)
+    assert wrong.returncode == 2
+    (tmp_path / "bad").write_text("wrong\n")
+    wrong = subprocess.run([BIN / "donkey-l2d-trainer", "--agent", "example", "--broker", url,
+                            "--data-dir", str(tmp_path / "t1"), "--username", "trainer",
+                            "--password-file", str(tmp_path / "bad")], capture_output=True,
+                           text=True, timeout=60)
+    assert wrong.returncode == 2 and "cannot reach the broker" in wrong.stderr
+    trainer = _trainer(url, tmp_path / "trainer", "--max-episodes", "1", "--username",
+                       "trainer", "--password-file", str(tmp_path / "pw"))
+    (tmp_path / "carpw").write_text("pw-car1\n")
+    car = _car(tmp_path, FAST + f"L2D_BROKER_USERNAME = 'car1'\n"
+                              f"L2D_BROKER_PASSWORD_FILE = '{tmp_path / 'carpw'}'\n")
+    from brokers import Peer
+
+    with pytest.raises(AssertionError):  # anonymous: cannot even connect
+        Peer(url, "anon", [protocol.weights_topic("car1")]).start(timeout=2)
+    run = _drive(car, url, 1)
+    _, err = run.communicate(timeout=120)
+    assert run.returncode == 0, err
+    trainer.communicate(timeout=60)
+    assert len(_state(tmp_path / "trainer")["index"]) == 1

@@ -1,0 +1,90 @@
+"""The trainer's work without the network: store, train, checkpoint, resume, reject."""
+
+import shutil
+
+import pytest
+
+from donkey_l2d import protocol
+from donkey_l2d.agents import PolicyContext, make_policy
+from donkey_l2d.tasks import get_task
+from donkey_l2d.trainer.core import TrainerCore
+from donkey_l2d.vehicle import drive
+
+
+class _Cfg:
+    SIM = True
+    L2D_WARMUP_STEPS = 0
+    L2D_MAX_EPISODE_STEPS = 60
+
+
+@pytest.fixture(scope="module")
+def tubs(tmp_path_factory):
+    car = tmp_path_factory.mktemp("car")
+    return drive(_Cfg(), model="example", episodes=3, car_path=car, quiet=True).tubs
+
+
+def _msg(tub, version=0):
+    return protocol.pack_episode(tub, car_id="car1", agent="example", policy_version=version)
+
+
+def test_episode_in_weights_out(tubs, tmp_path):
+    core = TrainerCore("example", tmp_path)
+    first = protocol.unpack_weights(core.weights_message(), expected_agent="example")[0]
+    assert first.policy_version == 0
+    out = core.handle_episode(_msg(tubs[0]), car_id="car1")
+    assert out.ack.status == "stored" and out.weights is not None
+    header, tensors = protocol.unpack_weights(out.weights, expected_agent="example")
+    assert header.policy_version == 1
+    policy = make_policy("example", PolicyContext(task=get_task("steer")))
+    protocol.unpack_weights(out.weights, expected_spec=policy.spec())  # the car accepts them
+    assert (tmp_path / "episodes" / tubs[0].name / "manifest.json").exists()
+    assert core.handle_episode(_msg(tubs[0]), car_id="car1").ack.status == "duplicate"
+    assert core.policy_version == 1  # a duplicate trains nothing
+
+
+def test_bad_messages_change_nothing(tubs, tmp_path):
+    core = TrainerCore("example", tmp_path)
+    before = sorted(p.name for p in (tmp_path / "episodes").iterdir())
+    for bad in (b"garbage", b"", _msg(tubs[0])[:-10]):
+        out = core.handle_episode(bad)
+        assert out.ack.status == "rejected" and out.weights is None and out.ack.reason
+    wrong_agent = protocol.pack_episode(tubs[0], car_id="car1", agent="sac", policy_version=0)
+    assert "agent" in core.handle_episode(wrong_agent).ack.reason
+    assert core.handle_episode(_msg(tubs[0]), car_id="car2").ack.status == "rejected"
+    assert sorted(p.name for p in (tmp_path / "episodes").iterdir()) == before
+    assert core.policy_version == 0 and core.index == []
+
+
+def test_restart_resumes_from_checkpoint_and_replay(tubs, tmp_path):
+    core = TrainerCore("example", tmp_path)
+    for tub in tubs[:2]:
+        core.handle_episode(_msg(tub))
+    weights = core.learner.policy_weights()
+    again = TrainerCore("example", tmp_path)
+    assert again.policy_version == 2 and again.index == core.index
+    assert again.total_steps == core.total_steps
+    assert all((again.learner.policy_weights()[k] == v).all() for k, v in weights.items())
+    assert again.handle_episode(_msg(tubs[0])).ack.status == "duplicate"
+    assert again.handle_episode(_msg(tubs[2])).ack.status == "stored"
+    assert again.policy_version == 3
+
+
+def test_crash_between_store_and_checkpoint_is_undone(tubs, tmp_path):
+    core = TrainerCore("example", tmp_path)
+    core.handle_episode(_msg(tubs[0]))
+    # as if killed after unpacking the next episode but before its checkpoint
+    shutil.copytree(tubs[1], tmp_path / "episodes" / tubs[1].name)
+    (tmp_path / "checkpoint.tmp-999").mkdir()
+    again = TrainerCore("example", tmp_path)
+    assert not (tmp_path / "episodes" / tubs[1].name).exists()
+    assert not (tmp_path / "checkpoint.tmp-999").exists()
+    assert again.handle_episode(_msg(tubs[1])).ack.status == "stored"  # the re-send is accepted
+
+
+def test_data_dir_of_another_agent_is_refused(tubs, tmp_path):
+    core = TrainerCore("example", tmp_path)
+    core.handle_episode(_msg(tubs[0]))
+    state = (tmp_path / "checkpoint" / "state.json")
+    state.write_text(state.read_text().replace('"agent": "example"', '"agent": "sac"'))
+    with pytest.raises(ValueError, match="agent 'sac'"):
+        TrainerCore("example", tmp_path)
