@@ -27,6 +27,10 @@ def _add_bench(sub) -> None:
     s.add_argument("--steps", type=int, default=5000)
     s.add_argument("--track", default="1")
     s.add_argument("--json", action="store_true", help="print one JSON object")
+    t = bsub.add_parser("transfer", help="trainer -> car weights round trip (~5 MB, loopback)")
+    t.add_argument("--rounds", type=int, default=30)
+    t.add_argument("--broker", default=None, help="use this broker instead of a private one")
+    t.add_argument("--json", action="store_true", help="print one JSON object")
     d = bsub.add_parser("detector", help="disengagement detector vs the sim's ground truth")
     d.add_argument("--tracks", default="1,2,3", help="comma-separated tracks")
     d.add_argument("--episodes", type=int, default=40, help="departure episodes per track")
@@ -103,6 +107,10 @@ def _cmd_calibrate_detector(args) -> int:
 
 
 def _cmd_bench(args) -> int:
+    if args.bench == "transfer":
+        from .bench.transfer import bench_transfer
+
+        return _print_result(bench_transfer(rounds=args.rounds, broker=args.broker), args.json)
     if args.bench == "detector":
         from .bench.detector import bench_detector
 
@@ -141,7 +149,7 @@ def main(argv: list[str] | None = None) -> int:
                     "install-template": _cmd_install_template,
                     "calibrate-detector": _cmd_calibrate_detector}
         return commands[args.command](args)
-    except (TrackError, ValueError, PermissionError) as e:
+    except (TrackError, ValueError, PermissionError, RuntimeError) as e:
         print(f"donkey-l2d: error: {e}", file=sys.stderr)
         return 2
 

@@ -30,3 +30,15 @@ def test_bench_detector_small(capsys):
     dep = result["per_track"]["2"]["departures"]
     assert dep["departures"] == 2 and dep["caught_within_2"] + dep["late"] + dep["missed"] == 2
     assert 0.0 <= dep["catch_rate_within_2"] <= 1.0
+
+
+def test_bench_transfer_small(capsys):
+    assert main(["bench", "transfer", "--rounds", "3", "--json"]) == 0
+    result = json.loads(capsys.readouterr().out)
+    assert result["rounds"] == 3 and result["weights_mb"] > 5
+    assert 0 < result["weights_roundtrip_ms_p50"] <= result["weights_roundtrip_ms_max"]
+
+
+def test_bench_transfer_without_a_broker_is_one_clear_error(capsys):
+    assert main(["bench", "transfer", "--rounds", "1", "--broker", "mqtt://127.0.0.1:1"]) == 2
+    assert "cannot reach the broker" in capsys.readouterr().err

@@ -199,3 +199,23 @@ def test_auth_keeps_strangers_out(mosquitto_auth, tmp_path):
     assert run.returncode == 0, err
     trainer.communicate(timeout=60)
     assert len(_state(tmp_path / "trainer")["index"]) == 1
+
+
+def test_embedded_broker_needs_no_install(tmp_path):
+    from brokers import free_port
+
+    port = free_port()
+    trainer = subprocess.Popen([BIN / "donkey-l2d-trainer", "--agent", "example",
+                                "--embedded-broker", "--port", str(port), "--data-dir",
+                                str(tmp_path / "trainer"), "--max-episodes", "2"],
+                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    car = _car(tmp_path)
+    deadline = time.monotonic() + 20
+    while time.monotonic() < deadline and "waiting for" not in (trainer.stdout.readline() or ""):
+        pass
+    run = _drive(car, f"mqtt://127.0.0.1:{port}", 2)
+    _, err = run.communicate(timeout=120)
+    assert run.returncode == 0, err
+    trainer.communicate(timeout=60)
+    assert trainer.returncode == 0
+    assert len(_state(tmp_path / "trainer")["index"]) == 2

@@ -68,7 +68,12 @@ class TrainerService:
         except protocol.ProtocolError as e:
             logger.warning("ignored a message on %s: %s", msg.topic, e.reason)
             return
-        kind = "status" if msg.topic.endswith("/status") else "episode"
+        if msg.topic == protocol.episodes_topic(car_id):
+            kind = "episode"
+        elif msg.topic == protocol.status_topic(car_id):
+            kind = "status"
+        else:  # e.g. amqtt hands every client the retained weights of others' subscriptions
+            return
         try:
             self.inbox.put_nowait((kind, car_id, bytes(msg.payload)))
         except queue.Full:  # the car keeps it on disk and sends it again without an ack
