@@ -11,11 +11,21 @@ import contextlib
 import io
 import logging
 import os
+import sys
+import threading
+
+_IMPORT_LOCK = threading.Lock()
 
 
 def import_donkeycar():
-    with contextlib.redirect_stdout(io.StringIO()):
-        import donkeycar
+    # redirect_stdout swaps the process-wide sys.stdout: only the first import may do it,
+    # and only one thread at a time, or a racing thread restores the wrong stream
+    with _IMPORT_LOCK:
+        if "donkeycar" in sys.modules:
+            import donkeycar
+        else:
+            with contextlib.redirect_stdout(io.StringIO()):
+                import donkeycar
     if "LOGLEVEL" not in os.environ:  # ours print their own progress lines
         logging.getLogger("donkeycar").setLevel(logging.WARNING)
         logging.getLogger("donkey_l2d").setLevel(logging.WARNING)

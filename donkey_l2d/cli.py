@@ -31,6 +31,17 @@ def _add_bench(sub) -> None:
     t.add_argument("--rounds", type=int, default=30)
     t.add_argument("--broker", default=None, help="use this broker instead of a private one")
     t.add_argument("--json", action="store_true", help="print one JSON object")
+    lp = bsub.add_parser("loop", help="broker + trainer + sim cars to a stop; per-episode timing")
+    lp.add_argument("--agent", default="example")
+    lp.add_argument("--tracks", default="1", help="one sim car per track, e.g. 1,2,3")
+    lp.add_argument("--episodes", type=int, default=5, help="per car")
+    lp.add_argument("--max-steps", type=int, default=None, help="driving steps over all cars")
+    lp.add_argument("--updates", type=int, default=None, help="updates per episode")
+    lp.add_argument("--train-while-driving", action="store_true")
+    lp.add_argument("--realtime", action="store_true", help="sim cars at 20 Hz, like real ones")
+    lp.add_argument("--seed", type=int, default=0)
+    lp.add_argument("--out", default=None, help="run folder (default: runs/loop-<time>)")
+    lp.add_argument("--json", action="store_true", help="print the summary JSON")
     d = bsub.add_parser("detector", help="disengagement detector vs the sim's ground truth")
     d.add_argument("--tracks", default="1,2,3", help="comma-separated tracks")
     d.add_argument("--episodes", type=int, default=40, help="departure episodes per track")
@@ -106,7 +117,32 @@ def _cmd_calibrate_detector(args) -> int:
     return 0
 
 
+def _cmd_loop(args) -> int:
+    import time
+    from pathlib import Path
+
+    from .runner import LoopConfig, run_loop
+
+    tracks = tuple(t.strip() for t in args.tracks.split(",") if t.strip())
+    out = Path(args.out or f"runs/loop-{args.agent}-{time.strftime('%Y%m%d-%H%M%S')}")
+    cfg = LoopConfig(agent=args.agent, tracks=tracks, episodes=args.episodes,
+                     max_steps=args.max_steps, updates=args.updates, seed=args.seed,
+                     train_while_driving=args.train_while_driving, realtime=args.realtime)
+    result = run_loop(cfg, out)
+    if args.json:
+        print(result.to_json())
+        return 0
+    for e in result.episodes:
+        print(f"{e['car_id']} v{e['policy_version']}: return {e['return']:.0f} in {e['steps']} "
+              f"steps; drive {e['driving_s']:.1f} s, wait {e['waiting_s']:.1f} s, upload "
+              f"{e['upload_s']} s, train {e['train_s']} s")
+    print(f"{len(result.episodes)} episodes in {result.wall_s} s; summary: {out}/summary.json")
+    return 0
+
+
 def _cmd_bench(args) -> int:
+    if args.bench == "loop":
+        return _cmd_loop(args)
     if args.bench == "transfer":
         from .bench.transfer import bench_transfer
 

@@ -13,6 +13,7 @@ from __future__ import annotations
 import logging
 import signal
 import sys
+import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -51,6 +52,7 @@ class DriveResult:
     tubs: list[Path] = field(default_factory=list)
     loops: int = 0
     wall_s: float = 0.0
+    upload_s: dict[str, float] = field(default_factory=dict)  #: episode id -> submit to ack
 
 
 @dataclass
@@ -61,11 +63,12 @@ class _Built:
     pilot: PilotPart
     parts: list = field(default_factory=list)
     world: Any = None
+    link: Any = None
 
 
 def drive(cfg: Any, model: str | None = None, sim: bool | None = None, track: str | None = None,
           episodes: int | None = None, car_path: str | Path = ".", quiet: bool = False,
-          broker: str | None = None) -> DriveResult:
+          broker: str | None = None, stop_event: threading.Event | None = None) -> DriveResult:
     """Build the vehicle from ``cfg`` and drive until ``episodes`` have ended (or Ctrl-C).
 
     Raises :class:`VehicleError` or :class:`ConfigError` with one clear message for anything
@@ -75,23 +78,24 @@ def drive(cfg: Any, model: str | None = None, sim: bool | None = None, track: st
                                     L2D_BROKER_URL=broker)
     if episodes is not None and episodes < 1:
         raise ConfigError(f"--episodes must be >= 1, got {episodes}")
-    built = _build(settings, cfg, episodes, Path(car_path), quiet)
+    built = _build(settings, cfg, episodes, Path(car_path), quiet, stop_event)
     rate = settings.DRIVE_LOOP_HZ if (not settings.SIM or settings.SIM_REALTIME) else 100_000
     return _run(built, rate)
 
 
 # --- building ----------------------------------------------------------------------------
-def _build(s: L2DSettings, cfg: Any, episodes: int | None, car_path: Path, quiet: bool) -> _Built:
+def _build(s: L2DSettings, cfg: Any, episodes: int | None, car_path: Path, quiet: bool,
+           stop_event: threading.Event | None = None) -> _Built:
     started: list = []
     try:
-        return _assemble(s, cfg, episodes, car_path, quiet, started)
+        return _assemble(s, cfg, episodes, car_path, quiet, started, stop_event)
     except Exception:
         for part in reversed(started):
             _shutdown(part)
         raise
 
 
-def _assemble(s, cfg, episodes, car_path, quiet, started) -> _Built:
+def _assemble(s, cfg, episodes, car_path, quiet, started, stop_event=None) -> _Built:
     task = get_task(s.L2D_TASK)
     veh = new_vehicle()
     world = None
@@ -161,7 +165,21 @@ def _assemble(s, cfg, episodes, car_path, quiet, started) -> _Built:
         veh.add(part, inputs=inputs, threaded=threaded)
     veh.add(recorder, inputs=RECORDER_INPUTS)
     _report_episodes(manager, recorder, veh, quiet, link)
-    return _Built(veh, manager, recorder, pilot, started, world)
+    if stop_event is not None:
+        veh.add(_StopOnEvent(stop_event, veh))
+    return _Built(veh, manager, recorder, pilot, started, world, link.link if link else None)
+
+
+class _StopOnEvent:
+    """Part: ends the loop when another thread sets the event (the benchmark runner)."""
+
+    def __init__(self, event: threading.Event, vehicle) -> None:
+        self.event = event
+        self.vehicle = vehicle
+
+    def run(self) -> None:
+        if self.event.is_set():
+            self.vehicle.on = False
 
 
 class _LinkGate:
@@ -230,7 +248,9 @@ def _run(built: _Built, rate_hz: float) -> DriveResult:
         interrupted["signal"] = signum
         raise KeyboardInterrupt
 
-    previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGTERM, signal.SIGINT)}
+    previous = {}
+    if threading.current_thread() is threading.main_thread():  # signals reach the main thread
+        previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGTERM, signal.SIGINT)}
     t0 = time.perf_counter()
     try:
         result = built.vehicle.start(rate_hz=rate_hz)
@@ -249,6 +269,8 @@ def _run(built: _Built, rate_hz: float) -> DriveResult:
         raise VehicleError("the vehicle loop stopped on an error (traceback above); all parts "
                            "were shut down and the throttle set to 0")
     out.loops = result[0] if result else 0
+    if built.link is not None:
+        out.upload_s = dict(built.link.upload_s)
     return out
 
 

@@ -32,7 +32,9 @@ def test_task1_rewards_and_disengagement_is_terminal():
     end = m.run(disengaged=True, speed=0.5)
     state, driving, step, reward, terminal, truncated, eid = end
     assert (state, driving, reward, terminal, truncated) == ("ended", False, -10.0, True, False)
-    assert m.history[-1] == {"episode_id": eid, "steps": 5, "return": -6.0, "terminal": True}
+    h = m.history[-1]
+    assert (h["episode_id"], h["steps"], h["return"], h["terminal"]) == (eid, 5, -6.0, True)
+    assert h["driving_s"] >= 0 and h["policy_wait_s"] >= 0
 
 
 def test_time_limit_is_truncation_not_terminal():

@@ -16,6 +16,7 @@ from __future__ import annotations
 import enum
 import logging
 import math
+import time
 import uuid
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -56,6 +57,9 @@ class EpisodeManager:
     as a detector disengagement: terminal). ``upload_check``: returns True while the finished
     episode is still being handed over (the state is UPLOADING meanwhile; the loop keeps
     running). ``ready_check``: returns False while the policy waits for weights.
+    Each ``history`` entry also says how long the car stood waiting before the episode
+    (``policy_wait_s``: weights, uploads, the start button) and how long it drove
+    (``driving_s``), in wall-clock seconds.
     ``on_reset``: called when a new episode begins (sim: reset the world; car: re-zero
     odometry) and ``on_end(summary)`` when it ends. ``max_episodes`` stops starting new
     episodes (``done`` turns True once the last one has ended).
@@ -81,6 +85,8 @@ class EpisodeManager:
         self.upload_check = upload_check
         self.on_reset = on_reset
         self.on_end = on_end
+        self.clock = time.monotonic
+        self._t_idle = self._t_start = self._t_drive = self.clock()
         self.episodes_done = 0
         self.history: list[dict] = []
         self.state = State.READY
@@ -131,6 +137,7 @@ class EpisodeManager:
         self.state = State.READY
         if start or self.auto_start:
             self._new_episode_fields()
+            self._t_start = self.clock()
             self.episode_id = uuid.uuid4().hex
             if self.on_reset is not None:
                 self.on_reset()
@@ -142,6 +149,7 @@ class EpisodeManager:
     def _drive(self, disengaged: bool, speed: float | None) -> StepOutput:
         self.step += 1
         if self.step == 0:  # first driving step: nothing to pay yet
+            self._t_drive = self.clock()
             return self._out(driving=True)
         v = speed if speed is not None and math.isfinite(speed) else 0.0
         reward = self.task.reward(v, disengaged)
@@ -151,8 +159,11 @@ class EpisodeManager:
         return self._out(driving=True, reward=reward)
 
     def _end(self, reward: float, terminal: bool) -> StepOutput:
+        now = self.clock()
         summary = {"episode_id": self.episode_id, "steps": self.step, "return": self.ret,
-                   "terminal": terminal}
+                   "terminal": terminal, "policy_wait_s": self._t_start - self._t_idle,
+                   "driving_s": now - self._t_drive}
+        self._t_idle = now
         self.history.append(summary)
         self.episodes_done += 1
         self.state = State.ENDED

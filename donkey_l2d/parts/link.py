@@ -51,6 +51,8 @@ class CarLink:
         self._lock = threading.Lock()
         self._pending: dict[str, tuple[Path, int]] = {}  #: episode id -> (tub, policy version)
         self._sent_at: dict[str, float] = {}
+        self._submitted: dict[str, float] = {}
+        self.upload_s: dict[str, float] = {}  #: episode id -> seconds from submit to ack
         self._stop = threading.Event()
         self.client = make_client(self.url, client_id=f"l2d-car-{car_id}", username=username,
                                   password=password, tls_ca=tls_ca)
@@ -81,6 +83,7 @@ class CarLink:
         version = policy_version if policy_version is not None else protocol.policy_version_of(tub)
         with self._lock:
             self._pending[eid] = (Path(tub), version)
+            self._submitted.setdefault(eid, time.monotonic())
 
     @property
     def pending(self) -> int:
@@ -112,6 +115,8 @@ class CarLink:
             self._sent_at.pop(eid, None)
         if entry is not None:
             (entry[0] / marker).touch()
+            if marker == ACKED and eid in self._submitted:
+                self.upload_s[eid] = time.monotonic() - self._submitted.pop(eid)
 
     # --- network thread ------------------------------------------------------------------------
     def _on_connect(self, client, userdata, flags, reason_code, properties=None) -> None:

@@ -59,6 +59,7 @@ class TrainerCore:
         self.index: list[str] = []  #: accepted episode ids, in arrival order (the replay index)
         self.tubs: dict[str, str] = {}  #: episode id -> tub folder name
         self.total_steps = 0
+        self.history: list[dict] = []  #: one row per episode trained on in this process
         self._resume()
 
     # --- state -------------------------------------------------------------------------------
@@ -150,5 +151,9 @@ class TrainerCore:
         metrics = self.learner.train(self.updates)
         train_s = time.perf_counter() - t0
         self.checkpoint()
+        self.history.append({"episode_id": header.episode_id, "car_id": header.car_id,
+                             "return": ret, "steps": header.steps, "train_s": train_s,
+                             "drove_with": header.policy_version,
+                             "policy_version": self.policy_version})
         return Outcome(protocol.Ack(header.episode_id, "stored"), weights=self.weights_message(),
                        episode_return=ret, steps=header.steps, train_s=train_s, metrics=metrics)

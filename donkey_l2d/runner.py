@@ -1,0 +1,146 @@
+"""The whole L2D loop in one call, for benchmarks: broker + trainer + N sim cars.
+
+Each car is a real donkeycar Vehicle built by ``vehicle.drive`` from the l2d template's
+settings, talking MQTT to a real ``TrainerService``; only the processes are threads of this one
+(so a benchmark needs no process management). The summary says, per episode, what the car
+and the trainer spent their time on.
+"""
+
+from __future__ import annotations
+
+import json
+import threading
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+from .brokers import EmbeddedBroker
+from .tasks import FULL_RETURN
+from .trainer.core import TrainerCore
+from .trainer.service import TrainerService
+from .vehicle import DriveResult, drive
+
+
+@dataclass(frozen=True)
+class LoopConfig:
+    agent: str = "example"
+    tracks: tuple[str, ...] = ("1",)  #: one sim car per entry (car1, car2, ...)
+    episodes: int = 5  #: per car; the run also stops at max_steps or the first full episode
+    max_steps: int | None = None  #: driving steps over all cars
+    stop_at_full: bool = True
+    task: str = "steer"
+    train_while_driving: bool = False
+    updates: int | None = None
+    preset: str | None = None
+    seed: int = 0
+    episode_steps: int = 1000
+    warmup_steps: int = 20
+    broker: str | None = None  #: default: an embedded broker on a free port
+    realtime: bool = False  #: pace the sim cars at 20 Hz, as a real car drives
+
+
+@dataclass
+class LoopResult:
+    config: dict
+    episodes: list[dict] = field(default_factory=list)
+    wall_s: float = 0.0
+    first_full: dict | None = None
+
+    def to_json(self) -> str:
+        return json.dumps(asdict(self), indent=2)
+
+
+class _CarSettings:
+    """A car's config.py, as the l2d template would hold it."""
+
+    def __init__(self, cfg: LoopConfig, index: int, track: str, url: str) -> None:
+        self.SIM = True
+        self.SIM_TRACK = track
+        self.SIM_SEED = cfg.seed + index
+        self.L2D_CAR_ID = f"car{index + 1}"
+        self.L2D_BROKER_URL = url
+        self.L2D_TASK = cfg.task
+        self.TRAIN_WHILE_DRIVING = cfg.train_while_driving
+        self.L2D_MAX_EPISODE_STEPS = cfg.episode_steps
+        self.L2D_WARMUP_STEPS = cfg.warmup_steps
+        self.SIM_REALTIME = cfg.realtime
+
+
+def run_loop(cfg: LoopConfig, workdir: str | Path) -> LoopResult:
+    """Run to the stop condition; writes ``workdir/summary.json`` and returns the result."""
+    workdir = Path(workdir)
+    workdir.mkdir(parents=True, exist_ok=True)
+    broker = None if cfg.broker else EmbeddedBroker().start()
+    url = cfg.broker or broker.url
+    core = TrainerCore(cfg.agent, workdir / "trainer", task=cfg.task, preset=cfg.preset,
+                       updates=cfg.updates, seed=cfg.seed)
+    service = TrainerService(core, url, car_id=None, quiet=True)
+    stop = threading.Event()
+    results: dict[str, DriveResult | Exception] = {}
+    t0 = time.monotonic()
+    trainer = threading.Thread(target=service.run, name="l2d-trainer", daemon=True)
+    trainer.start()
+    if not service.connected.wait(15):
+        raise RuntimeError(f"the trainer cannot reach the broker {url}")
+    cars = [threading.Thread(target=_drive_car, args=(cfg, i, t, url, workdir, stop, results),
+                             name=f"l2d-car{i + 1}", daemon=True)
+            for i, t in enumerate(cfg.tracks)]
+    for car in cars:
+        car.start()
+    try:
+        while any(c.is_alive() for c in cars):
+            if _should_stop(cfg, core):
+                stop.set()
+            time.sleep(0.1)
+    finally:
+        stop.set()
+        for car in cars:
+            car.join(timeout=60)
+        service.stopped.set()
+        trainer.join(timeout=120)
+        if broker is not None:
+            broker.stop()
+    failed = {k: v for k, v in results.items() if isinstance(v, Exception)}
+    if failed:
+        raise RuntimeError(f"cars failed: {failed}")
+    result = _summarise(cfg, core, results, time.monotonic() - t0)
+    (workdir / "summary.json").write_text(result.to_json())
+    return result
+
+
+def _drive_car(cfg, index, track, url, workdir, stop, results) -> None:
+    settings = _CarSettings(cfg, index, track, url)
+    try:
+        results[settings.L2D_CAR_ID] = drive(settings, model=cfg.agent, episodes=cfg.episodes,
+                                             car_path=workdir / settings.L2D_CAR_ID, quiet=True,
+                                             stop_event=stop)
+    except Exception as e:  # reported by run_loop
+        results[settings.L2D_CAR_ID] = e
+
+
+def _should_stop(cfg: LoopConfig, core: TrainerCore) -> bool:
+    if cfg.max_steps is not None and core.total_steps >= cfg.max_steps:
+        return True
+    return cfg.stop_at_full and any(h["return"] >= FULL_RETURN for h in core.history)
+
+
+def _summarise(cfg, core, results, wall_s) -> LoopResult:
+    trained = {h["episode_id"]: h for h in core.history}
+    rows = []
+    for car_id, res in sorted(results.items()):
+        for ep in res.episodes:
+            t = trained.get(ep["episode_id"], {})
+            rows.append({"car_id": car_id, "episode_id": ep["episode_id"], "steps": ep["steps"],
+                         "return": ep["return"], "terminal": ep["terminal"],
+                         "policy_version": t.get("drove_with"),
+                         "driving_s": round(ep["driving_s"], 3),
+                         "waiting_s": round(ep["policy_wait_s"], 3),
+                         "upload_s": _round(res.upload_s.get(ep["episode_id"])),
+                         "train_s": _round(t.get("train_s"))})
+    first = next((r for r in rows if r["return"] >= FULL_RETURN), None)
+    return LoopResult(config=asdict(cfg), episodes=rows, wall_s=round(wall_s, 2),
+                      first_full=first)
+
+
+def _round(x: float | None) -> float | None:
+    return None if x is None else round(x, 3)

@@ -1,0 +1,32 @@
+"""The benchmark runner: broker + trainer + several sim cars, one replay, timed episodes."""
+
+import json
+
+from donkey_l2d.runner import LoopConfig, run_loop
+
+
+def test_two_cars_one_trainer(tmp_path):
+    cfg = LoopConfig(tracks=("1", "3"), episodes=2, episode_steps=150, warmup_steps=2)
+    result = run_loop(cfg, tmp_path)
+    assert len(result.episodes) == 4
+    assert {e["car_id"] for e in result.episodes} == {"car1", "car2"}
+    for e in result.episodes:
+        assert e["train_s"] is not None and e["upload_s"] is not None
+        assert e["driving_s"] > 0 and e["policy_version"] is not None
+    state = json.loads((tmp_path / "trainer" / "checkpoint" / "state.json").read_text())
+    assert len(state["index"]) == len(set(state["index"])) == 4
+    assert sorted(state["index"]) == sorted(e["episode_id"] for e in result.episodes)
+    # each car waited for weights newer than those it last drove with
+    for car in ("car1", "car2"):
+        versions = [e["policy_version"] for e in result.episodes if e["car_id"] == car]
+        assert versions == sorted(versions) and len(set(versions)) == 2
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["config"]["tracks"] == ["1", "3"] and len(summary["episodes"]) == 4
+
+
+def test_stops_at_a_step_budget(tmp_path):
+    cfg = LoopConfig(tracks=("2",), episodes=50, max_steps=120, episode_steps=150,
+                     warmup_steps=2, train_while_driving=True)
+    result = run_loop(cfg, tmp_path)
+    steps = sum(e["steps"] for e in result.episodes)
+    assert 120 <= steps < 120 + 2 * 150 and len(result.episodes) < 50
