@@ -136,7 +136,7 @@ def _assemble(s, cfg, episodes, car_path, quiet, started, stop_event=None) -> _B
         detector.reset()
         pd.reset()
 
-    link = _add_link(veh, s, policy, pilot, car_path, started)
+    link = _add_link(veh, s, policy, pilot, car_path, started, quiet)
     manager = EpisodeManager(task, max_steps=s.L2D_MAX_EPISODE_STEPS,
                              warmup_steps=s.L2D_WARMUP_STEPS, auto_start=s.SIM,
                              max_episodes=episodes, on_reset=on_reset,
@@ -186,23 +186,43 @@ class _LinkGate:
     """When may the next episode start? Only with weights from the trainer, and (unless
     TRAIN_WHILE_DRIVING) only with weights newer than the last episode drove with."""
 
-    def __init__(self, link, pilot: PilotPart, train_while_driving: bool) -> None:
+    def __init__(self, link, pilot: PilotPart, train_while_driving: bool, quiet: bool) -> None:
         self.link = link
         self.pilot = pilot
         self.train_while_driving = train_while_driving
+        self.quiet = quiet
         self.driven = -1
+        self._waiting_since: float | None = None
+        self._told = 0.0
 
     def ready(self) -> bool:
-        if self.link.weights_version < 0:
-            return False
-        return self.train_while_driving or self.pilot.newest_version > self.driven
+        ok = self.link.weights_version >= 0 and (
+            self.train_while_driving or self.pilot.newest_version > self.driven)
+        self._tell_while_waiting(ok)
+        return ok
+
+    def _tell_while_waiting(self, ok: bool) -> None:
+        """A car standing still with no word is a car people unplug: say why, now and then."""
+        now = time.monotonic()
+        if ok:
+            self._waiting_since = None
+            return
+        if self._waiting_since is None:
+            self._waiting_since = self._told = now
+        elif not self.quiet and now - self._told > 10.0:
+            self._told = now
+            where = f"{self.link.url.host}:{self.link.url.port}"
+            state = "connected" if self.link.connected.is_set() else "NOT connected"
+            print(f"waiting {now - self._waiting_since:.0f} s for weights newer than "
+                  f"v{self.driven} from the trainer ({state} to {where})", flush=True)
 
     def episode_done(self, path: Path) -> None:
         self.driven = self.pilot.policy.version
         self.link.submit(path, self.driven)
 
 
-def _add_link(veh, s: L2DSettings, policy, pilot: PilotPart, car_path: Path, started: list):
+def _add_link(veh, s: L2DSettings, policy, pilot: PilotPart, car_path: Path, started: list,
+              quiet: bool):
     if not s.L2D_BROKER_URL:
         return None
     if not hasattr(policy, "spec"):
@@ -220,7 +240,7 @@ def _add_link(veh, s: L2DSettings, policy, pilot: PilotPart, car_path: Path, sta
     started.append(link)
     veh.add(link, outputs=[ch.LINK_CONNECTED, ch.LINK_WEIGHTS_VERSION, ch.LINK_PENDING],
             threaded=True)
-    return _LinkGate(link, pilot, s.TRAIN_WHILE_DRIVING)
+    return _LinkGate(link, pilot, s.TRAIN_WHILE_DRIVING, quiet)
 
 
 def _report_episodes(manager: EpisodeManager, recorder: EpisodeRecorder, veh, quiet: bool,

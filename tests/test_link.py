@@ -219,3 +219,49 @@ def test_embedded_broker_needs_no_install(tmp_path):
     trainer.communicate(timeout=60)
     assert trainer.returncode == 0
     assert len(_state(tmp_path / "trainer")["index"]) == 2
+
+
+def test_sigterm_checkpoints_and_exits_zero_and_tensorboard_logs(mosquitto, tmp_path):
+    data = tmp_path / "trainer"
+    trainer = _trainer(mosquitto.url, data)
+    car = _car(tmp_path)
+    run = _drive(car, mosquitto.url, 2)
+    _, err = run.communicate(timeout=120)
+    assert run.returncode == 0, err
+    trainer.send_signal(signal.SIGTERM)
+    out, err = trainer.communicate(timeout=60)
+    assert trainer.returncode == 0, err
+    assert _state(data)["policy_version"] == 2
+    assert list((data / "runs").glob("example-*/events.out.tfevents.*"))
+
+
+def test_embedded_broker_with_users(tmp_path):
+    from brokers import free_port
+
+    port = free_port()
+    (tmp_path / "users").write_text("car1:pw-car1\ntrainer:pw-trainer\n")
+    (tmp_path / "pw").write_text("pw-trainer\n")
+    trainer = subprocess.Popen([BIN / "donkey-l2d-trainer", "--agent", "example",
+                                "--embedded-broker", "--port", str(port), "--broker-users",
+                                str(tmp_path / "users"), "--username", "trainer",
+                                "--password-file", str(tmp_path / "pw"), "--data-dir",
+                                str(tmp_path / "trainer"), "--max-episodes", "1"],
+                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 20
+    while time.monotonic() < deadline and "waiting for" not in (trainer.stdout.readline() or ""):
+        pass
+    anonymous = _car(tmp_path / "a")
+    run = _drive(anonymous, f"mqtt://127.0.0.1:{port}", 1)
+    time.sleep(3)
+    assert run.poll() is None  # refused by the broker: it waits for weights, drives nothing
+    run.kill()
+    run.communicate()
+    assert not list((anonymous / "data").glob("episode-*"))
+    (tmp_path / "carpw").write_text("pw-car1\n")
+    car = _car(tmp_path / "b", FAST + "L2D_BROKER_USERNAME = 'car1'\n"
+                                      f"L2D_BROKER_PASSWORD_FILE = '{tmp_path / 'carpw'}'\n")
+    run = _drive(car, f"mqtt://127.0.0.1:{port}", 1)
+    _, err = run.communicate(timeout=120)
+    assert run.returncode == 0, err
+    trainer.communicate(timeout=60)
+    assert trainer.returncode == 0

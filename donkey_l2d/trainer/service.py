@@ -13,6 +13,7 @@ import queue
 import signal
 import sys
 import threading
+import time
 from pathlib import Path
 
 from .. import protocol
@@ -37,6 +38,7 @@ class TrainerService:
         self.stopped = threading.Event()
         self.connected = threading.Event()
         self.episodes_trained = 0
+        self.tb = None
         url = parse_broker_url(broker_url)
         self.client = make_client(url, client_id=f"l2d-trainer-{car_id or 'all'}",
                                   username=username, password=password, tls_ca=tls_ca)
@@ -111,6 +113,15 @@ class TrainerService:
         return status.role == "car" and status.state == "online"
 
     def _report(self, car_id: str, out) -> None:
+        if self.tb is not None:
+            step = self.core.total_steps
+            self.tb.add_scalar(f"episode/return/{car_id}", out.episode_return, step)
+            self.tb.add_scalar("episode/return", out.episode_return, step)
+            self.tb.add_scalar("episode/steps", out.steps, step)
+            self.tb.add_scalar("time/train_s", out.train_s, step)
+            for key, value in out.metrics.items():
+                self.tb.add_scalar(key, value, step)
+            self.tb.flush()
         if self.quiet:
             return
         losses = " ".join(f"{k.split('/')[-1]}={v:.3g}" for k, v in out.metrics.items())
@@ -131,6 +142,7 @@ class TrainerService:
             print(f"trainer: agent {self.core.agent}, policy v{self.core.policy_version}, "
                   f"{len(self.core.index)} episodes so far; waiting for "
                   f"{self._episodes_filter()} on {self.url.host}:{self.url.port}", flush=True)
+        self.tb = _tensorboard(self.core)
         worker = threading.Thread(target=self._work, name="l2d-trainer-worker", daemon=True)
         worker.start()
         try:
@@ -141,7 +153,20 @@ class TrainerService:
             worker.join(timeout=600)  # let the current update finish: it then checkpoints
             self.client.loop_stop()
             self.client.disconnect()
+            if self.tb is not None:
+                self.tb.close()
         return 0
+
+
+def _tensorboard(core: TrainerCore):
+    """A TensorBoard writer in ``<data>/runs/<agent>-<time>`` (None without tensorboard)."""
+    try:
+        from torch.utils.tensorboard import SummaryWriter
+    except ImportError:  # pragma: no cover - tensorboard is a dependency
+        logger.warning("tensorboard is not installed: no TensorBoard logs")
+        return None
+    folder = core.data_dir / "runs" / f"{core.agent}-{time.strftime('%Y%m%d-%H%M%S')}"
+    return SummaryWriter(str(folder))
 
 
 def _parse(argv: list[str] | None) -> argparse.Namespace:
@@ -151,6 +176,10 @@ def _parse(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument("--embedded-broker", action="store_true",
                    help="start an in-process broker on 127.0.0.1 (no install needed)")
     p.add_argument("--port", type=int, default=1883, help="embedded broker port")
+    p.add_argument("--bind", default="127.0.0.1",
+                   help="embedded broker address (default loopback only; 0.0.0.0 for a car)")
+    p.add_argument("--broker-users", default=None,
+                   help="embedded broker: a file of name:password lines; anonymous refused")
     group = p.add_mutually_exclusive_group()
     group.add_argument("--car-id", default="car1")
     group.add_argument("--all-cars", action="store_true", help="serve every car id")
@@ -167,6 +196,19 @@ def _parse(argv: list[str] | None) -> argparse.Namespace:
     return p.parse_args(argv)
 
 
+def _read_users(path: str | None) -> dict[str, str] | None:
+    if not path:
+        return None
+    users = {}
+    for n, line in enumerate(Path(path).read_text().splitlines(), 1):
+        if line.strip() and not line.startswith("#"):
+            name, sep, password = line.partition(":")
+            if not sep or not name or not password:
+                raise ValueError(f"{path}:{n}: expected name:password")
+            users[name.strip()] = password.strip()
+    return users
+
+
 def main(argv: list[str] | None = None) -> int:
     args = _parse(argv)
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
@@ -180,7 +222,8 @@ def main(argv: list[str] | None = None) -> int:
         if args.password_file:
             password = Path(args.password_file).read_text().splitlines()[0]
         if args.embedded_broker:
-            broker = EmbeddedBroker(port=args.port)
+            broker = EmbeddedBroker(host=args.bind, port=args.port,
+                                    users=_read_users(args.broker_users))
             broker.start()
         core = TrainerCore(args.agent, args.data_dir, task=args.task, preset=args.preset,
                            updates=args.updates, seed=args.seed)
