@@ -31,6 +31,15 @@ def _add_bench(sub) -> None:
     t.add_argument("--rounds", type=int, default=30)
     t.add_argument("--broker", default=None, help="use this broker instead of a private one")
     t.add_argument("--json", action="store_true", help="print one JSON object")
+    ln = bsub.add_parser("learn", help="driving steps to the first full episode, per seed")
+    ln.add_argument("--agent", required=True)
+    ln.add_argument("--track", default="1")
+    ln.add_argument("--seeds", type=int, default=3)
+    ln.add_argument("--max-steps", type=int, default=10_000, help="driving-step budget per seed")
+    ln.add_argument("--updates", type=int, default=None, help="updates per episode")
+    ln.add_argument("--preset", default=None)
+    ln.add_argument("--out", default=None, help="run folder (default: runs/learn-...)")
+    ln.add_argument("--json", action="store_true", help="print the summary JSON")
     lp = bsub.add_parser("loop", help="broker + trainer + sim cars to a stop; per-episode timing")
     lp.add_argument("--agent", default="example")
     lp.add_argument("--tracks", default="1", help="one sim car per track, e.g. 1,2,3")
@@ -140,7 +149,31 @@ def _cmd_loop(args) -> int:
     return 0
 
 
+def _cmd_learn(args) -> int:
+    from .bench.learn import bench_learn
+
+    if args.seeds < 1 or args.max_steps < 1:
+        raise ValueError("--seeds and --max-steps must be >= 1")
+    result = bench_learn(args.agent, track=args.track, seeds=args.seeds,
+                         max_steps=args.max_steps, out=args.out, updates=args.updates,
+                         preset=args.preset, progress=not args.json)
+    if args.json:
+        print(json.dumps({k: v for k, v in result.items() if k != "per_seed"}))
+        return 0
+    for s in result["per_seed"]:
+        got = s["steps_to_first_full"]
+        print(f"seed {s['seed']}: " + (f"first full episode after {got} driving steps, "
+              f"{s['episodes_to_first_full']} episodes, {s['disengagements_to_first_full']} "
+              "disengagements" if got is not None else
+              f"no full episode in {s['driving_steps']} driving steps") +
+              f"; wall {s['wall_s']} s {s['wall_split_s']}")
+    print(f"results: {result['out']}/learn.json, {result['out']}/learning_curve.png")
+    return 0
+
+
 def _cmd_bench(args) -> int:
+    if args.bench == "learn":
+        return _cmd_learn(args)
     if args.bench == "loop":
         return _cmd_loop(args)
     if args.bench == "transfer":

@@ -34,6 +34,7 @@ class L2DSettings:
     L2D_CAR_ID: str = "car1"
     DRIVE_LOOP_HZ: float = 20.0
     DATA_PATH: str = "data"
+    MODELS_PATH: str = "models"
     # speed controller (paper gains, per control step)
     PD_KP: float = 0.005
     PD_KD: float = 0.05

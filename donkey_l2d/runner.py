@@ -66,8 +66,10 @@ class _CarSettings:
         self.SIM_REALTIME = cfg.realtime
 
 
-def run_loop(cfg: LoopConfig, workdir: str | Path) -> LoopResult:
-    """Run to the stop condition; writes ``workdir/summary.json`` and returns the result."""
+def run_loop(cfg: LoopConfig, workdir: str | Path, on_progress=None) -> LoopResult:
+    """Run to the stop condition; writes ``workdir/summary.json`` and returns the result.
+    ``on_progress(total_steps, last_trained_episode_or_None)`` is called a few times a second
+    (progress bars)."""
     workdir = Path(workdir)
     workdir.mkdir(parents=True, exist_ok=True)
     broker = None if cfg.broker else EmbeddedBroker().start()
@@ -91,6 +93,8 @@ def run_loop(cfg: LoopConfig, workdir: str | Path) -> LoopResult:
         while any(c.is_alive() for c in cars):
             if _should_stop(cfg, core):
                 stop.set()
+            if on_progress is not None:
+                on_progress(core.total_steps, core.history[-1] if core.history else None)
             time.sleep(0.1)
     finally:
         stop.set()

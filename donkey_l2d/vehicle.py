@@ -21,7 +21,7 @@ from typing import Any
 
 from . import channels as ch
 from ._donkeycar import new_vehicle
-from .agents import PolicyContext, make_policy
+from .agents import PolicyContext, load_policy
 from .config import ConfigError, L2DSettings
 from .hardware import HardwareError
 from .parts.episode import EpisodeManager
@@ -104,7 +104,8 @@ def _assemble(s, cfg, episodes, car_path, quiet, started, stop_event=None) -> _B
         from .sim.world import SimConfig, SimWorld
 
         world = SimWorld(SimConfig(track=s.SIM_TRACK, seed=s.SIM_SEED))
-    policy = make_policy(s.L2D_MODEL, PolicyContext(task=task, seed=s.SIM_SEED, world=world))
+    policy, agent = load_policy(s.L2D_MODEL, PolicyContext(task=task, seed=s.SIM_SEED,
+                                                           world=world))
 
     if s.SIM:
         sensors = [(SimCamera(world), [], [ch.CAM_IMAGE], False),
@@ -136,14 +137,14 @@ def _assemble(s, cfg, episodes, car_path, quiet, started, stop_event=None) -> _B
         detector.reset()
         pd.reset()
 
-    link = _add_link(veh, s, policy, pilot, car_path, started, quiet)
+    link = _add_link(veh, s, agent, policy, pilot, car_path, started, quiet)
     manager = EpisodeManager(task, max_steps=s.L2D_MAX_EPISODE_STEPS,
                              warmup_steps=s.L2D_WARMUP_STEPS, auto_start=s.SIM,
                              max_episodes=episodes, on_reset=on_reset,
                              ready_check=link.ready if link else None)
     recorder = EpisodeRecorder(
         s.data_path(car_path),
-        metadata={"car_id": s.L2D_CAR_ID, "task": task.name, "model": s.L2D_MODEL,
+        metadata={"car_id": s.L2D_CAR_ID, "task": task.name, "model": agent,
                   "world": f"sim {world.track.name}" if world else "real"})
     veh.add(detector, inputs=[ch.CAM_IMAGE, ch.USER_STOP],
             outputs=[ch.DISENGAGED, ch.DARK_FRACTION])
@@ -221,20 +222,21 @@ class _LinkGate:
         self.link.submit(path, self.driven)
 
 
-def _add_link(veh, s: L2DSettings, policy, pilot: PilotPart, car_path: Path, started: list,
-              quiet: bool):
+def _add_link(veh, s: L2DSettings, agent: str, policy, pilot: PilotPart, car_path: Path,
+              started: list, quiet: bool):
     if not s.L2D_BROKER_URL:
         return None
     if not hasattr(policy, "spec"):
-        raise ConfigError(f"model {s.L2D_MODEL!r} does not learn, so it needs no trainer: "
+        raise ConfigError(f"model {agent!r} does not learn, so it needs no trainer: "
                           "drop --broker / L2D_BROKER_URL, or drive a trainable model")
     from .parts.link import CarLink
 
     password = None
     if s.L2D_BROKER_PASSWORD_FILE:
         password = Path(s.L2D_BROKER_PASSWORD_FILE).expanduser().read_text().splitlines()[0]
-    link = CarLink(s.L2D_BROKER_URL, s.L2D_CAR_ID, s.data_path(car_path), agent=s.L2D_MODEL,
+    link = CarLink(s.L2D_BROKER_URL, s.L2D_CAR_ID, s.data_path(car_path), agent=agent,
                    spec=policy.spec(), on_weights=pilot.offer_weights,
+                   models_dir=Path(car_path) / s.MODELS_PATH,
                    username=s.L2D_BROKER_USERNAME or None, password=password,
                    tls_ca=s.L2D_BROKER_TLS_CA or None, resend_after_s=s.L2D_RESEND_AFTER_S)
     started.append(link)

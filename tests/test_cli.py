@@ -42,3 +42,22 @@ def test_bench_transfer_small(capsys):
 def test_bench_transfer_without_a_broker_is_one_clear_error(capsys):
     assert main(["bench", "transfer", "--rounds", "1", "--broker", "mqtt://127.0.0.1:1"]) == 2
     assert "cannot reach the broker" in capsys.readouterr().err
+
+
+def test_bench_learn_counts_before_the_first_full_episode(tmp_path, capsys):
+    from donkey_l2d.bench.learn import first_full
+
+    eps = [{"steps": 50, "return": 39.0, "terminal": True},
+           {"steps": 300, "return": 289.0, "terminal": True},
+           {"steps": 1000, "return": 1000.0, "terminal": False},
+           {"steps": 10, "return": -1.0, "terminal": True}]
+    assert first_full(eps) == {"steps": 350, "episodes": 2, "disengagements": 2}
+    assert first_full(eps[:2]) == {"steps": None, "episodes": None, "disengagements": None}
+    rc = main(["bench", "learn", "--agent", "example", "--seeds", "1", "--max-steps", "120",
+               "--out", str(tmp_path), "--json"])
+    assert rc == 0
+    result = json.loads(capsys.readouterr().out)
+    assert result["steps_to_first_full"] == [None]  # 120 steps are not enough for anyone
+    assert (tmp_path / "learning_curve.png").stat().st_size > 10_000
+    saved = json.loads((tmp_path / "learn.json").read_text())
+    assert saved["per_seed"][0]["driving_steps"] >= 120

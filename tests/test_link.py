@@ -68,6 +68,8 @@ def test_five_episodes_and_five_weight_versions(mosquitto, tmp_path):
     assert versions == [0, 1, 2, 3, 4]  # each episode drove with the weights of the one before
     assert _state(tmp_path / "trainer")["policy_version"] == 5
     assert t_out.count("-> policy v") == 5
+    kept = car / "models" / "example-latest.l2dw"  # the newest weights, to drive offline
+    assert protocol.read_weights_header(kept.read_bytes()).policy_version == 5
 
 
 def test_broker_outage_loses_and_duplicates_nothing(mosquitto, tmp_path):

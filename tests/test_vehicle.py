@@ -155,3 +155,26 @@ def test_drive_in_process_returns_the_episodes(tmp_path):
     result = drive(_Cfg(), model="random", episodes=2, car_path=tmp_path, quiet=True)
     assert len(result.episodes) == 2 and len(result.tubs) == 2
     assert all(os.path.isdir(t) for t in result.tubs)
+
+
+def test_drive_a_weights_file_without_a_trainer(car, tmp_path):
+    import numpy as np
+
+    from donkey_l2d import protocol
+
+    tensors = {"W": np.zeros((2, 102), np.float32), "log_std": np.full(2, -2.0, np.float32)}
+    good = tmp_path / "example-v7.l2dw"
+    good.write_bytes(protocol.pack_weights(tensors, agent="example", policy_version=7,
+                                           config_hash="t"))
+    _clear(car)
+    res = _manage(car, f"--model={good}", "--sim", "--episodes=1")
+    assert res.returncode == 0, res.stderr
+    (tub,) = _tubs(car)
+    assert {r[ch.POLICY_VERSION] for r in _records(tub)} == {7}
+    bad = tmp_path / "broken.l2dw"
+    bad.write_bytes(good.read_bytes()[:-3])
+    res = _manage(car, f"--model={bad}", "--sim", "--episodes=1")
+    assert res.returncode != 0 and len(res.stderr.strip().splitlines()) == 1
+    assert "weights file" in res.stderr
+    res = _manage(car, f"--model={tmp_path / 'missing.l2dw'}", "--sim")
+    assert res.returncode != 0 and "cannot read the weights file" in res.stderr

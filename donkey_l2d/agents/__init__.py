@@ -54,6 +54,34 @@ def make_policy(name: str, context: PolicyContext) -> Policy:
     return get_agent(name).make_policy(context)
 
 
+WEIGHTS_SUFFIX = ".l2dw"
+
+
+def load_policy(model: str, context: PolicyContext) -> tuple[Policy, str]:
+    """``model`` is an agent name, or a weights file (``*.l2dw``, the wire format the trainer
+    publishes and the car keeps in ``models/``); returns the policy and its agent's name."""
+    from pathlib import Path
+
+    if not model.endswith(WEIGHTS_SUFFIX) and not Path(model).is_file():
+        return make_policy(model, context), model
+    from .. import protocol
+
+    path = Path(model).expanduser()
+    try:
+        message = path.read_bytes()
+    except OSError as e:
+        raise ValueError(f"cannot read the weights file {path}: {e.strerror}") from e
+    try:
+        agent = protocol.read_weights_header(message).agent
+        policy = make_policy(agent, context)
+        header, tensors = protocol.unpack_weights(message, expected_agent=agent,
+                                                  expected_spec=policy.spec())
+    except protocol.ProtocolError as e:
+        raise ValueError(f"weights file {path}: {e.reason}") from e
+    policy.load_weights(tensors, header.policy_version)
+    return policy, agent
+
+
 def make_learner(name: str, task: Any, preset: str | None = None, seed: int = 0) -> Learner:
     spec = get_agent(name)
     if spec.make_learner is None:

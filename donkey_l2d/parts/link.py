@@ -35,7 +35,8 @@ class CarLink:
                  spec: dict, on_weights: Callable[[dict, int], None] | None = None,
                  username: str | None = None, password: str | None = None,
                  tls_ca: str | None = None, limits: protocol.Limits | None = None,
-                 resend_after_s: float = 30.0, flush_timeout_s: float = 10.0) -> None:
+                 resend_after_s: float = 30.0, flush_timeout_s: float = 10.0,
+                 models_dir: str | Path | None = None) -> None:
         self.url = parse_broker_url(broker_url)
         self.car_id = car_id
         self.data_dir = Path(data_dir)
@@ -45,6 +46,7 @@ class CarLink:
         self.limits = limits or protocol.Limits()
         self.resend_after_s = resend_after_s
         self.flush_timeout_s = flush_timeout_s
+        self.models_dir = Path(models_dir) if models_dir else None
         self.connected = threading.Event()
         self.weights_version = -1
         self.rejected_weights = 0
@@ -161,8 +163,20 @@ class CarLink:
         if header.policy_version <= self.weights_version:
             return
         self.weights_version = header.policy_version
+        self._keep(payload)
         if self.on_weights is not None:
             self.on_weights(tensors, header.policy_version)
+
+    def _keep(self, payload: bytes) -> None:
+        """The newest valid weights, as received, in ``models/<agent>-latest.l2dw``: drive
+        them later without a trainer (``--model models/<agent>-latest.l2dw``)."""
+        if self.models_dir is None:
+            return
+        self.models_dir.mkdir(parents=True, exist_ok=True)
+        final = self.models_dir / f"{self.agent}-latest.l2dw"
+        tmp = final.with_suffix(".tmp")
+        tmp.write_bytes(payload)
+        tmp.replace(final)
 
     # --- part --------------------------------------------------------------------------------
     def update(self) -> None:
