@@ -31,6 +31,17 @@ def _add_bench(sub) -> None:
     t.add_argument("--rounds", type=int, default=30)
     t.add_argument("--broker", default=None, help="use this broker instead of a private one")
     t.add_argument("--json", action="store_true", help="print one JSON object")
+    la = bsub.add_parser("latency", help="car-side step (preprocess + policy), one thread")
+    la.add_argument("--agent", required=True)
+    la.add_argument("--steps", type=int, default=1000)
+    la.add_argument("--preset", default=None)
+    la.add_argument("--json", action="store_true", help="print one JSON object")
+    up = bsub.add_parser("updates", help="seconds per learner update and per full episode")
+    up.add_argument("--agent", required=True)
+    up.add_argument("--preset", default=None)
+    up.add_argument("--updates", type=int, default=50, help="updates to time")
+    up.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's)")
+    up.add_argument("--json", action="store_true", help="print one JSON object")
     ln = bsub.add_parser("learn", help="driving steps to the first full episode, per seed")
     ln.add_argument("--agent", required=True)
     ln.add_argument("--track", default="1")
@@ -172,6 +183,13 @@ def _cmd_learn(args) -> int:
 
 
 def _cmd_bench(args) -> int:
+    if args.bench in ("latency", "updates"):
+        from .bench.agents import bench_latency, bench_updates
+
+        if args.bench == "latency":
+            return _print_result(bench_latency(args.agent, args.steps, args.preset), args.json)
+        return _print_result(bench_updates(args.agent, args.preset, args.updates, args.threads),
+                             args.json)
     if args.bench == "learn":
         return _cmd_learn(args)
     if args.bench == "loop":

@@ -61,3 +61,14 @@ def test_bench_learn_counts_before_the_first_full_episode(tmp_path, capsys):
     assert (tmp_path / "learning_curve.png").stat().st_size > 10_000
     saved = json.loads((tmp_path / "learn.json").read_text())
     assert saved["per_seed"][0]["driving_steps"] >= 120
+
+
+def test_bench_latency_and_updates(capsys):
+    assert main(["bench", "latency", "--agent", "example", "--steps", "50", "--json"]) == 0
+    lat = json.loads(capsys.readouterr().out)
+    assert 0 < lat["p50_ms"] <= lat["p99_ms"] <= lat["max_ms"]
+    assert main(["bench", "updates", "--agent", "example", "--updates", "3", "--json"]) == 0
+    up = json.loads(capsys.readouterr().out)
+    assert up["updates_per_full_episode"] == 10
+    assert up["train_s_per_full_episode"] == round(up["s_per_update"] * 10, 3)
+    assert main(["bench", "updates", "--agent", "random"]) == 2  # random does not learn

@@ -91,6 +91,11 @@ class Learner(abc.ABC):
     def policy_weights(self) -> dict[str, np.ndarray]:
         """The tensors the car's policy loads (float32, finite)."""
 
+    def updates_for(self, episode_steps: int) -> int:
+        """How many updates ``train(None)`` runs after an episode of ``episode_steps`` steps
+        (a fixed count, or a train ratio); benchmarks use it to price a full episode."""
+        raise NotImplementedError
+
     def policy_spec(self) -> TensorSpec:
         return spec_of(self.policy_weights())
 

@@ -138,6 +138,9 @@ class ExampleLearner(Learner):
         return {"train/replay_steps": float(len(self.G)), "train/std": float(std[0]),
                 "losses/weight_norm": float(np.linalg.norm(self.weights["W"]))}
 
+    def updates_for(self, episode_steps: int) -> int:
+        return self.config.updates
+
     def policy_weights(self) -> dict[str, np.ndarray]:
         return {k: v.copy() for k, v in self.weights.items()}
 

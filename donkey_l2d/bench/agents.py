@@ -1,0 +1,88 @@
+"""``donkey-l2d bench latency`` and ``bench updates``: an agent's speed on this machine.
+
+latency: the car-side step (preprocess + policy) on one thread over 1000 frames of the sim's
+camera, with trained-size weights loaded. updates: seconds per learner update at the agent's
+configured batch, and what the updates after one full 1000-step episode cost.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from ..agents import PolicyContext, make_learner, make_policy
+from ..agents.base import Episode
+from ..sim.world import SimConfig, SimWorld
+from ..tasks import MAX_EPISODE_STEPS, get_task
+
+
+def _one_thread() -> None:
+    import cv2
+    import torch
+
+    cv2.setNumThreads(1)
+    torch.set_num_threads(1)
+
+
+def _frames(n: int, seed: int = 0) -> list[np.ndarray]:
+    world = SimWorld(SimConfig(track="1", seed=seed))
+    frames = []
+    for i in range(n):
+        world.step(0.114 + 0.3 * np.sin(i / 15), 0.2)
+        frames.append(world.observe().image)
+    return frames
+
+
+def bench_latency(agent: str, steps: int = 1000, preset: str | None = None) -> dict:
+    _one_thread()
+    task = get_task("steer")
+    policy = make_policy(agent, PolicyContext(task=task))
+    learner = make_learner(agent, task, preset=preset)
+    policy.load_weights(learner.policy_weights(), 1)  # trained-size weights, not "untrained"
+    policy.reset()
+    frames = _frames(min(steps, 200))
+    times = np.empty(steps)
+    for i in range(steps):
+        img = frames[i % len(frames)]
+        t0 = time.perf_counter()
+        policy.act(img, 0.5)
+        times[i] = time.perf_counter() - t0
+    ms = times[10:] * 1000  # the first calls warm caches
+    return {"bench": "latency", "agent": agent, "steps": steps, "threads": 1,
+            "p50_ms": round(float(np.median(ms)), 4),
+            "p99_ms": round(float(np.percentile(ms, 99)), 4), "max_ms": round(float(ms.max()), 4)}
+
+
+def synthetic_episode(steps: int, seed: int = 0) -> Episode:
+    """Sim frames with random actions: the right shapes and pixel statistics for timing."""
+    rng = np.random.default_rng(seed)
+    frames = _frames(min(steps, 100), seed)
+    images = np.stack([frames[i % len(frames)] for i in range(steps)])
+    rewards = np.ones(steps, np.float32)
+    terminal = np.zeros(steps, bool)
+    truncated = np.zeros(steps, bool)
+    truncated[-1] = True
+    return Episode(episode_id=f"{seed:032x}", images=images,
+                   speeds=rng.uniform(0.3, 0.6, steps).astype(np.float32),
+                   actions=rng.uniform(-1, 1, (steps, 2)).astype(np.float32), rewards=rewards,
+                   terminal=terminal, truncated=truncated)
+
+
+def bench_updates(agent: str, preset: str | None = None, updates: int = 50,
+                  threads: int | None = None) -> dict:
+    import torch
+
+    if threads:
+        torch.set_num_threads(threads)
+    learner = make_learner(agent, get_task("steer"), preset=preset)
+    learner.add_episode(synthetic_episode(MAX_EPISODE_STEPS))
+    learner.train(updates=min(5, updates))  # warm-up: allocations, first-call overheads
+    t0 = time.perf_counter()
+    learner.train(updates=updates)
+    s_per_update = (time.perf_counter() - t0) / updates
+    per_episode = learner.updates_for(MAX_EPISODE_STEPS)
+    return {"bench": "updates", "agent": agent, "preset": preset or "default",
+            "updates_timed": updates, "threads": torch.get_num_threads(),
+            "s_per_update": round(s_per_update, 5), "updates_per_full_episode": per_episode,
+            "train_s_per_full_episode": round(s_per_update * per_episode, 3)}
