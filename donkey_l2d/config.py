@@ -64,6 +64,7 @@ class L2DSettings:
     L2D_BROKER_TLS_CA: str = ""
     TRAIN_WHILE_DRIVING: bool = False
     L2D_RESEND_AFTER_S: float = 30.0
+    L2D_MAX_MESSAGE_MB: int = 64
 
     @classmethod
     def from_cfg(cls, cfg: Any, **overrides: Any) -> L2DSettings:
@@ -92,6 +93,7 @@ class L2DSettings:
         need(self.DETECTOR_DEBOUNCE >= 1, "DETECTOR_DEBOUNCE", "must be >= 1")
         need(0 < self.DETECTOR_MIN_DARK_FRACTION < 1, "DETECTOR_MIN_DARK_FRACTION",
              "must be in (0, 1)")
+        need(self.L2D_MAX_MESSAGE_MB >= 1, "L2D_MAX_MESSAGE_MB", "must be >= 1")
         need(self.L2D_ODOMETRY in ("t265", "wheel"), "L2D_ODOMETRY", "must be 't265' or 'wheel'")
         need(bool(self.L2D_CAR_ID) and "/" not in self.L2D_CAR_ID and "+" not in self.L2D_CAR_ID
              and "#" not in self.L2D_CAR_ID, "L2D_CAR_ID",

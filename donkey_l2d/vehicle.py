@@ -222,6 +222,12 @@ class _LinkGate:
         self.link.submit(path, self.driven)
 
 
+def _limits(mib: int):
+    from . import protocol
+
+    return protocol.Limits(max_episode_bytes=mib * 2**20, max_weights_bytes=mib * 2**20)
+
+
 def _add_link(veh, s: L2DSettings, agent: str, policy, pilot: PilotPart, car_path: Path,
               started: list, quiet: bool):
     if not s.L2D_BROKER_URL:
@@ -238,7 +244,8 @@ def _add_link(veh, s: L2DSettings, agent: str, policy, pilot: PilotPart, car_pat
                    spec=policy.spec(), on_weights=pilot.offer_weights,
                    models_dir=Path(car_path) / s.MODELS_PATH,
                    username=s.L2D_BROKER_USERNAME or None, password=password,
-                   tls_ca=s.L2D_BROKER_TLS_CA or None, resend_after_s=s.L2D_RESEND_AFTER_S)
+                   tls_ca=s.L2D_BROKER_TLS_CA or None, resend_after_s=s.L2D_RESEND_AFTER_S,
+                   limits=_limits(s.L2D_MAX_MESSAGE_MB))
     started.append(link)
     veh.add(link, outputs=[ch.LINK_CONNECTED, ch.LINK_WEIGHTS_VERSION, ch.LINK_PENDING],
             threaded=True)

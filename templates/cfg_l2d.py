@@ -97,3 +97,4 @@ L2D_BROKER_TLS_CA = ""         # CA certificate for mqtts://
 TRAIN_WHILE_DRIVING = False    # True: drive the next episode with the weights at hand while the
                                # trainer trains (swap at the next episode); False: wait for them
 L2D_RESEND_AFTER_S = 30.0      # re-send an episode the trainer has not acked after this long
+L2D_MAX_MESSAGE_MB = 64        # largest episode or weights message sent or accepted (MiB)

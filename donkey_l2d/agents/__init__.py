@@ -93,3 +93,4 @@ def make_learner(name: str, task: Any, preset: str | None = None, seed: int = 0)
 def _load_builtins() -> None:
     # importing registers them, once
     from . import example, simple  # noqa: F401
+    from .sac import SACPolicy  # noqa: F401  (registers sac, sac-pixels)

@@ -191,6 +191,8 @@ def _parse(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument("--username", default=None)
     p.add_argument("--password-file", default=None, help="file whose first line is the password")
     p.add_argument("--tls-ca", default=None)
+    p.add_argument("--max-message-mb", type=int, default=64,
+                   help="largest episode or weights message accepted (MiB)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--quiet", action="store_true")
     return p.parse_args(argv)
@@ -225,8 +227,10 @@ def main(argv: list[str] | None = None) -> int:
             broker = EmbeddedBroker(host=args.bind, port=args.port,
                                     users=_read_users(args.broker_users))
             broker.start()
+        mib = args.max_message_mb * 2**20
+        limits = protocol.Limits(max_episode_bytes=mib, max_weights_bytes=mib)
         core = TrainerCore(args.agent, args.data_dir, task=args.task, preset=args.preset,
-                           updates=args.updates, seed=args.seed)
+                           updates=args.updates, seed=args.seed, limits=limits)
         service = TrainerService(core, broker.url if broker else args.broker,
                                  car_id=None if args.all_cars else args.car_id,
                                  username=args.username, password=password,

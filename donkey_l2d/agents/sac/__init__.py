@@ -1,0 +1,44 @@
+"""SAC+VAE, the L2D paper's model-free baseline, as agents ``sac`` and ``sac-pixels``.
+
+- ``config.py``: :class:`SACConfig`, every hyperparameter with its unit and source; presets.
+- ``networks.py``: VAE encoder/decoder, tanh-Gaussian actor, twin critic (torch, CPU).
+- ``policy.py``: :class:`SACPolicy`, the car side (inference only).
+- ``replay.py``, ``learner.py``, ``checkpoint.py``: the trainer side.
+
+``sac-pixels`` is the same SAC with the encoder trained by the critic loss only (no decoder),
+the baseline the paper reports as failing to learn. Both drive the same networks, so they
+share one weights spec.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+from .. import PolicyContext, register_agent
+from ..base import AgentSpec
+from .config import SACConfig, preset_names
+from .learner import SACLearner
+from .policy import SACPolicy
+
+__all__ = ["SACConfig", "SACLearner", "SACPolicy", "preset_names"]
+
+
+def _policy(name: str):
+    def make(ctx: PolicyContext) -> SACPolicy:
+        return SACPolicy(task=ctx.task, seed=ctx.seed, name=name)
+    return make
+
+
+def _learner(name: str, encoder_loss: str):
+    def make(task=None, preset: str | None = None, seed: int = 0) -> SACLearner:
+        config = replace(SACConfig.preset(preset), encoder_loss=encoder_loss)
+        return SACLearner(config, task=task, seed=seed, name=name)
+    return make
+
+
+register_agent(AgentSpec("sac", make_policy=_policy("sac"),
+                         make_learner=_learner("sac", "vae"),
+                         description="SAC+VAE (L2D paper's model-free baseline)"))
+register_agent(AgentSpec("sac-pixels", make_policy=_policy("sac-pixels"),
+                         make_learner=_learner("sac-pixels", "critic"),
+                         description="SAC from pixels: encoder trained by the critic only"))

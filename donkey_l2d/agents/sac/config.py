@@ -1,0 +1,154 @@
+"""SAC+VAE hyperparameters: one frozen dataclass, every field with its unit and source.
+
+Sources: "paper" = L2D paper (see /work/shared/L2D_FACTS.md, "SAC+VAE"); "orig" = the
+original L2D code, as the facts file reports it; "ours" = our choice, with the reason.
+
+Presets (``SACConfig.preset(name)``):
+
+- ``paper`` (the default): the paper's spec; what the paper leaves open is filled in below.
+- ``fast``: the same networks (so the same weights spec on the car), trained harder on the
+  little data of the first episodes: updates in proportion to the episode's steps (at least
+  ``min_updates``), lr 3e-4 and a faster temperature; see ``_PRESETS`` for the why.
+
+Network sizes are fields so the config records them, but every preset keeps the paper's
+sizes: the car builds its policy without a preset and validates weights against that spec.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from dataclasses import asdict, dataclass, fields, replace
+
+from .networks import Sizes
+
+
+@dataclass(frozen=True)
+class SACConfig:
+    # --- networks (fixed by the car's weights spec; paper) ---------------------------------
+    latent: int = 20
+    """VAE state size, units (paper)."""
+    hidden: int = 64
+    """MLP width of actor and critics, units (paper; the original code also used 64)."""
+    layers: int = 2
+    """MLP hidden layers of actor and critics (paper; the original code used 3)."""
+
+    # --- SAC (paper) -------------------------------------------------------------------------
+    gamma: float = 0.99
+    """Discount per control step (paper)."""
+    tau: float = 0.005
+    """Polyak rate of the target critics, per update (paper)."""
+    encoder_tau: float = 0.005
+    """Polyak rate of the target encoder, per update (orig kept an EMA target encoder; rate
+    not reported: ours = ``tau``, so target encoder and target critics age together)."""
+    target_entropy: float | None = None
+    """Entropy target, nats. None = -action_dim (paper: -2 for its 2-d action; Task 1 here
+    has a 1-d action (steering) and gets -1, Task 3 gets -2)."""
+    init_alpha: float = 0.1
+    """Initial temperature (not in the paper; ours, after SAC-AE (Yarats et al. 2019), the
+    same image SAC + autoencoder design on rewards of ~1 per step as here: with alpha=1 and
+    lr 1e-4 the temperature needs ~40 episodes to fall to 0.1)."""
+    lr: float = 1e-4
+    """Adam learning rate of encoder, decoder, actor and critics (paper: all networks)."""
+    alpha_lr: float = 1e-4
+    """Adam learning rate of log(alpha) (ours: the paper's "all networks" rate)."""
+    batch_size: int = 128
+    """Transitions per update (paper)."""
+    reward_scale: float = 1.0
+    """Multiplies the task reward before it enters the critic target (not in the paper;
+    ours: 1, the raw +1/-10 of Task 1, Q up to 1/(1-gamma) = 100)."""
+
+    # --- how much to train (paper + ours) ------------------------------------------------------
+    updates_per_episode: int = 600
+    """Updates after each episode, whatever its length (paper). Ignored when ``utd_ratio``
+    is set."""
+    utd_ratio: float | None = None
+    """Updates per driving step of the episode just added, the alternative to the fixed
+    count (ours; None = use ``updates_per_episode``)."""
+    min_updates: int = 0
+    """With ``utd_ratio``: at least this many updates after any episode (ours)."""
+    random_episodes: int = 2
+    """Episodes driven with uniform random actions before the policy drives (not in the paper;
+    ours: 2, Dreamer's original used 5-6 seed episodes; random steering leaves the track in
+    a few dozen steps, so 2 episodes cost ~100 driving steps and fill the VAE with views of
+    the track at many angles)."""
+    replay_capacity: int = 100_000
+    """Replay size, steps (ours: more than any paper run drove, ~1.6 kB a step: 160 MB)."""
+
+    # --- VAE (ours; the paper gives no weights) ----------------------------------------------
+    vae_beta: float = 1.0
+    """KL weight of the VAE loss (ours: 1, the plain VAE evidence lower bound)."""
+    vae_weight: float = 1.0
+    """Weight of the VAE loss against the critic loss on the shared encoder (ours)."""
+    encoder_loss: str = "vae"
+    """"vae": the encoder learns from the VAE loss and the critic loss (paper + ours);
+    "critic": from the critic loss only, no decoder (the paper's failing SAC-from-pixels)."""
+    critic_grad_to_encoder: bool = True
+    """Does the critic loss train the encoder? (paper: unspecified; ours: yes, as SAC-AE, the
+    design this follows: the critic shapes the state toward what predicts return, and it costs
+    nothing extra since the VAE loss backpropagates through the encoder anyway). The actor's
+    gradient never reaches the encoder (paper)."""
+
+    # --- compute -----------------------------------------------------------------------------
+    torch_threads: int | None = None
+    """torch intra-op threads the learner sets at construction (None: leave torch's default,
+    one per physical core: 2 on the L2D workstation class we measured)."""
+
+    def __post_init__(self) -> None:
+        if self.encoder_loss not in ("vae", "critic"):
+            raise ValueError(f"SACConfig.encoder_loss must be 'vae' or 'critic', got "
+                             f"{self.encoder_loss!r}")
+        if self.encoder_loss == "critic" and not self.critic_grad_to_encoder:
+            raise ValueError("SACConfig: encoder_loss='critic' trains the encoder through the "
+                             "critic only; it needs critic_grad_to_encoder=True")
+        for name in ("batch_size", "replay_capacity", "latent", "hidden"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"SACConfig.{name} must be >= 1, got {getattr(self, name)}")
+        if not (0.0 < self.tau <= 1.0 and 0.0 < self.encoder_tau <= 1.0):
+            raise ValueError(f"SACConfig: tau and encoder_tau must be in (0, 1], got "
+                             f"{self.tau}, {self.encoder_tau}")
+        if self.utd_ratio is not None and self.utd_ratio <= 0:
+            raise ValueError(f"SACConfig.utd_ratio must be > 0 or None, got {self.utd_ratio}")
+
+    def sizes(self, action_dim: int) -> Sizes:
+        return Sizes(latent=self.latent, hidden=self.hidden, layers=self.layers,
+                     action_dim=action_dim)
+
+    def updates_for(self, episode_steps: int) -> int:
+        """Updates ``train(None)`` runs after an episode of ``episode_steps`` steps."""
+        if self.utd_ratio is None:
+            return self.updates_per_episode
+        return max(self.min_updates, round(self.utd_ratio * episode_steps))
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    def hash(self) -> str:
+        return hashlib.sha256(json.dumps(self.to_dict(), sort_keys=True).encode()
+                              ).hexdigest()[:16]
+
+    @classmethod
+    def preset(cls, name: str | None = None, **overrides) -> SACConfig:
+        """A named preset (None: ``paper``), with field overrides on top."""
+        key = name or "paper"
+        if key not in _PRESETS:
+            raise ValueError(f"unknown SAC preset {name!r}; choose one of: "
+                             f"{', '.join(sorted(_PRESETS))}")
+        known = {f.name for f in fields(cls)}
+        bad = sorted(set(overrides) - known)
+        if bad:
+            raise ValueError(f"SACConfig has no field(s) {', '.join(bad)}")
+        return replace(cls(**_PRESETS[key]), **overrides)
+
+
+def preset_names() -> list[str]:
+    return sorted(_PRESETS)
+
+
+_PRESETS: dict[str, dict] = {
+    "paper": {},
+    # fast: on a 30-step early episode the paper's 600 updates replay each transition ~2500
+    # times (overfitting), on a 1000-step one only ~77 times; a fixed ratio spends the
+    # updates where the data is. 3e-4: the SAC paper's (Haarnoja et al. 2018) and SB3's lr.
+    "fast": {"utd_ratio": 1.0, "min_updates": 200, "lr": 3e-4, "alpha_lr": 3e-4},
+}

@@ -1,0 +1,288 @@
+"""The trainer side of SAC+VAE: replay, the networks, their losses and optimisers.
+
+One update (``SACLearner._update``), following L2D_FACTS ("SAC+VAE") and SAC-AE (Yarats et
+al. 2019) where the paper is silent:
+
+1. One encoder pass over the batch's observations gives the mean and log-variance; the mean
+   is the SAC state (with speed and control history). It is shared by the critic loss, the VAE
+   loss and (detached) the actor and temperature losses.
+2. Targets: the EMA target encoder's mean of the next observations serves both the next action
+   (sampled by the actor) and the EMA target critics; one encoder pass, no gradient.
+   SAC-AE runs the online encoder for the next action too; the target encoder lags it by
+   ~1/tau = 200 updates, a small difference for half the cost of the pass.
+3. Critic loss (+ VAE loss: sum of squared pixel errors + beta x KL) in ONE backward through
+   the encoder; one Adam step for encoder, decoder and critics (all at the paper's lr).
+4. Actor and temperature losses on the detached state: no actor gradient reaches the
+   encoder (paper). Then both target networks move by their Polyak rate.
+
+``sac-pixels`` (``encoder_loss="critic"``) drops the decoder: the encoder learns from the
+critic loss alone, the paper's SAC-from-pixels baseline.
+
+Checkpoints (``save``/``load``): all networks, the target networks, log(alpha), the three
+Adam states and both RNG states, in safetensors + JSON; no pickle. The replay is not saved:
+``load`` empties it and the trainer re-adds every stored episode (trainer/core.py), which
+rebuilds it exactly, episode counter (and so the random-exploration phase) included.
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import nn
+
+from ...tasks import Preprocess, Task, get_task
+from ..base import Episode, Learner
+from .checkpoint import flatten_optimizer, rng_from_json, rng_to_json, unflatten_optimizer
+from .config import SACConfig
+from .networks import Decoder, TwinCritic
+from .policy import action_dim_of, export_weights, policy_modules
+from .replay import Replay
+
+MODEL_FILE = "sac.safetensors"
+META_FILE = "sac.json"
+_METRICS = ("losses/critic", "losses/actor", "losses/alpha", "losses/vae_recon",
+            "losses/vae_kl", "train/q", "train/entropy")
+
+
+def _adam(params, lr: float) -> torch.optim.Adam:
+    # fused: one kernel for all parameters instead of a Python loop over them (~2x faster step)
+    return torch.optim.Adam(params, lr=lr, fused=True)
+
+
+def _frozen_copy(module: nn.Module) -> nn.Module:
+    target = copy.deepcopy(module)
+    target.requires_grad_(False)
+    return target
+
+
+class SACLearner(Learner):
+    """SAC+VAE (``encoder_loss="vae"``) or SAC from pixels (``"critic"``)."""
+
+    def __init__(self, config: SACConfig | None = None, task: Task | str | None = None,
+                 seed: int = 0, name: str = "sac") -> None:
+        self.config = c = config or SACConfig()
+        self.name = name
+        self.task = get_task(task) if isinstance(task, str) else (task or get_task("steer"))
+        self.action_dim = action_dim_of(self.task)
+        if c.torch_threads:
+            torch.set_num_threads(c.torch_threads)
+        self.sizes = c.sizes(self.action_dim)
+        self.target_entropy = (-float(self.action_dim) if c.target_entropy is None
+                               else float(c.target_entropy))
+        self.encoder, self.actor = policy_modules(self.sizes, seed)
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(seed + 1)
+            self.critic = TwinCritic(self.sizes)
+            self.decoder = Decoder(c.latent) if c.encoder_loss == "vae" else None
+        self.critic_target = _frozen_copy(self.critic)
+        self.encoder_target = _frozen_copy(self.encoder)
+        self.log_alpha = torch.tensor([math.log(c.init_alpha)], requires_grad=True)
+        shared = [*self.encoder.parameters(), *self.critic.parameters()]
+        if self.decoder is not None:
+            shared += list(self.decoder.parameters())
+        self.opt_critic = _adam(shared, c.lr)  #: encoder + decoder + critics: one loss, one step
+        self.opt_actor = _adam(self.actor.parameters(), c.lr)
+        self.opt_alpha = _adam([self.log_alpha], c.alpha_lr)
+        self._targets = (list(self.critic_target.parameters()), list(self.critic.parameters()),
+                         list(self.encoder_target.parameters()),
+                         list(self.encoder.parameters()))
+        self.gen = torch.Generator().manual_seed(seed)
+        self.rng = np.random.default_rng(seed)
+        self.pre = Preprocess()
+        self.replay = Replay(c.replay_capacity, self.action_dim)
+        self._version = 0
+        self.updates_done = 0
+        self.episodes_added = 0
+        self.last_episode_steps = 0
+
+    # --- Learner interface ---------------------------------------------------------------------
+    @property
+    def policy_version(self) -> int:
+        return self._version
+
+    def config_hash(self) -> str:
+        return f"{self.name}-{self.config.hash()}"
+
+    def updates_for(self, episode_steps: int) -> int:
+        return self.config.updates_for(episode_steps)
+
+    def add_episode(self, episode: Episode) -> None:
+        views = np.stack([self.pre(img) for img in episode.images]) if len(episode) else None
+        if views is not None:
+            self.replay.add(views, episode.speeds, episode.actions, episode.rewards,
+                            episode.terminal, episode.truncated)
+        self.episodes_added += 1
+        self.last_episode_steps = len(episode)
+
+    @property
+    def random_actions(self) -> bool:
+        """The car drives uniformly at random until ``random_episodes`` episodes are in."""
+        return self.episodes_added < self.config.random_episodes
+
+    def policy_weights(self) -> dict[str, np.ndarray]:
+        return export_weights(self.encoder, self.actor, self.random_actions)
+
+    def train(self, updates: int | None = None) -> dict[str, float]:
+        """Run ``updates`` updates (default: ``config.updates_for(last episode's steps)``).
+        The policy version goes up by one per call once an episode is in, even with no
+        transition to learn from yet: the car waits for a newer version to drive again."""
+        if self.episodes_added == 0:
+            return {}
+        n = self.updates_for(self.last_episode_steps) if updates is None else int(updates)
+        sums = torch.zeros(len(_METRICS))
+        done = 0
+        if self.replay.transitions > 0:
+            for _ in range(n):
+                sums += self._update(self._batch())
+            done = n
+        self.updates_done += done
+        self._version += 1
+        out = {k: float(v) / done for k, v in zip(_METRICS, sums.tolist())} if done else {}
+        if self.decoder is None:
+            out.pop("losses/vae_recon", None)
+            out.pop("losses/vae_kl", None)
+        out.update({"train/alpha": float(self.log_alpha.detach().exp()),
+                    "train/updates": float(done),
+                    "train/total_updates": float(self.updates_done),
+                    "train/replay_steps": float(self.replay.steps),
+                    "train/replay_transitions": float(self.replay.transitions),
+                    "train/episodes": float(self.episodes_added),
+                    "train/random_actions": float(self.random_actions)})
+        return out
+
+    # --- one update ------------------------------------------------------------------------------
+    def _batch(self) -> dict[str, torch.Tensor]:
+        r = self.replay
+        idx, nxt = r.sample(self.rng, self.config.batch_size)
+        views = torch.from_numpy(r.views[np.concatenate([idx, nxt])]).unsqueeze(1)
+        views = views.float().mul_(1.0 / 255.0)
+        obs, next_obs = views.chunk(2, dim=0)
+        return {"obs": obs, "next_obs": next_obs, "tail": torch.from_numpy(r.tails[idx]),
+                "next_tail": torch.from_numpy(r.tails[nxt]),
+                "action": torch.from_numpy(r.actions[idx]),
+                "reward": torch.from_numpy(r.rewards[idx]),
+                "done": torch.from_numpy(r.done[idx])}
+
+    def _target(self, b: dict[str, torch.Tensor], alpha: torch.Tensor) -> torch.Tensor:
+        c = self.config
+        with torch.no_grad():
+            s_next = torch.cat([self.encoder_target.mean(b["next_obs"]), b["next_tail"]], 1)
+            a_next, logp_next = self.actor.sample(s_next, self.gen)
+            q1, q2 = self.critic_target(s_next, a_next)
+            soft_v = torch.min(q1, q2) - alpha * logp_next
+            return c.reward_scale * b["reward"] + c.gamma * (1.0 - b["done"]) * soft_v
+
+    def _vae_loss(self, obs: torch.Tensor, mean: torch.Tensor, log_var: torch.Tensor
+                  ) -> tuple[torch.Tensor, torch.Tensor]:
+        eps = torch.randn(mean.shape, generator=self.gen)
+        recon = self.decoder(mean + (0.5 * log_var).exp() * eps)
+        recon_loss = (recon - obs).pow(2).sum(dim=(1, 2, 3)).mean()
+        kl = (-0.5 * (1.0 + log_var - mean.pow(2) - log_var.exp())).sum(1).mean()
+        return recon_loss, kl
+
+    def _update(self, b: dict[str, torch.Tensor]) -> torch.Tensor:
+        c = self.config
+        alpha = self.log_alpha.detach().exp()
+        y = self._target(b, alpha)
+        mean, log_var = self.encoder(b["obs"])
+        feat = mean if c.critic_grad_to_encoder else mean.detach()
+        q1, q2 = self.critic(torch.cat([feat, b["tail"]], 1), b["action"])
+        critic_loss = 0.5 * ((q1 - y).pow(2).mean() + (q2 - y).pow(2).mean())
+        loss = critic_loss
+        zero = torch.zeros(())
+        recon_loss = kl = zero
+        if self.decoder is not None:
+            recon_loss, kl = self._vae_loss(b["obs"], mean, log_var)
+            loss = loss + c.vae_weight * (recon_loss + c.vae_beta * kl)
+        self.opt_critic.zero_grad(set_to_none=True)
+        loss.backward()
+        self.opt_critic.step()
+
+        actor_loss, alpha_loss, entropy, q_pi = self._actor_step(
+            torch.cat([mean.detach(), b["tail"]], 1), alpha)
+        torch._foreach_lerp_(self._targets[0], self._targets[1], c.tau)
+        torch._foreach_lerp_(self._targets[2], self._targets[3], c.encoder_tau)
+        return torch.stack([critic_loss.detach(), actor_loss, alpha_loss, recon_loss.detach(),
+                            kl.detach(), q_pi, entropy])
+
+    def _actor_step(self, state: torch.Tensor, alpha: torch.Tensor) -> tuple[torch.Tensor, ...]:
+        """Actor and temperature losses on a detached state (the encoder gets no gradient)."""
+        self.critic.requires_grad_(False)  # the actor's loss trains the actor only
+        a_pi, logp = self.actor.sample(state, self.gen)
+        q1, q2 = self.critic(state, a_pi)
+        q_pi = torch.min(q1, q2)
+        actor_loss = (alpha * logp - q_pi).mean()
+        self.opt_actor.zero_grad(set_to_none=True)
+        actor_loss.backward()
+        self.opt_actor.step()
+        self.critic.requires_grad_(True)
+        logp = logp.detach()
+        alpha_loss = -(self.log_alpha * (logp + self.target_entropy)).mean()
+        self.opt_alpha.zero_grad(set_to_none=True)
+        alpha_loss.backward()
+        self.opt_alpha.step()
+        return actor_loss.detach(), alpha_loss.detach(), -logp.mean(), q_pi.detach().mean()
+
+    # --- checkpoints -----------------------------------------------------------------------------
+    def _modules(self) -> dict[str, nn.Module]:
+        mods = {"encoder": self.encoder, "actor": self.actor, "critic": self.critic,
+                "critic_target": self.critic_target, "encoder_target": self.encoder_target}
+        if self.decoder is not None:
+            mods["decoder"] = self.decoder
+        return mods
+
+    def _optimizers(self) -> dict[str, torch.optim.Optimizer]:
+        return {"critic": self.opt_critic, "actor": self.opt_actor, "alpha": self.opt_alpha}
+
+    def save(self, folder: Path) -> None:
+        from safetensors.torch import save_file
+
+        folder = Path(folder)
+        folder.mkdir(parents=True, exist_ok=True)
+        tensors = {f"{m}.{k}": v.detach().clone().contiguous()
+                   for m, mod in self._modules().items() for k, v in mod.state_dict().items()}
+        tensors["log_alpha"] = self.log_alpha.detach().clone()
+        tensors["rng/torch"] = self.gen.get_state()
+        optim_meta = {}
+        for name, opt in self._optimizers().items():
+            t, meta = flatten_optimizer(f"optim/{name}", opt)
+            tensors.update(t)
+            optim_meta[name] = meta
+        save_file(tensors, str(folder / MODEL_FILE))
+        meta = {"agent": self.name, "version": self._version, "updates_done": self.updates_done,
+                "action_dim": self.action_dim, "config": self.config.to_dict(),
+                "rng_numpy": rng_to_json(self.rng), "optimizers": optim_meta}
+        (folder / META_FILE).write_text(json.dumps(meta, indent=1))
+
+    def load(self, folder: Path) -> None:
+        """Restore a checkpoint; the replay starts EMPTY: re-add the run's episodes after."""
+        from safetensors.torch import load_file
+
+        folder = Path(folder)
+        meta = json.loads((folder / META_FILE).read_text())
+        if meta["action_dim"] != self.action_dim or meta["config"]["encoder_loss"] != (
+                self.config.encoder_loss):
+            raise ValueError(f"{folder}: checkpoint of action_dim {meta['action_dim']}, encoder "
+                             f"loss {meta['config']['encoder_loss']!r}; this learner has "
+                             f"{self.action_dim}, {self.config.encoder_loss!r}: resume it "
+                             "with the same task and agent")
+        tensors = load_file(str(folder / MODEL_FILE))
+        for m, mod in self._modules().items():
+            mod.load_state_dict({k[len(m) + 1:]: v for k, v in tensors.items()
+                                 if k.startswith(m + ".")})
+        with torch.no_grad():
+            self.log_alpha.copy_(tensors["log_alpha"])
+        self.gen.set_state(tensors["rng/torch"])
+        for name, opt in self._optimizers().items():
+            unflatten_optimizer(f"optim/{name}", opt, tensors, meta["optimizers"][name])
+        rng_from_json(self.rng, meta["rng_numpy"])
+        self._version = int(meta["version"])
+        self.updates_done = int(meta["updates_done"])
+        self.replay = Replay(self.config.replay_capacity, self.action_dim)
+        self.episodes_added = 0
+        self.last_episode_steps = 0

@@ -1,0 +1,125 @@
+"""The car side of SAC+VAE: preprocess -> VAE encoder mean -> tanh-Gaussian actor.
+
+Imports torch, numpy, this agent's networks and the shared preprocessing (``tasks.Preprocess``,
+so the car and the learner see the very same 40x40 view); no optimiser, replay or loss code.
+
+State fed to the actor (L2D_FACTS, original code): encoder mean (20) + measured speed (m/s)
++ the last 5 controls, oldest first, each [steering, speed action, measured speed]; zeros
+before the episode's first step. The policy keeps that history itself; ``reset()`` clears it.
+For Task 1 the speed action is always 0 (``Task.speed_action`` records 0 for a task that does
+not set speed), so the history the car sees is the one the learner rebuilds from the episode.
+
+Exploration: the car collects training data by sampling the tanh-Gaussian. For the first
+``random_episodes`` (learner config) it samples uniformly in [-1, 1] instead: the learner says
+so with the one-element tensor ``explore.random`` (1.0: random) in the weights it sends, and
+a policy that never got weights (version 0) is random as well. A random step still runs the
+networks and throws the answer away, so the control period is the same in every episode.
+``deterministic=True`` (evaluation) always drives the actor's mean, tanh(mu).
+
+Latency: call ``torch.set_num_threads(1)`` in the car process (a 1-image forward gains
+nothing from more threads, and the other cores serve the camera and the loop); this module
+does not set it, since the trainer may share the process. Buffers are allocated once.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from ...tasks import Preprocess
+from .networks import CONTROL, HISTORY, VIEW, Actor, Encoder, Sizes
+
+RANDOM_FLAG = "explore.random"  #: weights tensor: (1,) float32, 1.0 = act uniformly at random
+
+
+def policy_modules(sizes: Sizes, seed: int = 0) -> tuple[Encoder, Actor]:
+    """Encoder and actor with deterministic initial weights (torch's global RNG untouched)."""
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(seed)
+        return Encoder(sizes.latent), Actor(sizes)
+
+
+def export_weights(encoder: Encoder, actor: Actor, random_actions: bool) -> dict[str, np.ndarray]:
+    """The wire tensors: encoder.* and actor.* (float32 copies) + the exploration flag."""
+    out = {f"encoder.{k}": v.detach().numpy().astype(np.float32, copy=True)
+           for k, v in encoder.state_dict().items()}
+    out.update({f"actor.{k}": v.detach().numpy().astype(np.float32, copy=True)
+                for k, v in actor.state_dict().items()})
+    out[RANDOM_FLAG] = np.array([1.0 if random_actions else 0.0], np.float32)
+    return out
+
+
+def action_dim_of(task) -> int:
+    return 2 if task is not None and task.controls_speed else 1
+
+
+class SACPolicy:
+    """``act(image, speed) -> (steering, speed_action)``, both in [-1, 1]."""
+
+    def __init__(self, task=None, seed: int = 0, deterministic: bool = False,
+                 name: str = "sac", sizes: Sizes | None = None) -> None:
+        self.name = name
+        self.version = 0
+        self.deterministic = deterministic
+        self.sizes = sizes or Sizes(action_dim=action_dim_of(task))
+        self.encoder, self.actor = policy_modules(self.sizes, seed)
+        self.encoder.eval()
+        self.actor.eval()
+        self.random_actions = True  #: no weights yet
+        self.rng = np.random.default_rng(seed)
+        self.pre = Preprocess()
+        self._view = np.zeros((1, 1, VIEW, VIEW), np.float32)
+        self._view_t = torch.from_numpy(self._view)
+        #: speed + history, the non-image part of the state; _hist is a (5, 3) view into it
+        self._tail = np.zeros((1, 1 + HISTORY * CONTROL), np.float32)
+        self._tail_t = torch.from_numpy(self._tail)
+        self._hist = self._tail[0, 1:].reshape(HISTORY, CONTROL)
+
+    # --- weights -----------------------------------------------------------------------------
+    def spec(self) -> dict[str, tuple[str, tuple[int, ...]]]:
+        return {k: (str(v.dtype), tuple(v.shape))
+                for k, v in export_weights(self.encoder, self.actor, True).items()}
+
+    def load_weights(self, tensors: dict[str, np.ndarray], version: int) -> None:
+        """Copy validated wire tensors in (raises ValueError naming the first mismatch)."""
+        want = self.spec()
+        if set(tensors) != set(want):
+            missing, extra = sorted(set(want) - set(tensors)), sorted(set(tensors) - set(want))
+            raise ValueError(f"SAC weights do not fit: missing {missing[:5]}, unexpected "
+                             f"{extra[:5]}")
+        for name, (_, shape) in want.items():
+            if tuple(np.shape(tensors[name])) != shape:
+                raise ValueError(f"SAC weights: {name} has shape {np.shape(tensors[name])}, "
+                                 f"the policy needs {shape}")
+        with torch.no_grad():
+            for prefix, module in (("encoder.", self.encoder), ("actor.", self.actor)):
+                for k, v in module.state_dict().items():
+                    v.copy_(torch.from_numpy(np.asarray(tensors[prefix + k], np.float32)))
+        self.random_actions = bool(np.asarray(tensors[RANDOM_FLAG]).reshape(-1)[0] > 0.5)
+        self.version = int(version)
+
+    # --- driving -----------------------------------------------------------------------------
+    def reset(self) -> None:
+        self._tail[:] = 0.0
+
+    def state(self, image: np.ndarray, speed: float) -> torch.Tensor:
+        """(1, state_dim) SAC input for this frame and the current history."""
+        np.multiply(self.pre(image), np.float32(1.0 / 255.0), out=self._view[0, 0])
+        self._tail[0, 0] = speed
+        return torch.cat([self.encoder.mean(self._view_t), self._tail_t], dim=1)
+
+    def act(self, image: np.ndarray, speed: float) -> tuple[float, float]:
+        with torch.inference_mode():
+            mean, log_std = self.actor(self.state(image, speed))
+        mu = mean.numpy()[0].astype(np.float64)
+        if self.deterministic:
+            a = np.tanh(mu)
+        elif self.random_actions:
+            a = self.rng.uniform(-1.0, 1.0, size=mu.shape)
+        else:
+            a = np.tanh(mu + np.exp(log_std.numpy()[0]) * self.rng.standard_normal(mu.shape))
+        steering = float(a[0])
+        speed_action = float(a[1]) if self.sizes.action_dim > 1 else 0.0
+        self._hist[:-1] = self._hist[1:].copy()
+        self._hist[-1] = (steering, speed_action, speed)
+        return steering, speed_action
