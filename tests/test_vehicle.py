@@ -76,8 +76,10 @@ def test_unknown_model_is_one_clear_error(car):
     _clear(car)
     res = _manage(car, "--model=nosuchmodel", "--sim")
     assert res.returncode != 0
+    from donkey_l2d.agents import policy_names
+
     assert res.stderr.strip().splitlines() == [
-        "drive: error: unknown model 'nosuchmodel'; choose one of: example, expert, random"]
+        f"drive: error: unknown model 'nosuchmodel'; choose one of: {', '.join(policy_names())}"]
     assert not _tubs(car)
 
 

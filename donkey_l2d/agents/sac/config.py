@@ -90,6 +90,11 @@ class SACConfig:
     gradient never reaches the encoder (paper)."""
 
     # --- compute -----------------------------------------------------------------------------
+    conv_precision: str = "auto"
+    """Learner convolutions: "fp32", "bf16" (autocast, channels-last activations) or "auto"
+    (bf16 where the CPU has AVX512-BF16 or AMX, else fp32). Ours: bf16 convs cut an update by
+    about a third on the 2-core AMD EPYC we measured; the encoder's linear head, the SAC
+    networks, the losses and the optimiser states stay float32. The car always runs fp32."""
     torch_threads: int | None = None
     """torch intra-op threads the learner sets at construction (None: leave torch's default,
     one per physical core: 2 on the L2D workstation class we measured)."""
@@ -98,6 +103,9 @@ class SACConfig:
         if self.encoder_loss not in ("vae", "critic"):
             raise ValueError(f"SACConfig.encoder_loss must be 'vae' or 'critic', got "
                              f"{self.encoder_loss!r}")
+        if self.conv_precision not in ("auto", "fp32", "bf16"):
+            raise ValueError(f"SACConfig.conv_precision must be 'auto', 'fp32' or 'bf16', got "
+                             f"{self.conv_precision!r}")
         if self.encoder_loss == "critic" and not self.critic_grad_to_encoder:
             raise ValueError("SACConfig: encoder_loss='critic' trains the encoder through the "
                              "critic only; it needs critic_grad_to_encoder=True")

@@ -26,6 +26,7 @@ rebuilds it exactly, episode counter (and so the random-exploration phase) inclu
 
 from __future__ import annotations
 
+import contextlib
 import copy
 import json
 import math
@@ -39,7 +40,7 @@ from ...tasks import Preprocess, Task, get_task
 from ..base import Episode, Learner
 from .checkpoint import flatten_optimizer, rng_from_json, rng_to_json, unflatten_optimizer
 from .config import SACConfig
-from .networks import Decoder, TwinCritic
+from .networks import Decoder, Encoder, TwinCritic
 from .policy import action_dim_of, export_weights, policy_modules
 from .replay import Replay
 
@@ -47,6 +48,16 @@ MODEL_FILE = "sac.safetensors"
 META_FILE = "sac.json"
 _METRICS = ("losses/critic", "losses/actor", "losses/alpha", "losses/vae_recon",
             "losses/vae_kl", "train/q", "train/entropy")
+
+
+def cpu_has_bf16() -> bool:
+    """AVX512-BF16 or AMX: bf16 dot products in hardware (Linux; False elsewhere)."""
+    try:
+        with open("/proc/cpuinfo") as f:
+            flags = next((line for line in f if line.startswith("flags")), "").split()
+    except OSError:
+        return False
+    return "avx512_bf16" in flags or "amx_bf16" in flags
 
 
 def _adam(params, lr: float) -> torch.optim.Adam:
@@ -91,6 +102,7 @@ class SACLearner(Learner):
         self._targets = (list(self.critic_target.parameters()), list(self.critic.parameters()),
                          list(self.encoder_target.parameters()),
                          list(self.encoder.parameters()))
+        self.bf16 = c.conv_precision == "bf16" or (c.conv_precision == "auto" and cpu_has_bf16())
         self.gen = torch.Generator().manual_seed(seed)
         self.rng = np.random.default_rng(seed)
         self.pre = Preprocess()
@@ -168,10 +180,31 @@ class SACLearner(Learner):
                 "reward": torch.from_numpy(r.rewards[idx]),
                 "done": torch.from_numpy(r.done[idx])}
 
+    def _convs(self):
+        return (torch.autocast("cpu", dtype=torch.bfloat16) if self.bf16
+                else contextlib.nullcontext())
+
+    def _encode(self, encoder: Encoder, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Encoder.forward with the convs in bf16 when enabled (the head stays float32)."""
+        if not self.bf16:
+            return encoder(x)
+        with self._convs():
+            h = encoder.convs(x.contiguous(memory_format=torch.channels_last))
+        return encoder.head(h.float()).chunk(2, dim=1)
+
+    def _decode(self, z: torch.Tensor) -> torch.Tensor:
+        if not self.bf16:
+            return self.decoder(z)
+        h = self.decoder.fc(z).view(-1, *self.decoder.grid)
+        with self._convs():
+            out = self.decoder.deconvs(h.contiguous(memory_format=torch.channels_last))
+        return out.float()
+
     def _target(self, b: dict[str, torch.Tensor], alpha: torch.Tensor) -> torch.Tensor:
         c = self.config
         with torch.no_grad():
-            s_next = torch.cat([self.encoder_target.mean(b["next_obs"]), b["next_tail"]], 1)
+            next_mean = self._encode(self.encoder_target, b["next_obs"])[0]
+            s_next = torch.cat([next_mean, b["next_tail"]], 1)
             a_next, logp_next = self.actor.sample(s_next, self.gen)
             q1, q2 = self.critic_target(s_next, a_next)
             soft_v = torch.min(q1, q2) - alpha * logp_next
@@ -180,7 +213,7 @@ class SACLearner(Learner):
     def _vae_loss(self, obs: torch.Tensor, mean: torch.Tensor, log_var: torch.Tensor
                   ) -> tuple[torch.Tensor, torch.Tensor]:
         eps = torch.randn(mean.shape, generator=self.gen)
-        recon = self.decoder(mean + (0.5 * log_var).exp() * eps)
+        recon = self._decode(mean + (0.5 * log_var).exp() * eps)
         recon_loss = (recon - obs).pow(2).sum(dim=(1, 2, 3)).mean()
         kl = (-0.5 * (1.0 + log_var - mean.pow(2) - log_var.exp())).sum(1).mean()
         return recon_loss, kl
@@ -189,7 +222,7 @@ class SACLearner(Learner):
         c = self.config
         alpha = self.log_alpha.detach().exp()
         y = self._target(b, alpha)
-        mean, log_var = self.encoder(b["obs"])
+        mean, log_var = self._encode(self.encoder, b["obs"])
         feat = mean if c.critic_grad_to_encoder else mean.detach()
         q1, q2 = self.critic(torch.cat([feat, b["tail"]], 1), b["action"])
         critic_loss = 0.5 * ((q1 - y).pow(2).mean() + (q2 - y).pow(2).mean())

@@ -78,6 +78,7 @@ class Decoder(nn.Module):
 
     def __init__(self, latent: int = 20) -> None:
         super().__init__()
+        self.grid = (_CONV_CH, _CONV_OUT, _CONV_OUT)  #: fc output, as a feature map
         self.fc = nn.Linear(latent, _CONV_CH * _CONV_OUT * _CONV_OUT)
         self.deconvs = nn.Sequential(
             nn.ReLU(),
@@ -86,7 +87,7 @@ class Decoder(nn.Module):
             nn.ConvTranspose2d(16, 1, 3, stride=2, output_padding=1))
 
     def forward(self, z: torch.Tensor) -> torch.Tensor:
-        return self.deconvs(self.fc(z).view(-1, _CONV_CH, _CONV_OUT, _CONV_OUT))
+        return self.deconvs(self.fc(z).view(-1, *self.grid))
 
 
 class Actor(nn.Module):
