@@ -159,8 +159,9 @@ def test_malformed_episodes_are_rejected_and_the_trainer_keeps_serving(mosquitto
     from brokers import Peer
 
     trainer = _trainer(mosquitto.url, tmp_path / "trainer", "--max-episodes", "1")
+    with Peer(mosquitto.url, "evil", [protocol.weights_topic("car1")]) as watcher:
+        watcher.get(timeout=60)  # the trainer's first weights: it is subscribed by now
     with Peer(mosquitto.url, "evil", [protocol.ack_topic("car1")]) as peer:
-        time.sleep(1.0)  # the trainer subscribes
         for msg in (b"garbage", __import__("pickle").dumps([1, 2]), b"L2DE\x00\x00\x00\x02{}"):
             peer.publish(protocol.episodes_topic("car1"), msg)
         acks = [protocol.Ack.decode(r.payload) for r in peer.get_n(3, timeout=15)]
