@@ -101,3 +101,15 @@ SIM_TRACK = "1"
 #     "THROTTLE_STOPPED_PWM": 370,
 #     "THROTTLE_REVERSE_PWM": 220,
 # }
+# 
+# # --- link to the trainer (donkey-l2d-trainer on your workstation) ----------------------------
+# # With a broker the car ships each episode to the trainer and drives with the weights it sends
+# # back. Credentials live here, never on the command line.
+# L2D_BROKER_URL = ""            # e.g. "mqtt://192.168.1.20:1883" ("mqtts://" for TLS); --broker
+# L2D_BROKER_USERNAME = ""
+# L2D_BROKER_PASSWORD_FILE = ""  # a file whose first line is the password
+# L2D_BROKER_TLS_CA = ""         # CA certificate for mqtts://
+# TRAIN_WHILE_DRIVING = False    # True: drive the next episode with the weights at hand while the
+#                                # trainer trains (swap at the next episode); False: wait for them
+# L2D_RESEND_AFTER_S = 30.0      # re-send an episode the trainer has not acked after this long
+# L2D_MAX_MESSAGE_MB = 64        # largest episode or weights message sent or accepted (MiB)

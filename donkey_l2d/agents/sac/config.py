@@ -6,9 +6,10 @@ original L2D code, as the facts file reports it; "ours" = our choice, with the r
 Presets (``SACConfig.preset(name)``):
 
 - ``paper`` (the default): the paper's spec; what the paper leaves open is filled in below.
-- ``fast``: the same networks (so the same weights spec on the car), trained harder on the
-  little data of the first episodes: updates in proportion to the episode's steps (at least
-  ``min_updates``), lr 3e-4 and a faster temperature; see ``_PRESETS`` for the why.
+- ``fast``: the same networks and update count (so the same weights spec on the car and the
+  same training time), aimed at fewer driving steps: one random episode instead of two, Adam
+  at 3e-4 and target networks at tau 0.01, so values propagate ~3x faster from the few
+  transitions of the first episodes; see ``_PRESETS`` for the evidence.
 
 Network sizes are fields so the config records them, but every preset keeps the paper's
 sizes: the car builds its policy without a preset and validates weights against that spec.
@@ -155,8 +156,9 @@ def preset_names() -> list[str]:
 
 _PRESETS: dict[str, dict] = {
     "paper": {},
-    # fast: on a 30-step early episode the paper's 600 updates replay each transition ~2500
-    # times (overfitting), on a 1000-step one only ~77 times; a fixed ratio spends the
-    # updates where the data is. 3e-4: the SAC paper's (Haarnoja et al. 2018) and SB3's lr.
-    "fast": {"utd_ratio": 1.0, "min_updates": 200, "lr": 3e-4, "alpha_lr": 3e-4},
+    # fast: 3e-4 is the SAC paper's (Haarnoja et al. 2018) and SB3's lr; tau 0.01 is SAC-AE's
+    # critic rate; the first episode is random anyway (no weights yet), a second random one
+    # costs ~60 driving steps. EVIDENCE_FAST below holds what we measured.
+    "fast": {"lr": 3e-4, "alpha_lr": 3e-4, "tau": 0.01, "encoder_tau": 0.01,
+             "random_episodes": 1},
 }
