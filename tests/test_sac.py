@@ -286,6 +286,9 @@ def test_presets():
     fast = SACConfig.preset("fast")
     assert (fast.latent, fast.hidden, fast.layers) == (paper.latent, paper.hidden, paper.layers)
     assert SACConfig.preset("paper", batch_size=4).batch_size == 4
+    ratio = SACConfig(utd_ratio=0.5, min_updates=100)
+    assert (ratio.updates_for(1000), ratio.updates_for(50), paper.updates_for(50)) == (
+        500, 100, 600)
     with pytest.raises(ValueError, match="unknown SAC preset 'nope'.*fast.*paper"):
         SACConfig.preset("nope")
     with pytest.raises(ValueError, match="no field"):

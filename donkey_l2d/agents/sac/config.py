@@ -65,7 +65,9 @@ class SACConfig:
     is set."""
     utd_ratio: float | None = None
     """Updates per driving step of the episode just added, the alternative to the fixed
-    count (ours; None = use ``updates_per_episode``)."""
+    count (ours; default None = the paper's fixed 600: its high replay ratio on the short
+    early episodes (600 updates for ~60-100 steps) is what learned within ~400 driving steps
+    in most of our sim runs, and its cost is bounded: 600 x 0.06 s = 36 s per episode)."""
     min_updates: int = 0
     """With ``utd_ratio``: at least this many updates after any episode (ours)."""
     random_episodes: int = 2
