@@ -166,9 +166,22 @@ def _assemble(s, cfg, episodes, car_path, quiet, started, stop_event=None) -> _B
         veh.add(part, inputs=inputs, threaded=threaded)
     veh.add(recorder, inputs=RECORDER_INPUTS)
     _report_episodes(manager, recorder, veh, quiet, link)
+    if s.SIM and not s.SIM_REALTIME:
+        veh.add(_IdleWhileWaiting(), inputs=[ch.EPISODE_STATE])
     if stop_event is not None:
         veh.add(_StopOnEvent(stop_event, veh))
     return _Built(veh, manager, recorder, pilot, started, world, link.link if link else None)
+
+
+class _IdleWhileWaiting:
+    """Part (fast sim only): a sim car waiting for weights need not spin at full speed, rendering
+    frames nobody uses and taking the trainer's CPU; it idles 20 ms per loop instead."""
+
+    WAITING = ("waiting_weights", "uploading")
+
+    def run(self, state) -> None:
+        if state in self.WAITING:
+            time.sleep(0.02)
 
 
 class _StopOnEvent:

@@ -1,6 +1,6 @@
 """SAC+VAE hyperparameters: one frozen dataclass, every field with its unit and source.
 
-Sources: "paper" = L2D paper (see /work/shared/L2D_FACTS.md, "SAC+VAE"); "orig" = the
+Sources: "paper" = the L2D paper (L2D_FACTS, "SAC+VAE"); "orig" = the
 original L2D code, as the facts file reports it; "ours" = our choice, with the reason.
 
 Presets (``SACConfig.preset(name)``):
@@ -8,7 +8,7 @@ Presets (``SACConfig.preset(name)``):
 - ``paper`` (the default): the paper's spec; what the paper leaves open is filled in below.
 - ``fast``: the same networks and update count (so the same weights spec on the car and the
   same training time), aimed at fewer driving steps: one random episode instead of two, Adam
-  at 3e-4 and target networks at tau 0.01, so values propagate ~3x faster from the few
+  at 3e-4 and target networks at tau 0.01, so values propagate faster from the few
   transitions of the first episodes; see ``_PRESETS`` for the evidence.
 
 Network sizes are fields so the config records them, but every preset keeps the paper's
@@ -72,9 +72,9 @@ class SACConfig:
     """With ``utd_ratio``: at least this many updates after any episode (ours)."""
     random_episodes: int = 2
     """Episodes driven with uniform random actions before the policy drives (not in the paper;
-    ours: 2, Dreamer's original used 5-6 seed episodes; random steering leaves the track in
-    a few dozen steps, so 2 episodes cost ~100 driving steps and fill the VAE with views of
-    the track at many angles)."""
+    ours: 2; Dreamer's original used 5-6 seed episodes. Random steering leaves the sim's
+    Track 1 after 50-110 steps, so 2 episodes cost ~150 driving steps and show the VAE the
+    track at many angles; 0 lets the untrained actor, a wide tanh-Gaussian, drive first)."""
     replay_capacity: int = 100_000
     """Replay size, steps (ours: more than any paper run drove, ~1.6 kB a step: 160 MB)."""
 
@@ -85,7 +85,8 @@ class SACConfig:
     """Weight of the VAE loss against the critic loss on the shared encoder (ours)."""
     encoder_loss: str = "vae"
     """"vae": the encoder learns from the VAE loss and the critic loss (paper + ours);
-    "critic": from the critic loss only, no decoder (the paper's failing SAC-from-pixels)."""
+    "critic": from the critic loss only, no decoder (SAC from pixels, the baseline that failed
+    in the paper's simulator)."""
     critic_grad_to_encoder: bool = True
     """Does the critic loss train the encoder? (paper: unspecified; ours: yes, as SAC-AE, the
     design this follows: the critic shapes the state toward what predicts return, and it costs
@@ -160,7 +161,11 @@ _PRESETS: dict[str, dict] = {
     "paper": {},
     # fast: 3e-4 is the SAC paper's (Haarnoja et al. 2018) and SB3's lr; tau 0.01 is SAC-AE's
     # critic rate; the first episode is random anyway (no weights yet), a second random one
-    # costs ~60 driving steps. EVIDENCE_FAST below holds what we measured.
+    # costs ~60 driving steps. Measured in the sim, Track 1, Task 1: driving steps before the
+    # first 1000-return episode (runner = the MQTT loop, env = the same MDP through L2DEnv):
+    #   paper: runner seed 0: 387; env seeds 1-4: 2239, 363, 488, 298       (median 387)
+    #   fast:  runner seed 0: 1379; env seeds 0-4: 342, 58, 765, 172, 208    (median 275)
+    # a small sample with a wide spread: a hint, not a proven win.
     "fast": {"lr": 3e-4, "alpha_lr": 3e-4, "tau": 0.01, "encoder_tau": 0.01,
              "random_episodes": 1},
 }
