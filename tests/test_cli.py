@@ -70,5 +70,6 @@ def test_bench_latency_and_updates(capsys):
     assert main(["bench", "updates", "--agent", "example", "--updates", "3", "--json"]) == 0
     up = json.loads(capsys.readouterr().out)
     assert up["updates_per_full_episode"] == 10
-    assert up["train_s_per_full_episode"] == round(up["s_per_update"] * 10, 3)
+    # both figures are rounded for display, so compare within the rounding
+    assert abs(up["train_s_per_full_episode"] - up["s_per_update"] * 10) <= 1e-3
     assert main(["bench", "updates", "--agent", "random"]) == 2  # random does not learn
