@@ -19,11 +19,13 @@ _REGISTRY: dict[str, AgentSpec] = {}
 
 @dataclass(frozen=True)
 class PolicyContext:
-    """What a policy factory may use: the task, a seed, and (sim only) the world."""
+    """What a policy factory may use: the task, a seed, the agent's preset (its network sizes
+    must be the trainer's) and (sim only) the world."""
 
     task: Any
     seed: int = 0
     world: Any = None
+    preset: str | None = None
 
 
 def register_agent(spec: AgentSpec) -> None:
@@ -93,4 +95,5 @@ def make_learner(name: str, task: Any, preset: str | None = None, seed: int = 0)
 def _load_builtins() -> None:
     # importing registers them, once
     from . import example, simple  # noqa: F401
+    from .dreamer import DreamerPolicy  # noqa: F401  (registers dreamer)
     from .sac import SACPolicy  # noqa: F401  (registers sac, sac-pixels)

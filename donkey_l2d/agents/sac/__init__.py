@@ -3,7 +3,7 @@
 - ``config.py``: :class:`SACConfig`, every hyperparameter with its unit and source; presets.
 - ``networks.py``: VAE encoder/decoder, tanh-Gaussian actor, twin critic (torch, CPU).
 - ``policy.py``: :class:`SACPolicy`, the car side (inference only).
-- ``replay.py``, ``learner.py``, ``checkpoint.py``: the trainer side.
+- ``replay.py``, ``learner.py``: the trainer side (checkpoint helpers: ``agents/torch_utils.py``).
 
 ``sac-pixels`` is the same SAC with the encoder trained by the critic loss only (no decoder),
 the baseline the paper reports as failing to learn. Both drive the same networks, so they

@@ -38,7 +38,13 @@ from torch import nn
 
 from ...tasks import Preprocess, Task, get_task
 from ..base import Episode, Learner
-from .checkpoint import flatten_optimizer, rng_from_json, rng_to_json, unflatten_optimizer
+from ..torch_utils import (
+    cpu_has_bf16,
+    flatten_optimizer,
+    rng_from_json,
+    rng_to_json,
+    unflatten_optimizer,
+)
 from .config import SACConfig
 from .networks import Decoder, Encoder, TwinCritic
 from .policy import action_dim_of, export_weights, policy_modules
@@ -48,16 +54,6 @@ MODEL_FILE = "sac.safetensors"
 META_FILE = "sac.json"
 _METRICS = ("losses/critic", "losses/actor", "losses/alpha", "losses/vae_recon",
             "losses/vae_kl", "train/q", "train/entropy")
-
-
-def cpu_has_bf16() -> bool:
-    """AVX512-BF16 or AMX: bf16 dot products in hardware (Linux; False elsewhere)."""
-    try:
-        with open("/proc/cpuinfo") as f:
-            flags = next((line for line in f if line.startswith("flags")), "").split()
-    except OSError:
-        return False
-    return "avx512_bf16" in flags or "amx_bf16" in flags
 
 
 def _adam(params, lr: float) -> torch.optim.Adam:

@@ -1,4 +1,6 @@
-"""Checkpoint files without pickle: tensors in safetensors, everything else in JSON.
+"""Torch helpers the learners share: checkpoints without pickle, and a CPU feature probe.
+
+Checkpoints: tensors in safetensors, everything else in JSON.
 
 A torch optimiser's ``state_dict()`` is ``{"state": {param_id: {key: tensor | number}},
 "param_groups": [{...numbers..., "params": [ids]}]}``: its tensors go to safetensors under
@@ -48,3 +50,13 @@ def rng_to_json(rng) -> dict[str, Any]:
 
 def rng_from_json(rng, state: dict[str, Any]) -> None:
     rng.bit_generator.state = state
+
+
+def cpu_has_bf16() -> bool:
+    """AVX512-BF16 or AMX: bf16 dot products in hardware (Linux; False elsewhere)."""
+    try:
+        with open("/proc/cpuinfo") as f:
+            flags = next((line for line in f if line.startswith("flags")), "").split()
+    except OSError:
+        return False
+    return "avx512_bf16" in flags or "amx_bf16" in flags

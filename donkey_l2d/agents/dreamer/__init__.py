@@ -1,0 +1,30 @@
+"""Dreamer, the L2D paper's model-based agent, as agent ``dreamer``.
+
+- ``config.py``: :class:`DreamerConfig` and its presets (``cpu``, the default; ``paper``).
+- ``networks.py``: encoder/decoder, RSSM, actor (torch).
+- ``policy.py``: :class:`DreamerPolicy`, the car side (encoder + RSSM filter + actor).
+- ``replay.py``, ``learner.py``: the trainer side.
+"""
+
+from __future__ import annotations
+
+from .. import PolicyContext, register_agent
+from ..base import AgentSpec
+from .config import DreamerConfig, preset_names
+from .learner import DreamerLearner
+from .policy import DreamerPolicy, action_dim_of
+
+__all__ = ["DreamerConfig", "DreamerLearner", "DreamerPolicy", "preset_names"]
+
+
+def _policy(ctx: PolicyContext) -> DreamerPolicy:
+    sizes = DreamerConfig.preset(ctx.preset).sizes(action_dim_of(ctx.task))
+    return DreamerPolicy(task=ctx.task, seed=ctx.seed, sizes=sizes)
+
+
+def _learner(task=None, preset: str | None = None, seed: int = 0) -> DreamerLearner:
+    return DreamerLearner(DreamerConfig.preset(preset), task=task, seed=seed)
+
+
+register_agent(AgentSpec("dreamer", make_policy=_policy, make_learner=_learner,
+                         description="Dreamer (L2D paper's model-based agent)"))

@@ -1,0 +1,356 @@
+"""The trainer side of Dreamer: sequence replay, world model, imagination, actor and value.
+
+One update (``DreamerLearner._update``; L2D_FACTS "Dreamer", Dreamer v1 where it is silent):
+
+1. World model on ``batch_size`` sequences of ``seq_len`` records: encode every frame (one
+   batched conv pass), filter them through the RSSM (the state restarts from zero at each
+   episode's first record), then one loss: the image reconstruction (unit Gaussian, summed
+   over pixels), the reward and continue of each record's action, and the KL of posterior to
+   prior, which costs nothing below ``free_nats``. One Adam step, gradient norm clipped.
+2. Behaviour: from every posterior state of the batch (detached), imagine ``horizon`` steps
+   with the actor's sampled actions through the prior. The world model's parameters are
+   frozen for this (``requires_grad_(False)``): gradients flow through its activations back
+   to the actor (dynamics backpropagation), but no world-model weight gets a gradient.
+   lambda-returns bootstrap on the target value net, which copies the value net once per
+   episode (at the end of ``train``); the predicted continue probability discounts them.
+3. Actor loss: minus the discount-weighted mean lambda-return; value loss: the weighted
+   squared error to the (detached) returns on detached states.
+
+Checkpoints: every network, the target value net, the three Adam states and both RNG states,
+in safetensors + JSON (no pickle). ``load`` empties the replay; the trainer re-adds the run's
+stored episodes (trainer/core.py), which rebuilds it and the random-exploration phase exactly.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import copy
+import json
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from ...tasks import Task, get_task
+from ..base import Episode, Learner
+from ..torch_utils import (
+    cpu_has_bf16,
+    flatten_optimizer,
+    rng_from_json,
+    rng_to_json,
+    unflatten_optimizer,
+)
+from .config import DreamerConfig
+from .networks import VIEW, Decoder, mlp
+from .policy import PREPROCESS, action_dim_of, export_weights, policy_modules
+from .replay import SequenceReplay
+
+MODEL_FILE = "dreamer.safetensors"
+META_FILE = "dreamer.json"
+_METRICS = ("losses/image", "losses/reward", "losses/cont", "losses/kl", "losses/model",
+            "losses/actor", "losses/value", "train/imag_return", "train/value")
+
+
+def pick_device(name: str) -> torch.device:
+    if name == "cuda" or (name == "auto" and torch.cuda.is_available()):
+        return torch.device("cuda")
+    return torch.device("cpu")
+
+
+class DreamerLearner(Learner):
+    def __init__(self, config: DreamerConfig | None = None, task: Task | str | None = None,
+                 seed: int = 0, name: str = "dreamer") -> None:
+        self.config = c = config or DreamerConfig.preset()
+        self.name = name
+        self.task = get_task(task) if isinstance(task, str) else (task or get_task("steer"))
+        self.action_dim = action_dim_of(self.task)
+        if c.torch_threads:
+            torch.set_num_threads(c.torch_threads)
+        self.device = pick_device(c.device)
+        self.sizes = s = c.sizes(self.action_dim)
+        self.encoder, self.rssm, self.actor = policy_modules(s, seed)
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(seed + 1)
+            self.decoder = Decoder(s.feat, s.depth)
+            self.reward = mlp(s.feat + s.action_dim, 1, s.hidden, c.reward_layers)
+            self.cont = mlp(s.feat + s.action_dim, 1, s.hidden, 2)
+            self.value = mlp(s.feat, 1, s.hidden, c.value_layers)
+        self.value_target = copy.deepcopy(self.value).requires_grad_(False)
+        for m in self._modules().values():
+            m.to(self.device)
+        self.world = nn.ModuleList([self.encoder, self.rssm, self.decoder, self.reward,
+                                    self.cont])
+        self.opt_model = self._adam(self.world.parameters(), c.model_lr)
+        self.opt_actor = self._adam(self.actor.parameters(), c.actor_lr)
+        self.opt_value = self._adam(self.value.parameters(), c.value_lr)
+        self.bf16 = _use_bf16(c.conv_precision, self.device)
+        self.imag_bf16 = _use_bf16(c.imag_precision, self.device)
+        self.gen = torch.Generator(self.device).manual_seed(seed)
+        self.rng = np.random.default_rng(seed)
+        self.replay = SequenceReplay(c.replay_capacity, self.action_dim)
+        self._version = 0
+        self.updates_done = 0
+        self.episodes_added = 0
+        self.last_episode_steps = 0
+
+    def _adam(self, params, lr: float) -> torch.optim.Adam:
+        return torch.optim.Adam(params, lr=lr, eps=self.config.adam_eps, fused=True)
+
+    # --- Learner interface ---------------------------------------------------------------------
+    @property
+    def policy_version(self) -> int:
+        return self._version
+
+    def config_hash(self) -> str:
+        return f"{self.name}-{self.config.hash()}"
+
+    def updates_for(self, episode_steps: int) -> int:
+        return self.config.updates_for(episode_steps)
+
+    @property
+    def random_actions(self) -> bool:
+        return self.episodes_added < self.config.random_episodes
+
+    def add_episode(self, episode: Episode) -> None:
+        if len(episode):
+            views = np.stack([PREPROCESS(img) for img in episode.images])
+            self.replay.add(views, episode.speeds, episode.actions, episode.rewards,
+                            episode.terminal)
+        self.episodes_added += 1
+        self.last_episode_steps = len(episode)
+
+    def policy_weights(self) -> dict[str, np.ndarray]:
+        return export_weights(self.encoder, self.rssm, self.actor, self.random_actions,
+                              self.config.expl_noise)
+
+    def train(self, updates: int | None = None) -> dict[str, float]:
+        """Run ``updates`` updates (default: ``config.updates_for(last episode's steps)``),
+        then refresh the target value net. The policy version goes up by one per call once
+        an episode is in: the car waits for a newer version to drive again."""
+        if self.episodes_added == 0:
+            return {}
+        n = self.updates_for(self.last_episode_steps) if updates is None else int(updates)
+        length = min(self.config.seq_len, self.replay.steps)
+        sums = torch.zeros(len(_METRICS))
+        done = 0
+        if length >= 2:
+            for _ in range(n):
+                sums += self._update(self._batch(length)).cpu()
+            done = n
+            self.value_target.load_state_dict(self.value.state_dict())
+        self.updates_done += done
+        self._version += 1
+        out = {k: float(v) / done for k, v in zip(_METRICS, sums.tolist())} if done else {}
+        out.update({"train/updates": float(done), "train/total_updates": float(self.updates_done),
+                    "train/replay_steps": float(self.replay.steps),
+                    "train/episodes": float(self.episodes_added),
+                    "train/random_actions": float(self.random_actions)})
+        return out
+
+    # --- one update ------------------------------------------------------------------------------
+    def _batch(self, length: int) -> dict[str, torch.Tensor]:
+        r = self.replay
+        idx = r.sample(self.rng, self.config.batch_size, length)
+        views = torch.from_numpy(r.views[idx]).to(self.device).unsqueeze(2).float()
+        first = torch.from_numpy(r.first[idx])
+        first[:, 0] = 1.0  # every sequence starts its model state from zero
+        b = {"obs": views.mul_(1.0 / 255.0).sub_(0.5), "first": first,
+             "speed": torch.from_numpy(r.speeds[idx]), "action": torch.from_numpy(r.actions[idx]),
+             "prev_action": torch.from_numpy(r.prev_actions[idx]),
+             "reward": torch.from_numpy(r.rewards[idx]), "cont": torch.from_numpy(r.cont[idx])}
+        return {k: v.to(self.device) for k, v in b.items()}
+
+    def _randn(self, like: torch.Tensor) -> torch.Tensor:
+        return torch.randn(like.shape, generator=self.gen, device=self.device)
+
+    def _convs(self):
+        return (torch.autocast("cpu", dtype=torch.bfloat16) if self.bf16
+                else contextlib.nullcontext())
+
+    def _imag_ctx(self):
+        return (torch.autocast("cpu", dtype=torch.bfloat16) if self.imag_bf16
+                else contextlib.nullcontext())
+
+    def _encode(self, x: torch.Tensor) -> torch.Tensor:
+        if not self.bf16:
+            return self.encoder(x)
+        with self._convs():
+            h = self.encoder.convs(x.contiguous(memory_format=torch.channels_last))
+        return self.encoder.head(h.float())
+
+    def _decode(self, feat: torch.Tensor) -> torch.Tensor:
+        d = self.decoder
+        h = d.fc(feat).view(feat.shape[0], -1, 1, 1)
+        if not self.bf16:
+            return d.deconvs(h)
+        with self._convs():
+            out = d.deconvs(h.contiguous(memory_format=torch.channels_last))
+        return out.float()
+
+    def observe(self, b: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+        """Filter a batch of sequences: posterior samples, prior and posterior statistics."""
+        B, L = b["reward"].shape
+        embed = self._encode(b["obs"].reshape(B * L, 1, VIEW, VIEW)).view(B, L, -1)
+        obs = torch.cat([embed, b["speed"].unsqueeze(-1)], -1)
+        h = torch.zeros(B, self.sizes.deter, device=self.device)
+        z = torch.zeros(B, self.sizes.stoch, device=self.device)
+        out: dict[str, list] = {k: [] for k in ("h", "z", "pm", "ps", "qm", "qs")}
+        for t in range(L):
+            keep = 1.0 - b["first"][:, t : t + 1]
+            h, z = h * keep, z * keep
+            h = self.rssm.deter_step(z, b["prev_action"][:, t], h)
+            pm, ps = self.rssm.prior(h)
+            qm, qs = self.rssm.posterior(h, obs[:, t])
+            z = qm + qs * self._randn(qm)
+            for k, v in zip(out, (h, z, pm, ps, qm, qs)):
+                out[k].append(v)
+        return {k: torch.stack(v, 1) for k, v in out.items()}
+
+    def _model_loss(self, b: dict[str, torch.Tensor]) -> tuple[torch.Tensor, dict, torch.Tensor]:
+        c = self.config
+        post = self.observe(b)
+        feat = torch.cat([post["z"], post["h"]], -1)
+        B, L, _ = feat.shape
+        recon = self._decode(feat.reshape(B * L, -1))
+        image = 0.5 * (recon - b["obs"].reshape(B * L, 1, VIEW, VIEW)).pow(2).sum((1, 2, 3))
+        fa = torch.cat([feat, b["action"]], -1)
+        reward = 0.5 * (self.reward(fa).squeeze(-1) - b["reward"]).pow(2)
+        cont = F.binary_cross_entropy_with_logits(self.cont(fa).squeeze(-1), b["cont"])
+        kl = gaussian_kl(post["qm"], post["qs"], post["pm"], post["ps"]).sum(-1).mean()
+        loss = (image.mean() + reward.mean() + c.cont_scale * cont
+                + c.kl_scale * torch.clamp(kl, min=c.free_nats))
+        parts = {"image": image.mean(), "reward": reward.mean(), "cont": cont, "kl": kl}
+        return loss, parts, feat.detach()
+
+    def imagine(self, start: torch.Tensor) -> tuple[torch.Tensor, ...]:
+        """From (N, feat) start states: feats (H+1, N, F), rewards and continue probabilities
+        (H, N) of ``horizon`` actor steps through the prior."""
+        s = self.sizes
+        z, h = start[:, : s.stoch], start[:, s.stoch :]
+        feats, rewards, conts = [start], [], []
+        for _ in range(self.config.horizon):
+            with self._imag_ctx():
+                mean, std = self.actor(feats[-1])
+                a = torch.tanh(mean.float() + std.float() * self._randn(mean))
+                fa = torch.cat([feats[-1], a], -1)
+                rewards.append(self.reward(fa).squeeze(-1).float())
+                conts.append(torch.sigmoid(self.cont(fa).squeeze(-1).float()))
+                h = self.rssm.deter_step(z, a, h).float()
+                pm, ps = self.rssm.prior(h)
+            z = pm.float() + ps.float() * self._randn(pm)
+            feats.append(torch.cat([z, h], -1))
+        return torch.stack(feats), torch.stack(rewards), torch.stack(conts)
+
+    def _behaviour_losses(self, start: torch.Tensor) -> tuple[torch.Tensor, ...]:
+        c = self.config
+        self.world.requires_grad_(False)
+        try:
+            feats, rewards, conts = self.imagine(start)
+            with self._imag_ctx():
+                values = self.value_target(feats).squeeze(-1).float()
+        finally:
+            self.world.requires_grad_(True)
+        disc = c.gamma * conts
+        returns = lambda_returns(rewards, values, disc, c.lam)
+        weights = torch.cumprod(torch.cat([torch.ones_like(disc[:1]), disc[:-1]]), 0).detach()
+        actor_loss = -(weights * returns).mean()
+        pred = self.value(feats[:-1].detach()).squeeze(-1)
+        value_loss = 0.5 * (weights * (pred - returns.detach()).pow(2)).mean()
+        return actor_loss, value_loss, returns.detach().mean(), pred.detach().mean()
+
+    def _step(self, opt: torch.optim.Optimizer, loss: torch.Tensor, params) -> None:
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        nn.utils.clip_grad_norm_(params, self.config.grad_clip)
+        opt.step()
+
+    def _update(self, b: dict[str, torch.Tensor]) -> torch.Tensor:
+        model_loss, parts, feat = self._model_loss(b)
+        self._step(self.opt_model, model_loss, self.world.parameters())
+        start = feat.reshape(-1, feat.shape[-1])
+        n = self.config.imag_starts
+        if n is not None and n < len(start):
+            start = start[torch.randperm(len(start), generator=self.gen, device=self.device)[:n]]
+        actor_loss, value_loss, ret, val = self._behaviour_losses(start)
+        self._step(self.opt_actor, actor_loss, self.actor.parameters())
+        self._step(self.opt_value, value_loss, self.value.parameters())
+        return torch.stack([parts["image"].detach(), parts["reward"].detach(),
+                            parts["cont"].detach(), parts["kl"].detach(), model_loss.detach(),
+                            actor_loss.detach(), value_loss.detach(), ret, val])
+
+    # --- checkpoints -----------------------------------------------------------------------------
+    def _modules(self) -> dict[str, nn.Module]:
+        return {"encoder": self.encoder, "rssm": self.rssm, "actor": self.actor,
+                "decoder": self.decoder, "reward": self.reward, "cont": self.cont,
+                "value": self.value, "value_target": self.value_target}
+
+    def _optimizers(self) -> dict[str, torch.optim.Optimizer]:
+        return {"model": self.opt_model, "actor": self.opt_actor, "value": self.opt_value}
+
+    def save(self, folder: Path) -> None:
+        from safetensors.torch import save_file
+
+        folder = Path(folder)
+        folder.mkdir(parents=True, exist_ok=True)
+        tensors = {f"{m}.{k}": v.detach().cpu().clone().contiguous()
+                   for m, mod in self._modules().items() for k, v in mod.state_dict().items()}
+        tensors["rng/torch"] = self.gen.get_state()
+        optim_meta = {}
+        for name, opt in self._optimizers().items():
+            t, meta = flatten_optimizer(f"optim/{name}", opt)
+            tensors.update({k: v.cpu() for k, v in t.items()})
+            optim_meta[name] = meta
+        save_file(tensors, str(folder / MODEL_FILE))
+        meta = {"agent": self.name, "version": self._version, "updates_done": self.updates_done,
+                "action_dim": self.action_dim, "config": self.config.to_dict(),
+                "rng_numpy": rng_to_json(self.rng), "optimizers": optim_meta}
+        (folder / META_FILE).write_text(json.dumps(meta, indent=1))
+
+    def load(self, folder: Path) -> None:
+        """Restore a checkpoint; the replay starts EMPTY: re-add the run's episodes after."""
+        from safetensors.torch import load_file
+
+        folder = Path(folder)
+        meta = json.loads((folder / META_FILE).read_text())
+        if meta["action_dim"] != self.action_dim or meta["config"]["depth"] != self.config.depth:
+            raise ValueError(f"{folder}: checkpoint of action_dim {meta['action_dim']}, conv "
+                             f"depth {meta['config']['depth']}; this learner has "
+                             f"{self.action_dim}, {self.config.depth}: resume it with the same "
+                             "task and preset")
+        tensors = load_file(str(folder / MODEL_FILE), device=str(self.device))
+        for m, mod in self._modules().items():
+            mod.load_state_dict({k[len(m) + 1:]: v for k, v in tensors.items()
+                                 if k.startswith(m + ".")})
+        self.gen.set_state(tensors["rng/torch"].cpu())
+        for name, opt in self._optimizers().items():
+            unflatten_optimizer(f"optim/{name}", opt, tensors, meta["optimizers"][name])
+        rng_from_json(self.rng, meta["rng_numpy"])
+        self._version = int(meta["version"])
+        self.updates_done = int(meta["updates_done"])
+        self.replay = SequenceReplay(self.config.replay_capacity, self.action_dim)
+        self.episodes_added = 0
+        self.last_episode_steps = 0
+
+
+def _use_bf16(setting: str, device: torch.device) -> bool:
+    return device.type == "cpu" and (setting == "bf16" or (setting == "auto" and cpu_has_bf16()))
+
+
+def gaussian_kl(m1: torch.Tensor, s1: torch.Tensor, m2: torch.Tensor, s2: torch.Tensor
+                ) -> torch.Tensor:
+    """Elementwise KL(N(m1, s1) || N(m2, s2))."""
+    return torch.log(s2 / s1) + (s1.pow(2) + (m1 - m2).pow(2)) / (2 * s2.pow(2)) - 0.5
+
+
+def lambda_returns(rewards: torch.Tensor, values: torch.Tensor, disc: torch.Tensor,
+                   lam: float) -> torch.Tensor:
+    """(H, N) lambda-returns: R_k = r_k + d_k ((1 - lam) V_{k+1} + lam R_{k+1}), R_H = V_H.
+    ``values`` has H+1 rows (the last bootstraps), ``disc`` = gamma x continue."""
+    out = []
+    last = values[-1]
+    for k in reversed(range(len(rewards))):
+        last = rewards[k] + disc[k] * ((1.0 - lam) * values[k + 1] + lam * last)
+        out.append(last)
+    return torch.stack(out[::-1])

@@ -1,0 +1,135 @@
+"""Dreamer's networks (torch): conv encoder/decoder, the RSSM, the actor and the value/reward
+heads. The car imports this module for its policy, so it holds no optimiser or loss code.
+
+Shapes (L2D_FACTS "Dreamer"; depth d = 32 in the paper):
+
+- Encoder: (B, 1, 40, 40) in [-0.5, 0.5] -> four 4x4 stride-2 convs, padding 1 (d, 2d, 4d, 8d
+  channels; 40 -> 20 -> 10 -> 5 -> 2, so 8d x 2 x 2 = 1024 for d = 32), ReLU, then a linear
+  layer to ``embed``. The measured speed (m/s) joins the embedding: the posterior sees it.
+- Decoder (mirror): linear from the model state to 32d, then transposed convs 5x5 (1 -> 5),
+  4x4 stride 2 (5 -> 10 -> 20 -> 40), ReLU; the mean of a unit-variance Gaussian per pixel.
+- RSSM: h_t = GRU(h_{t-1}, MLP([z_{t-1}, a_{t-1}])); prior p(z_t | h_t); posterior
+  q(z_t | h_t, embed_t, speed_t); diagonal Gaussians, std = softplus + 0.1 (v1), ELU MLPs.
+- Heads on the model state s = [z, h]: value(s); reward(s, a) and continue(s, a) take the
+  action too, because our records pair an action with what it earned and the car never sees
+  the frame after it drove off (ours; the paper's heads see the state only).
+- Actor: tanh-Gaussian, mean 5 tanh(mu / 5), std softplus(x + 5) + 1e-4 (v1's settings).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+VIEW = 40  #: side of the preprocessed grayscale view (full frame, orig Dreamer)
+MIN_STD = 0.1  #: of the RSSM's Gaussians (v1)
+ACTOR_MEAN_SCALE = 5.0
+ACTOR_INIT_STD = 5.0
+ACTOR_MIN_STD = 1e-4
+
+
+@dataclass(frozen=True)
+class Sizes:
+    """Network sizes shared by the car's policy and the learner (they fix the weights spec)."""
+
+    stoch: int = 30
+    deter: int = 200
+    hidden: int = 300
+    depth: int = 32
+    embed: int = 1024
+    actor_layers: int = 4
+    action_dim: int = 1  #: 1: steering (Task 1); 2: steering + speed (Task 3)
+
+    @property
+    def feat(self) -> int:
+        return self.stoch + self.deter
+
+
+def mlp(n_in: int, n_out: int, hidden: int, layers: int) -> nn.Sequential:
+    mods: list[nn.Module] = []
+    for i in range(layers):
+        mods += [nn.Linear(n_in if i == 0 else hidden, hidden), nn.ELU()]
+    mods.append(nn.Linear(hidden if layers else n_in, n_out))
+    return nn.Sequential(*mods)
+
+
+class Encoder(nn.Module):
+    def __init__(self, depth: int, embed: int) -> None:
+        super().__init__()
+        d = depth
+        self.convs = nn.Sequential(
+            nn.Conv2d(1, d, 4, 2, 1), nn.ReLU(), nn.Conv2d(d, 2 * d, 4, 2, 1), nn.ReLU(),
+            nn.Conv2d(2 * d, 4 * d, 4, 2, 1), nn.ReLU(), nn.Conv2d(4 * d, 8 * d, 4, 2, 1),
+            nn.ReLU(), nn.Flatten())
+        self.head = nn.Linear(8 * d * 4, embed)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.head(self.convs(x))
+
+
+class Decoder(nn.Module):
+    def __init__(self, feat: int, depth: int) -> None:
+        super().__init__()
+        d = depth
+        self.fc = nn.Linear(feat, 32 * d)
+        self.deconvs = nn.Sequential(
+            nn.ConvTranspose2d(32 * d, 4 * d, 5, 2), nn.ReLU(),
+            nn.ConvTranspose2d(4 * d, 2 * d, 4, 2, 1), nn.ReLU(),
+            nn.ConvTranspose2d(2 * d, d, 4, 2, 1), nn.ReLU(),
+            nn.ConvTranspose2d(d, 1, 4, 2, 1))
+
+    def forward(self, feat: torch.Tensor) -> torch.Tensor:
+        return self.deconvs(self.fc(feat).view(feat.shape[0], -1, 1, 1))
+
+
+def gaussian(stats: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    mean, raw = stats.chunk(2, dim=-1)
+    return mean, F.softplus(raw) + MIN_STD
+
+
+class RSSM(nn.Module):
+    """The recurrent state-space model; the car uses ``img_in``, ``cell`` and ``obs_out``."""
+
+    def __init__(self, s: Sizes) -> None:
+        super().__init__()
+        self.s = s
+        self.img_in = nn.Sequential(nn.Linear(s.stoch + s.action_dim, s.hidden), nn.ELU())
+        self.cell = nn.GRUCell(s.hidden, s.deter)
+        self.img_out = nn.Sequential(nn.Linear(s.deter, s.hidden), nn.ELU(),
+                                     nn.Linear(s.hidden, 2 * s.stoch))
+        self.obs_out = nn.Sequential(nn.Linear(s.deter + s.embed + 1, s.hidden), nn.ELU(),
+                                     nn.Linear(s.hidden, 2 * s.stoch))
+
+    def deter_step(self, z: torch.Tensor, a: torch.Tensor, h: torch.Tensor) -> torch.Tensor:
+        return self.cell(self.img_in(torch.cat([z, a], -1)), h)
+
+    def prior(self, h: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        return gaussian(self.img_out(h))
+
+    def posterior(self, h: torch.Tensor, obs_embed: torch.Tensor
+                  ) -> tuple[torch.Tensor, torch.Tensor]:
+        """``obs_embed``: the image embedding with the speed appended, (B, embed + 1)."""
+        return gaussian(self.obs_out(torch.cat([h, obs_embed], -1)))
+
+
+class Actor(nn.Module):
+    def __init__(self, s: Sizes) -> None:
+        super().__init__()
+        self.net = mlp(s.feat, 2 * s.action_dim, s.hidden, s.actor_layers)
+        self._raw_init_std = math.log(math.exp(ACTOR_INIT_STD) - 1.0)
+
+    def forward(self, feat: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        mu, raw = self.net(feat).chunk(2, dim=-1)
+        mean = ACTOR_MEAN_SCALE * torch.tanh(mu / ACTOR_MEAN_SCALE)
+        return mean, F.softplus(raw + self._raw_init_std) + ACTOR_MIN_STD
+
+    def mode(self, feat: torch.Tensor) -> torch.Tensor:
+        return torch.tanh(self(feat)[0])
+
+    def rsample(self, feat: torch.Tensor) -> torch.Tensor:
+        mean, std = self(feat)
+        return torch.tanh(mean + std * torch.randn_like(mean))

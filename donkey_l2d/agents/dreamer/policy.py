@@ -1,0 +1,137 @@
+"""The car side of Dreamer: preprocess -> encoder -> one RSSM filter step -> actor.
+
+Only the encoder, the RSSM's filter half (``img_in``, ``cell``, ``obs_out``) and the actor
+travel to the car; no decoder, prior, value, reward head, replay or optimiser.
+
+Per frame: h_t = GRU(h_{t-1}, [z_{t-1}, a_{t-1}]); z_t ~ q(z_t | h_t, embed(o_t), speed_t);
+a_t = tanh(actor mean). The state (h, z, a) is zero at the episode start (``reset()``),
+exactly as the learner starts each episode. Collecting data, the car adds Gaussian noise of
+std ``explore.noise`` to the action and clips it (orig: 0.3); for the first episodes the
+learner sets ``explore.random`` and the car acts uniformly at random, still running the
+networks so the control period does not change. ``deterministic=True`` (evaluation) uses the
+posterior mean and the actor's mode, no noise.
+
+Call ``torch.set_num_threads(1)`` in the car process (a one-frame step gains nothing from
+more threads); the buffers are allocated once.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import torch
+
+from ...tasks import Preprocess
+from .networks import RSSM, VIEW, Actor, Encoder, Sizes
+
+RANDOM_FLAG = "explore.random"  #: (1,) float32, 1.0 = act uniformly at random
+NOISE = "explore.noise"  #: (1,) float32, std of the exploration noise
+CAR_RSSM = ("img_in", "cell", "obs_out")  #: the RSSM modules the car needs
+PREPROCESS = Preprocess(crop_top=0, size=VIEW)  #: full frame, 40x40 grayscale (orig Dreamer)
+
+
+def policy_modules(sizes: Sizes, seed: int = 0) -> tuple[Encoder, RSSM, Actor]:
+    """Encoder, RSSM and actor with deterministic initial weights (global RNG untouched)."""
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(seed)
+        return Encoder(sizes.depth, sizes.embed), RSSM(sizes), Actor(sizes)
+
+
+def export_weights(encoder: Encoder, rssm: RSSM, actor: Actor, random_actions: bool,
+                   noise: float) -> dict[str, np.ndarray]:
+    def grab(prefix: str, module: torch.nn.Module) -> dict[str, np.ndarray]:
+        return {f"{prefix}.{k}": v.detach().cpu().numpy().astype(np.float32, copy=True)
+                for k, v in module.state_dict().items()}
+
+    out = grab("encoder", encoder)
+    for name in CAR_RSSM:
+        out.update(grab(f"rssm.{name}", getattr(rssm, name)))
+    out.update(grab("actor", actor))
+    out[RANDOM_FLAG] = np.array([1.0 if random_actions else 0.0], np.float32)
+    out[NOISE] = np.array([noise], np.float32)
+    return out
+
+
+def action_dim_of(task) -> int:
+    return 2 if task is not None and task.controls_speed else 1
+
+
+def clean_speed(speed: float) -> float:
+    """Measured speed as the networks see it: NaN (no odometry) reads as 0."""
+    return float(speed) if math.isfinite(speed) else 0.0
+
+
+class DreamerPolicy:
+    """``act(image, speed) -> (steering, speed_action)``, both in [-1, 1]."""
+
+    def __init__(self, task=None, seed: int = 0, deterministic: bool = False,
+                 name: str = "dreamer", sizes: Sizes | None = None) -> None:
+        self.name = name
+        self.version = 0
+        self.deterministic = deterministic
+        self.sizes = s = sizes or Sizes(action_dim=action_dim_of(task))
+        self.encoder, self.rssm, self.actor = policy_modules(s, seed)
+        for m in (self.encoder, self.rssm, self.actor):
+            m.eval()
+        self.random_actions = True
+        self.noise = 0.3
+        self.rng = np.random.default_rng(seed)
+        self.gen = torch.Generator().manual_seed(seed)
+        self._view = np.zeros((1, 1, VIEW, VIEW), np.float32)
+        self._view_t = torch.from_numpy(self._view)
+        self._speed = torch.zeros(1, 1)
+        self.reset()
+
+    # --- weights -----------------------------------------------------------------------------
+    def spec(self) -> dict[str, tuple[str, tuple[int, ...]]]:
+        return {k: (str(v.dtype), tuple(v.shape)) for k, v in
+                export_weights(self.encoder, self.rssm, self.actor, True, 0.0).items()}
+
+    def load_weights(self, tensors: dict[str, np.ndarray], version: int) -> None:
+        """Copy validated wire tensors in (raises ValueError naming the first mismatch)."""
+        want = self.spec()
+        if set(tensors) != set(want):
+            missing, extra = sorted(set(want) - set(tensors)), sorted(set(tensors) - set(want))
+            raise ValueError(f"Dreamer weights do not fit: missing {missing[:5]}, unexpected "
+                             f"{extra[:5]}")
+        for key, (_, shape) in want.items():
+            if tuple(np.shape(tensors[key])) != shape:
+                raise ValueError(f"Dreamer weights: {key} has shape {np.shape(tensors[key])}, "
+                                 f"the policy needs {shape} (is the car's L2D_MODEL_PRESET the "
+                                 "trainer's preset?)")
+        modules = {"encoder": self.encoder, "actor": self.actor,
+                   **{f"rssm.{n}": getattr(self.rssm, n) for n in CAR_RSSM}}
+        with torch.no_grad():
+            for prefix, module in modules.items():
+                for k, v in module.state_dict().items():
+                    v.copy_(torch.from_numpy(np.asarray(tensors[f"{prefix}.{k}"], np.float32)))
+        self.random_actions = bool(np.asarray(tensors[RANDOM_FLAG]).reshape(-1)[0] > 0.5)
+        self.noise = float(np.asarray(tensors[NOISE]).reshape(-1)[0])
+        self.version = int(version)
+
+    # --- driving -----------------------------------------------------------------------------
+    def reset(self) -> None:
+        s = self.sizes
+        self.h = torch.zeros(1, s.deter)
+        self.z = torch.zeros(1, s.stoch)
+        self.a = torch.zeros(1, s.action_dim)
+
+    def act(self, image: np.ndarray, speed: float) -> tuple[float, float]:
+        np.multiply(PREPROCESS(image), np.float32(1.0 / 255.0), out=self._view[0, 0])
+        self._view -= np.float32(0.5)
+        self._speed[0, 0] = clean_speed(speed)
+        with torch.inference_mode():
+            obs = torch.cat([self.encoder(self._view_t), self._speed], 1)
+            self.h = self.rssm.deter_step(self.z, self.a, self.h)
+            mean, std = self.rssm.posterior(self.h, obs)
+            self.z = mean if self.deterministic else (
+                mean + std * torch.randn(mean.shape, generator=self.gen))
+            a = self.actor.mode(torch.cat([self.z, self.h], 1)).numpy()[0].astype(np.float64)
+        if self.random_actions and not self.deterministic:
+            a = self.rng.uniform(-1.0, 1.0, size=a.shape)
+        elif not self.deterministic and self.noise > 0:
+            a = np.clip(a + self.noise * self.rng.standard_normal(a.shape), -1.0, 1.0)
+        self.a = torch.from_numpy(a.astype(np.float32)).view(1, -1)
+        steering = float(a[0])
+        return steering, (float(a[1]) if self.sizes.action_dim > 1 else 0.0)

@@ -1,0 +1,221 @@
+"""Dreamer: shapes, losses, gradients, the car's policy and checkpoints (small networks)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from donkey_l2d.agents import PolicyContext, make_learner, make_policy
+from donkey_l2d.agents.dreamer import DreamerConfig, DreamerLearner, DreamerPolicy
+from donkey_l2d.agents.dreamer.learner import gaussian_kl, lambda_returns
+from donkey_l2d.agents.dreamer.replay import SequenceReplay
+from donkey_l2d.bench.agents import synthetic_episode
+from donkey_l2d.tasks import get_task
+
+TINY = dict(depth=4, embed=32, hidden=32, deter=24, stoch=6, batch_size=4, seq_len=8,
+            horizon=3, imag_starts=None, random_episodes=1, replay_capacity=2000)
+
+
+def tiny(preset: str = "cpu", **kw) -> DreamerLearner:
+    return DreamerLearner(DreamerConfig.preset(preset, **{**TINY, **kw}), task="steer", seed=3)
+
+
+@pytest.fixture(scope="module")
+def episode():
+    ep = synthetic_episode(60, seed=1)
+    ep.terminal[-1], ep.truncated[-1] = True, False
+    ep.rewards[-1] = -10.0
+    return ep
+
+
+def test_rssm_and_imagination_shapes(episode):
+    lr = tiny()
+    lr.add_episode(episode)
+    b = lr._batch(8)
+    post = lr.observe(b)
+    assert post["h"].shape == (4, 8, 24) and post["z"].shape == (4, 8, 6)
+    assert post["qs"].min() > 0.1 - 1e-6 and post["ps"].min() > 0.1 - 1e-6
+    feats, rewards, conts = lr.imagine(torch.zeros(5, 30))
+    assert feats.shape == (4, 5, 30) and rewards.shape == (3, 5) and conts.shape == (3, 5)
+    assert ((conts >= 0) & (conts <= 1)).all()
+
+
+def test_gaussian_kl_matches_torch():
+    g = torch.Generator().manual_seed(0)
+    m1, m2 = torch.randn(7, 3, generator=g), torch.randn(7, 3, generator=g)
+    s1, s2 = torch.rand(7, 3, generator=g) + 0.1, torch.rand(7, 3, generator=g) + 0.1
+    want = torch.distributions.kl_divergence(torch.distributions.Normal(m1, s1),
+                                             torch.distributions.Normal(m2, s2))
+    assert torch.allclose(gaussian_kl(m1, s1, m2, s2), want, atol=1e-5)
+    assert gaussian_kl(m1, s1, m1, s1).abs().max() < 1e-6
+
+
+@pytest.mark.parametrize("free_nats, prior_learns", [(1e6, False), (0.0, True)])
+def test_free_nats_stop_the_kl_gradient(episode, free_nats, prior_learns):
+    """The prior (img_out) is trained by the KL term alone: below free nats it gets nothing."""
+    lr = tiny(free_nats=free_nats)
+    lr.add_episode(episode)
+    loss, _, _ = lr._model_loss(lr._batch(8))
+    loss.backward()
+    grad = sum(p.grad.abs().sum() for p in lr.rssm.img_out.parameters())
+    assert (grad > 0) == prior_learns
+
+
+def test_lambda_returns_hand_computed():
+    rewards = torch.tensor([[1.0], [2.0]])
+    values = torch.tensor([[0.5], [1.0], [2.0]])
+    disc = torch.tensor([[0.9], [0.8]])
+    # R1 = 2 + 0.8 (0.5 * 2.0 + 0.5 * 2.0) = 3.6 ; R0 = 1 + 0.9 (0.5 * 1.0 + 0.5 * 3.6) = 3.07
+    got = lambda_returns(rewards, values, disc, lam=0.5)
+    assert torch.allclose(got, torch.tensor([[3.07], [3.6]]))
+    # lam = 0: one-step targets; lam = 1: discounted reward sums bootstrapped at the end
+    assert torch.allclose(lambda_returns(rewards, values, disc, 0.0),
+                          torch.tensor([[1 + 0.9 * 1.0], [2 + 0.8 * 2.0]]))
+    assert torch.allclose(lambda_returns(rewards, values, disc, 1.0),
+                          torch.tensor([[1 + 0.9 * (2 + 0.8 * 2.0)], [2 + 0.8 * 2.0]]))
+
+
+def test_imagination_trains_the_actor_not_the_world_model(episode):
+    lr = tiny()
+    lr.add_episode(episode)
+    _, _, feat = lr._model_loss(lr._batch(8))
+    before = [p.detach().clone() for p in lr.world.parameters()]
+    actor_loss, value_loss, _, _ = lr._behaviour_losses(feat.reshape(-1, feat.shape[-1]))
+    lr.opt_model.zero_grad(set_to_none=True)
+    lr._step(lr.opt_actor, actor_loss, lr.actor.parameters())
+    assert all(p.grad is not None and p.grad.abs().sum() > 0 for p in lr.actor.parameters()
+               if p.dim() == 2)
+    assert all(p.grad is None for p in lr.world.parameters())
+    assert all(torch.equal(a, b) for a, b in zip(before, lr.world.parameters()))
+    assert all(p.requires_grad for p in lr.world.parameters())  # unfrozen again
+    assert all(p.grad is None for p in lr.value.parameters())  # the value has its own loss
+    assert value_loss.requires_grad
+
+
+def test_world_model_loss_falls_on_a_fixed_batch(episode):
+    lr = tiny()
+    lr.add_episode(episode)
+    b = lr._batch(8)
+    first = None
+    for _ in range(40):
+        torch.manual_seed(0)
+        loss, _, _ = lr._model_loss(b)
+        first = float(loss.detach()) if first is None else first
+        lr._step(lr.opt_model, loss, lr.world.parameters())
+    assert float(loss.detach()) < 0.7 * first
+
+
+def test_target_value_copies_once_per_train_call(episode):
+    lr = tiny()
+    lr.add_episode(episode)
+    lr.train(updates=3)
+    assert all(torch.equal(a, b) for a, b in zip(lr.value.parameters(),
+                                                 lr.value_target.parameters()))
+    b = lr._batch(8)
+    lr._update(b)  # an update outside train() moves the value net, not its target
+    assert not all(torch.equal(a, b) for a, b in zip(lr.value.parameters(),
+                                                     lr.value_target.parameters()))
+
+
+def test_policy_round_trip_matches_the_learner(episode):
+    lr = tiny()
+    lr.add_episode(episode)
+    lr.train(updates=2)
+    sizes = lr.sizes
+    weights = lr.policy_weights()
+    a = DreamerPolicy(task=get_task("steer"), sizes=sizes, deterministic=True, seed=5)
+    b = DreamerPolicy(task=get_task("steer"), sizes=sizes, deterministic=True, seed=9)
+    for p in (a, b):
+        p.load_weights({k: v.copy() for k, v in weights.items()}, lr.policy_version)
+        assert not p.random_actions and p.noise == pytest.approx(0.3)
+    acts_a = [a.act(img, 0.5) for img in episode.images[:10]]
+    acts_b = [b.act(img, 0.5) for img in episode.images[:10]]
+    assert acts_a == acts_b
+    # the car's filter is the learner's: same first action from the same frame
+    a.reset()
+    from donkey_l2d.agents.dreamer.policy import PREPROCESS
+    view = torch.from_numpy(PREPROCESS(episode.images[0]).astype(np.float32) / 255 - 0.5)
+    with torch.no_grad():
+        obs = torch.cat([lr.encoder(view.view(1, 1, 40, 40)), torch.tensor([[0.5]])], 1)
+        h = lr.rssm.deter_step(torch.zeros(1, 6), torch.zeros(1, 1), torch.zeros(1, 24))
+        z = lr.rssm.posterior(h, obs)[0]
+        want = float(torch.tanh(lr.actor(torch.cat([z, h], 1))[0]))
+    assert a.act(episode.images[0], 0.5)[0] == pytest.approx(want, abs=1e-5)
+
+
+def test_random_exploration_then_noisy_actor(episode):
+    lr = tiny(random_episodes=2)
+    pol = DreamerPolicy(task=get_task("steer"), sizes=lr.sizes, seed=1)
+    lr.add_episode(episode)
+    pol.load_weights(lr.policy_weights(), 1)
+    assert pol.random_actions
+    lr.add_episode(episode)
+    pol.load_weights(lr.policy_weights(), 2)
+    assert not pol.random_actions
+    steer = np.array([pol.act(img, 0.5)[0] for img in episode.images[:30]])
+    assert np.all(np.abs(steer) <= 1.0) and steer.std() > 0.05  # noise 0.3 on the mode
+
+
+def test_car_refuses_weights_of_another_preset():
+    paper = make_learner("dreamer", get_task("steer"), preset="paper")
+    car = make_policy("dreamer", PolicyContext(task=get_task("steer")))  # cpu preset
+    with pytest.raises(ValueError, match="L2D_MODEL_PRESET"):
+        car.load_weights(paper.policy_weights(), 1)
+    car_paper = make_policy("dreamer", PolicyContext(task=get_task("steer"), preset="paper"))
+    car_paper.load_weights(paper.policy_weights(), 1)
+
+
+def test_checkpoint_resume_is_identical(episode, tmp_path):
+    a = tiny()
+    a.add_episode(episode)
+    a.train(updates=2)
+    a.save(tmp_path / "ck")
+    b = tiny()
+    b.load(tmp_path / "ck")
+    b.add_episode(episode)  # the trainer re-adds the stored episodes
+    assert b.policy_version == a.policy_version and b.updates_done == a.updates_done
+    ma, mb = a.train(updates=2), b.train(updates=2)
+    assert ma == mb
+    for (k, va), vb in zip(a.policy_weights().items(), b.policy_weights().values()):
+        assert np.array_equal(va, vb), k
+
+
+def test_resume_refuses_another_preset(episode, tmp_path):
+    a = tiny()
+    a.add_episode(episode)
+    a.save(tmp_path / "ck")
+    with pytest.raises(ValueError, match="same task and preset"):
+        tiny(depth=8).load(tmp_path / "ck")
+
+
+def test_sequence_replay_flags_and_wrap():
+    r = SequenceReplay(capacity=10, action_dim=1)
+    for n, start in ((4, 0.0), (4, 10.0), (4, 20.0)):  # the third wraps the ring
+        acts = (start + np.arange(n, dtype=np.float32))[:, None]
+        r.add(np.zeros((n, 40, 40), np.uint8), np.full(n, np.nan), acts, np.ones(n),
+              np.array([False] * (n - 1) + [True]))
+    assert r.steps == 10
+    idx = r.sample(np.random.default_rng(0), 200, 10)
+    # oldest..newest order: the ring's write point is never crossed
+    assert np.all(r.actions[idx[:, 0], 0] == 2.0) and np.all(r.actions[idx[:, -1], 0] == 23.0)
+    seq = idx[0]
+    assert r.first[seq].tolist() == [0, 0, 1, 0, 0, 0, 1, 0, 0, 0]
+    assert r.prev_actions[seq, 0].tolist() == [1, 2, 0, 10, 11, 12, 0, 20, 21, 22]
+    assert r.cont[seq].tolist() == [1, 0, 1, 1, 1, 0, 1, 1, 1, 0]
+    assert np.all(r.speeds == 0.0)  # NaN speed (no odometry) is stored as 0
+    with pytest.raises(ValueError, match="cannot sample"):
+        r.sample(np.random.default_rng(0), 1, 11)
+
+
+def test_presets_and_config_errors():
+    cpu, paper = DreamerConfig.preset("cpu"), DreamerConfig.preset("paper")
+    assert paper.batch_size == 50 and paper.seq_len == 50 and paper.depth == 32
+    assert paper.updates_for(1000) == 100 and paper.updates_for(60) == 100
+    assert cpu.updates_for(1000) == 80 and cpu.updates_for(60) == 50
+    with pytest.raises(ValueError, match="unknown Dreamer preset"):
+        DreamerConfig.preset("gpu-max")
+    with pytest.raises(ValueError, match="no field"):
+        DreamerConfig.preset("cpu", hiden=3)
+    with pytest.raises(ValueError, match="imag_precision"):
+        DreamerConfig(imag_precision="fp16")
