@@ -11,13 +11,22 @@ from .sim.tracks import TRACK_NAMES, TrackError
 
 
 def _add_demo(sub) -> None:
-    p = sub.add_parser("demo", help="the main job: the sim car drives laps; writes plot + clip")
+    p = sub.add_parser("demo", help="the main job: Dreamer learns to drive the sim car "
+                       "(embedded broker + trainer + a car from the l2d template); writes a report")
     p.add_argument("--track", default="1", help=f"one of {', '.join(TRACK_NAMES)} or random:<seed>")
-    p.add_argument("--laps", type=int, default=3)
+    p.add_argument("--agent", default="dreamer", help="the learning agent (dreamer, sac, ...)")
+    p.add_argument("--preset", default=None, help="the agent's preset (default: its own)")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--speed", type=float, default=0.5, help="speed set-point, m/s")
+    p.add_argument("--budget-min", type=float, default=30.0,
+                   help="stop after this many minutes of wall clock without a full episode")
+    p.add_argument("--max-steps", type=int, default=20_000, help="driving-step budget")
     p.add_argument("--out", default="runs", help="folder for run folders")
-    p.add_argument("--realtime", action="store_true", help="pace the loop at 20 Hz")
+    e = p.add_argument_group("expert demo (no learning)")
+    e.add_argument("--expert", action="store_true",
+                   help="instead: the sim expert drives --laps laps (a one-minute look)")
+    e.add_argument("--laps", type=int, default=3)
+    e.add_argument("--speed", type=float, default=0.5, help="speed set-point, m/s")
+    e.add_argument("--realtime", action="store_true", help="pace the loop at 20 Hz")
 
 
 def _add_bench(sub) -> None:
@@ -106,12 +115,14 @@ def _cmd_createcar(args) -> int:
 
 
 def _cmd_demo(args) -> int:
-    from .demo import run_demo
+    if not args.expert:
+        return _learning_demo(args)
+    from .expert_demo import run_expert_demo
 
     if args.laps < 1:
         raise SystemExit("donkey-l2d demo: --laps must be >= 1")
-    summary = run_demo(out=args.out, track=args.track, laps=args.laps, seed=args.seed,
-                       speed=args.speed, realtime=args.realtime)
+    summary = run_expert_demo(out=args.out, track=args.track, laps=args.laps, seed=args.seed,
+                              speed=args.speed, realtime=args.realtime)
     times = ", ".join(f"{t:.2f}" for t in summary["lap_times_s"])
     print(f"{summary['track']}: {summary['laps']} laps in {summary['sim_time_s']} s of driving "
           f"({summary['steps']} steps, {summary['wall_time_s']} s wall); lap times [{times}] s; "
@@ -120,6 +131,20 @@ def _cmd_demo(args) -> int:
     for name in summary["files"].values():
         print(f"  {summary['run_dir']}/{name}")
     return 0 if summary["laps"] >= args.laps and not summary["left_track"] else 1
+
+
+def _learning_demo(args) -> int:
+    from .demo import DemoError, run_demo
+
+    if args.budget_min <= 0 or args.max_steps < 1:
+        raise SystemExit("donkey-l2d demo: --budget-min and --max-steps must be positive")
+    try:
+        summary = run_demo(agent=args.agent, track=args.track, out=args.out, preset=args.preset,
+                           seed=args.seed, budget_min=args.budget_min, max_steps=args.max_steps)
+    except DemoError as e:
+        print(f"donkey-l2d demo: {e}", file=sys.stderr)
+        return 1
+    return 0 if summary["steps_to_first_full"] is not None else 1
 
 
 def _cmd_calibrate_detector(args) -> int:

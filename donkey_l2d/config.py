@@ -31,6 +31,7 @@ class L2DSettings:
     L2D_MAX_EPISODE_STEPS: int = 1000
     L2D_WARMUP_STEPS: int = 20
     L2D_MODEL: str = "random"
+    L2D_MODEL_PRESET: str | None = None
     L2D_CAR_ID: str = "car1"
     DRIVE_LOOP_HZ: float = 20.0
     DATA_PATH: str = "data"
@@ -73,7 +74,10 @@ class L2DSettings:
             value = overrides.get(f.name)
             if value is None:
                 value = getattr(cfg, f.name, f.default)
-            values[f.name] = _coerce(f.name, value, type(f.default))
+            if f.default is None:  # optional strings (L2D_MODEL_PRESET)
+                values[f.name] = None if value is None else str(value)
+            else:
+                values[f.name] = _coerce(f.name, value, type(f.default))
         settings = cls(**values)
         settings.check()
         return settings

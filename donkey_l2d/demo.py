@@ -1,95 +1,217 @@
-"""The main job on embedded defaults (for now): the sim car, driven by the expert through a real
-donkeycar Vehicle loop, drives N laps of a track; writes a trajectory plot, a camera clip and a
-summary to a run folder.
+"""``make demo`` / ``donkey-l2d demo``: the main job, Dreamer learning to drive, on a laptop.
+
+Everything a user would run by hand, started for them on embedded defaults:
+
+1. a car folder made from the l2d template (``donkey createcar --template l2d``);
+2. the embedded MQTT broker and the trainer (``donkey-l2d-trainer --agent dreamer
+   --embedded-broker``), here as threads of this process;
+3. the car as its own process, ``python manage.py drive --model dreamer --sim``, driving
+   episodes on the sim track, sending each one over MQTT and swapping in the new weights.
+
+One line per episode shows the return, the driving and the training time. The run stops at
+the first full (3-lap, 1000-return) episode, at the step budget or at the wall-clock budget,
+and writes its report into the run folder: the learning curve, a top-down plot of every
+episode's path with the disengagement points (the paper's Fig. 3), a clip of the last episode
+from the car's camera, and ``summary.json``.
 """
 
 from __future__ import annotations
 
 import json
+import os
+import signal
+import subprocess
+import sys
+import threading
 import time
-from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from . import channels as ch
-from ._donkeycar import new_vehicle
-from .parts.speed_controller import PDSpeedController
-from .sim.parts import ExpertPilot, SimActuator, SimCamera, SimOdometry, SimTruth
+from ._donkeycar import import_donkeycar
+from .bench.learn import CONTROL_HZ, first_full, plot_learning_curves
+from .brokers import EmbeddedBroker
+from .carfolder import create_car
 from .sim.report import plot_trajectories, write_clip
-from .sim.world import SimConfig, SimWorld
+from .sim.tracks import load_track
+from .tasks import FULL_RETURN
+from .trainer.core import TrainerCore
+from .trainer.service import TrainerService
 
 
-@dataclass(eq=False)  # donkeycar's profiler keys parts by identity
-class RunRecorder:
-    """Part: keeps the trajectory and the camera frames of a run, and stops the vehicle when
-    the target lap count is reached, the car leaves the track, or the step budget runs out."""
-
-    world: SimWorld
-    laps: int
-    max_steps: int
-    clip_every: int = 2
-    stop: object = None
-    poses: list = field(default_factory=list)
-    speeds: list = field(default_factory=list)
-    frames: list = field(default_factory=list)
-    reason: str = ""
-
-    def run(self, image, laps, off_track) -> None:
-        t = self.world.truth
-        self.poses.append((t.x, t.y))
-        self.speeds.append(t.speed)
-        if image is not None and t.step % self.clip_every == 0:
-            self.frames.append(image)
-        if laps is not None and laps >= self.laps:
-            self.reason = f"{laps} laps"
-        elif off_track:
-            self.reason = "left the track"
-        elif t.step >= self.max_steps:
-            self.reason = "step budget"
-        if self.reason and self.stop is not None:
-            self.stop()
+class DemoError(RuntimeError):
+    pass
 
 
-def run_demo(out: str | Path = "runs", track: str = "1", laps: int = 3, seed: int = 0,
-             speed: float = 0.5, realtime: bool = False, clip_seconds: float = 8.0) -> dict:
-    """Drive ``laps`` laps with the expert; returns the summary (also written as JSON)."""
-    world = SimWorld(SimConfig(track=track, seed=seed))
-    veh = new_vehicle()
-    rec = RunRecorder(world, laps=laps, max_steps=int(laps * world.track.length / speed * 20 * 2))
-    rec.stop = lambda: setattr(veh, "on", False)
-    veh.add(SimCamera(world), outputs=[ch.CAM_IMAGE])
-    veh.add(SimOdometry(world), outputs=ch.ODOMETRY)
-    veh.add(SimTruth(world), outputs=ch.SIM_TRUTH)
-    veh.add(ExpertPilot(world, speed=speed), inputs=[ch.SPEED],
-            outputs=[ch.PILOT_ANGLE, ch.PILOT_SPEED])
-    veh.add(PDSpeedController(), inputs=[ch.PILOT_SPEED, ch.SPEED], outputs=[ch.PILOT_THROTTLE])
-    veh.add(SimActuator(world), inputs=[ch.PILOT_ANGLE, ch.PILOT_THROTTLE])
-    veh.add(rec, inputs=[ch.CAM_IMAGE, ch.SIM_LAPS, ch.SIM_OFF_TRACK])
-    t0 = time.perf_counter()
-    result = veh.start(rate_hz=20 if realtime else 100_000, max_loop_count=rec.max_steps + 10)
-    wall = time.perf_counter() - t0
-    if result is None:  # Vehicle.start swallows exceptions and returns None
-        raise RuntimeError("the vehicle loop failed; see the traceback above")
-
-    truth = world.truth
-    run_dir = Path(out) / f"demo-expert-{world.track.name.replace(' ', '').lower()}-" \
+def run_demo(agent: str = "dreamer", track: str = "1", out: str | Path = "runs",
+             preset: str | None = None, seed: int = 0, budget_min: float = 30.0,
+             max_steps: int = 20_000, echo=print) -> dict:
+    """Run the loop until the first full episode or a budget; returns the summary."""
+    load_track(track)  # a bad track name fails here, before anything starts
+    run_dir = Path(out) / f"demo-{agent}-track{track.replace(':', '')}-" \
                           f"{time.strftime('%Y%m%d-%H%M%S')}"
     run_dir.mkdir(parents=True, exist_ok=True)
-    plot = plot_trajectories(world.track, [np.array(rec.poses)], run_dir / "trajectory.png",
-                             title=f"expert, {world.track.name}: {truth.laps} laps",
-                             speeds=[np.array(rec.speeds)],
-                             disengagements=[rec.poses[-1]] if truth.off_track else ())
-    keep = int(clip_seconds * 20 / rec.clip_every)
-    clip = write_clip(rec.frames[-keep:], run_dir / "camera.gif", fps=20 / rec.clip_every)
-    summary = {
-        "track": world.track.name, "seed": seed, "speed_setpoint_mps": speed,
-        "laps": truth.laps, "lap_times_s": [round(x, 3) for x in truth.lap_times],
-        "left_track": truth.off_track, "stop_reason": rec.reason, "steps": truth.step,
-        "sim_time_s": round(truth.t, 2), "wall_time_s": round(wall, 2),
-        "mean_speed_mps": round(float(np.mean(rec.speeds)), 3),
-        "files": {"trajectory": plot.name, "clip": clip.name},
-    }
+    car = create_car(run_dir / "mycar", quiet=True)
+    broker = EmbeddedBroker().start()
+    core = TrainerCore(agent, run_dir / "trainer", task="steer", preset=preset, seed=seed)
+    service = TrainerService(core, broker.url, car_id=None, quiet=True)
+    t0 = time.monotonic()
+    outcome: dict = {}
+    driver = threading.Thread(target=_drive, args=(service, core, car, run_dir, track, seed,
+                                                   preset, agent, budget_min * 60.0, max_steps,
+                                                   echo, t0, outcome), daemon=True)
+    driver.start()
+    try:
+        service.run()  # trains on this (main) thread: torch runs slower from other threads
+    finally:
+        service.stopped.set()
+        driver.join(timeout=120)
+        broker.stop()
+    if "error" in outcome:
+        raise outcome["error"]
+    wall = time.monotonic() - t0
+    return write_report(run_dir, car, core, track, agent, outcome.get("reason", "interrupted"),
+                        wall, echo)
+
+
+def _drive(service, core, car, run_dir, track, seed, preset, agent, budget_s, max_steps, echo,
+           t0, outcome) -> None:
+    """The car's side of the demo: start manage.py, watch the episodes, stop it; then stop the
+    trainer (whatever happened)."""
+    try:
+        if not service.connected.wait(15):
+            raise DemoError("the trainer cannot reach the embedded broker")
+        _write_myconfig(car, track, seed, preset)
+        echo(f"run folder: {run_dir}\ntrainer: {agent} (preset {preset or 'default'}), "
+             f"{service.url.host}:{service.url.port}\ncar: {car}/manage.py drive --model {agent} "
+             f"--sim --track {track}")
+        with open(run_dir / "car.log", "w") as log:
+            proc = subprocess.Popen(
+                [sys.executable, "manage.py", "drive", "--model", agent, "--sim", "--track",
+                 track, "--broker", f"mqtt://{service.url.host}:{service.url.port}"],
+                cwd=car, stdout=log, stderr=subprocess.STDOUT,
+                env={**os.environ, "PYTHONUNBUFFERED": "1"})
+            try:
+                outcome["reason"] = _watch(core, proc, t0, budget_s, max_steps, echo, run_dir,
+                                           service.stopped)
+            finally:
+                _stop_car(proc)
+    except Exception as e:  # re-raised by run_demo on the main thread
+        outcome["error"] = e
+    finally:
+        service.stopped.set()
+
+
+def _write_myconfig(car: Path, track: str, seed: int, preset: str | None) -> None:
+    with open(car / "myconfig.py", "a") as f:
+        f.write(f"\n# written by donkey-l2d demo\nSIM = True\nSIM_TRACK = {track!r}\n"
+                f"SIM_SEED = {seed}\nL2D_MODEL_PRESET = {preset!r}\n")
+
+
+def _watch(core: TrainerCore, proc: subprocess.Popen, t0: float, budget_s: float,
+           max_steps: int, echo, run_dir: Path, stopped: threading.Event) -> str:
+    """Print each trained episode; return why the run stopped."""
+    shown = 0
+    while True:
+        for h in core.history[shown:]:
+            shown += 1
+            mins = core.total_steps / CONTROL_HZ / 60.0
+            echo(f"episode {shown:3d}: return {h['return']:7.1f}  steps {h['steps']:4d}  "
+                 f"training {h['train_s']:5.1f} s  | driven {core.total_steps} steps "
+                 f"({mins:.1f} min at 20 Hz), wall {(time.monotonic() - t0) / 60:.1f} min")
+            if h["return"] >= FULL_RETURN:
+                return "first full episode"
+        if core.total_steps >= max_steps:
+            return f"step budget ({max_steps} driving steps)"
+        if time.monotonic() - t0 > budget_s:
+            return f"wall-clock budget ({budget_s / 60:.0f} min)"
+        if stopped.is_set():
+            return "interrupted"
+        if proc.poll() is not None:
+            tail = (run_dir / "car.log").read_text()[-2000:]
+            raise DemoError(f"the car process exited with code {proc.returncode}:\n{tail}")
+        time.sleep(0.2)
+
+
+def _stop_car(proc: subprocess.Popen) -> None:
+    """SIGTERM: the car finishes its loop cleanly (a half-driven episode is not published)."""
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGTERM)
+        try:
+            proc.wait(timeout=60)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+
+
+def _episode_paths(tub_dirs: list[Path], track) -> dict[str, dict]:
+    """Per episode id: its (N, 2) path in track coordinates and, for the last, its frames.
+    Odometry poses start at the episode's start point, which is the track's start pose."""
+    import_donkeycar()
+    from donkeycar.parts.tub_v2 import Tub
+
+    out = {}
+    for d in tub_dirs:
+        tub = Tub(str(d), read_only=True)
+        try:
+            records = list(tub)
+            eid = dict(tub.manifest.metadata).get("episode_id", d.name)
+        finally:
+            tub.close()
+        xy = np.array([[r[ch.POSE_X], r[ch.POSE_Y]] for r in records], float)
+        out[eid] = {"xy": xy + [track.start.x, track.start.y], "dir": d, "records": records}
+    return out
+
+
+def write_report(run_dir: Path, car: Path, core: TrainerCore, track_name: str, agent: str,
+                 reason: str, wall_s: float, echo=print) -> dict:
+    from PIL import Image
+
+    track = load_track(track_name)
+    paths = _episode_paths(sorted(p for p in (run_dir / "trainer" / "episodes").glob("episode-*")
+                                  if p.is_dir()), track)
+    history = [h for h in core.history if h["episode_id"] in paths]
+    ordered = [paths[h["episode_id"]] for h in history]
+    episodes = [{"steps": h["steps"], "return": h["return"], "train_s": h["train_s"],
+                 "terminal": bool(p["records"][-1][ch.TERMINAL]), "episode_id": h["episode_id"]}
+                for h, p in zip(history, ordered)]
+    ff = first_full(episodes)
+    cum = np.cumsum([e["steps"] for e in episodes]).tolist()
+    files = {}
+    if episodes:
+        plot_learning_curves([{"seed": 0, "returns": [e["return"] for e in episodes],
+                               "cumulative_steps": cum}], run_dir / "learning_curve.png",
+                             f"{agent} on Track {track_name}: return vs driving time")
+        files["learning_curve"] = "learning_curve.png"
+    if ordered:
+        offs = [tuple(p["xy"][-1]) for p, e in zip(ordered, episodes) if e["terminal"]]
+        plot_trajectories(track, [p["xy"] for p in ordered], run_dir / "trajectories.png",
+                          title=f"{agent}, Track {track_name}: {len(ordered)} episodes, "
+                                f"{len(offs)} disengagements", disengagements=offs)
+        files["trajectories"] = "trajectories.png"
+        last = ordered[-1]
+        frames = [np.asarray(Image.open(last["dir"] / "images" / r[ch.CAM_IMAGE]).convert("RGB"))
+                  for r in last["records"][-200::2]]
+        write_clip(frames, run_dir / "last_episode.gif", fps=CONTROL_HZ / 2)
+        files["clip"] = "last_episode.gif"
+    split = {"training_s": round(sum(e["train_s"] or 0 for e in episodes), 1),
+             "driving_min_at_20hz": round(sum(e["steps"] for e in episodes) / CONTROL_HZ / 60, 2)}
+    summary = {"agent": agent, "track": track_name, "stop_reason": reason,
+               "episodes": len(episodes), "driving_steps": int(cum[-1]) if cum else 0,
+               "steps_to_first_full": ff["steps"], "episodes_to_first_full": ff["episodes"],
+               "disengagements_to_first_full": ff["disengagements"],
+               "returns": [e["return"] for e in episodes], "wall_s": round(wall_s, 1), **split,
+               "car": str(car), "files": files}
     (run_dir / "summary.json").write_text(json.dumps(summary, indent=2))
+    files["summary"] = "summary.json"
     summary["run_dir"] = str(run_dir)
+    if ff["steps"] is not None:
+        echo(f"first full episode after {ff['steps']} driving steps, {ff['episodes']} episodes "
+             f"and {ff['disengagements']} disengagements; {wall_s / 60:.1f} min wall clock")
+    else:
+        echo(f"stopped at the {reason} without a full episode ({wall_s / 60:.1f} min)")
+    echo(f"report in {run_dir}:")
+    for name in files.values():
+        echo(f"  {run_dir / name}")
     return summary

@@ -64,6 +64,7 @@ class _CarSettings:
         self.L2D_MAX_EPISODE_STEPS = cfg.episode_steps
         self.L2D_WARMUP_STEPS = cfg.warmup_steps
         self.SIM_REALTIME = cfg.realtime
+        self.L2D_MODEL_PRESET = cfg.preset
 
 
 def run_loop(cfg: LoopConfig, workdir: str | Path, on_progress=None) -> LoopResult:
@@ -80,16 +81,36 @@ def run_loop(cfg: LoopConfig, workdir: str | Path, on_progress=None) -> LoopResu
     stop = threading.Event()
     results: dict[str, DriveResult | Exception] = {}
     t0 = time.monotonic()
-    trainer = threading.Thread(target=service.run, name="l2d-trainer", daemon=True)
-    trainer.start()
-    if not service.connected.wait(15):
-        raise RuntimeError(f"the trainer cannot reach the broker {url}")
     cars = [threading.Thread(target=_drive_car, args=(cfg, i, t, url, workdir, stop, results),
                              name=f"l2d-car{i + 1}", daemon=True)
             for i, t in enumerate(cfg.tracks)]
-    for car in cars:
-        car.start()
+    watcher = threading.Thread(target=_watch, args=(cfg, core, service, cars, stop, on_progress),
+                               name="l2d-watch", daemon=True)
+    watcher.start()
     try:
+        # the trainer trains on this (main) thread: torch runs slower from other threads
+        service.run()
+    finally:
+        stop.set()
+        service.stopped.set()
+        watcher.join(timeout=120)
+        if broker is not None:
+            broker.stop()
+    failed = {k: v for k, v in results.items() if isinstance(v, Exception)}
+    if failed:
+        raise RuntimeError(f"cars failed: {failed}")
+    result = _summarise(cfg, core, results, time.monotonic() - t0)
+    (workdir / "summary.json").write_text(result.to_json())
+    return result
+
+
+def _watch(cfg, core, service, cars, stop, on_progress) -> None:
+    """Start the cars once the trainer is online; stop everything at the stop condition."""
+    try:
+        if not service.connected.wait(15):
+            return  # service.run raises the error
+        for car in cars:
+            car.start()
         while any(c.is_alive() for c in cars):
             if _should_stop(cfg, core):
                 stop.set()
@@ -99,17 +120,9 @@ def run_loop(cfg: LoopConfig, workdir: str | Path, on_progress=None) -> LoopResu
     finally:
         stop.set()
         for car in cars:
-            car.join(timeout=60)
+            if car.is_alive() or car.ident is not None:
+                car.join(timeout=60)
         service.stopped.set()
-        trainer.join(timeout=120)
-        if broker is not None:
-            broker.stop()
-    failed = {k: v for k, v in results.items() if isinstance(v, Exception)}
-    if failed:
-        raise RuntimeError(f"cars failed: {failed}")
-    result = _summarise(cfg, core, results, time.monotonic() - t0)
-    (workdir / "summary.json").write_text(result.to_json())
-    return result
 
 
 def _drive_car(cfg, index, track, url, workdir, stop, results) -> None:

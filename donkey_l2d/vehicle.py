@@ -105,7 +105,8 @@ def _assemble(s, cfg, episodes, car_path, quiet, started, stop_event=None) -> _B
 
         world = SimWorld(SimConfig(track=s.SIM_TRACK, seed=s.SIM_SEED))
     policy, agent = load_policy(s.L2D_MODEL, PolicyContext(task=task, seed=s.SIM_SEED,
-                                                           world=world))
+                                                           world=world,
+                                                           preset=s.L2D_MODEL_PRESET))
 
     if s.SIM:
         sensors = [(SimCamera(world), [], [ch.CAM_IMAGE], False),

@@ -20,6 +20,8 @@ SIM_REALTIME = False   # True: pace the sim at DRIVE_LOOP_HZ; False: as fast as 
 
 # --- episodes and task -----------------------------------------------------------------------
 L2D_MODEL = "random"           # default policy for `manage.py drive` (--model overrides it)
+L2D_MODEL_PRESET = None        # the agent's preset, as the trainer's --preset (None: the
+                               # agent's default, e.g. Dreamer "cpu"); it fixes network sizes
 L2D_TASK = "steer"             # "steer" (Task 1: hold 0.5 m/s, learn steering) or
                                # "speed" (Task 3: the policy sets speed too, reward ~ speed)
 L2D_MAX_EPISODE_STEPS = 1000   # time limit per episode (a truncation, not a terminal state)

@@ -40,8 +40,8 @@ def test_actuator_treats_missing_commands_as_stop():
     assert world.truth.speed == 0.0 and world.truth.step == 20
 
 
-def test_demo_command_writes_plot_clip_and_summary(tmp_path, capsys):
-    rc = main(["demo", "--laps", "1", "--out", str(tmp_path), "--track", "3"])
+def test_expert_demo_writes_plot_clip_and_summary(tmp_path, capsys):
+    rc = main(["demo", "--expert", "--laps", "1", "--out", str(tmp_path), "--track", "3"])
     out = capsys.readouterr().out
     assert rc == 0, out
     run_dir = next(tmp_path.iterdir())

@@ -114,7 +114,13 @@ def test_sigterm_stops_the_car_and_leaves_only_whole_episodes(car):
     proc = subprocess.Popen([sys.executable, "manage.py", "drive", "--model=expert", "--sim",
                              "--myconfig=rt.py"], cwd=car, stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
-    time.sleep(4.0)
+    # signal once an episode is being recorded: the handler is in place by then however
+    # slowly the process started (a fixed sleep raced the imports on a loaded machine)
+    deadline = time.monotonic() + 90
+    while not list((car / "data").glob(PARTIAL_PREFIX + "*")) and time.monotonic() < deadline:
+        assert proc.poll() is None, proc.communicate()[1]
+        time.sleep(0.1)
+    time.sleep(0.5)
     proc.send_signal(signal.SIGTERM)
     out, err = proc.communicate(timeout=30)
     assert proc.returncode == 128 + signal.SIGTERM, err

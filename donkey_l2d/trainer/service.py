@@ -1,8 +1,9 @@
 """``donkey-l2d-trainer``: the workstation service that trains the car's policy over MQTT.
 
-Network thread (paho's loop) -> bounded queue -> one worker thread that verifies, stores and
-trains (``TrainerCore``) -> acks and retained weights back on the car's topics. Training never
-runs inside a paho callback, so the connection stays alive during long updates.
+Network thread (paho's loop) -> bounded queue -> the thread that called ``run()`` (the main
+thread of ``donkey-l2d-trainer``) verifies, stores and trains (``TrainerCore``) -> acks and
+retained weights back on the car's topics. Training never runs inside a paho callback, so the
+connection stays alive during long updates.
 """
 
 from __future__ import annotations
@@ -143,14 +144,12 @@ class TrainerService:
                   f"{len(self.core.index)} episodes so far; waiting for "
                   f"{self._episodes_filter()} on {self.url.host}:{self.url.port}", flush=True)
         self.tb = _tensorboard(self.core)
-        worker = threading.Thread(target=self._work, name="l2d-trainer-worker", daemon=True)
-        worker.start()
         try:
-            while not self.stopped.wait(0.5):
-                pass
+            # training runs on the calling thread: torch's intra-op parallelism measured 1.5-2.5x
+            # slower from a secondary Python thread on our 2-core machines (bench: README)
+            self._work()
         finally:
             self.stopped.set()
-            worker.join(timeout=600)  # let the current update finish: it then checkpoints
             self.client.loop_stop()
             self.client.disconnect()
             if self.tb is not None:
