@@ -95,6 +95,16 @@ def _build(s: L2DSettings, cfg: Any, episodes: int | None, car_path: Path, quiet
         raise
 
 
+def _one_torch_thread() -> None:
+    """The policy runs one frame at a time: one intra-op thread is fastest, leaves the other
+    cores to the camera and the loop, and (OpenMP's setting is per thread) keeps a car that
+    runs as a thread of a trainer process (benchmarks) from slowing the trainer's training
+    1.5x, as an idle OpenMP team of a second thread did in our measurements."""
+    import torch
+
+    torch.set_num_threads(1)
+
+
 def _assemble(s, cfg, episodes, car_path, quiet, started, stop_event=None) -> _Built:
     task = get_task(s.L2D_TASK)
     veh = new_vehicle()
@@ -104,6 +114,7 @@ def _assemble(s, cfg, episodes, car_path, quiet, started, stop_event=None) -> _B
         from .sim.world import SimConfig, SimWorld
 
         world = SimWorld(SimConfig(track=s.SIM_TRACK, seed=s.SIM_SEED))
+    _one_torch_thread()
     policy, agent = load_policy(s.L2D_MODEL, PolicyContext(task=task, seed=s.SIM_SEED,
                                                            world=world,
                                                            preset=s.L2D_MODEL_PRESET))

@@ -37,7 +37,7 @@ def _frames(n: int, seed: int = 0) -> list[np.ndarray]:
 def bench_latency(agent: str, steps: int = 1000, preset: str | None = None) -> dict:
     _one_thread()
     task = get_task("steer")
-    policy = make_policy(agent, PolicyContext(task=task))
+    policy = make_policy(agent, PolicyContext(task=task, preset=preset))
     learner = make_learner(agent, task, preset=preset)
     policy.load_weights(learner.policy_weights(), 1)  # trained-size weights, not "untrained"
     policy.reset()
