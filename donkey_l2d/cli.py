@@ -47,8 +47,9 @@ def _add_bench(sub) -> None:
     la.add_argument("--json", action="store_true", help="print one JSON object")
     up = bsub.add_parser("updates", help="seconds per learner update and per full episode")
     up.add_argument("--agent", required=True)
-    up.add_argument("--preset", default=None)
-    up.add_argument("--updates", type=int, default=50, help="updates to time")
+    up.add_argument("--preset", default=None,
+                    help="preset, or several to compare in one run: cpu,paper")
+    up.add_argument("--updates", type=int, default=50, help="updates to time (per preset)")
     up.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's)")
     up.add_argument("--json", action="store_true", help="print one JSON object")
     ln = bsub.add_parser("learn", help="driving steps to the first full episode, per seed")
@@ -213,7 +214,10 @@ def _cmd_bench(args) -> int:
 
         if args.bench == "latency":
             return _print_result(bench_latency(args.agent, args.steps, args.preset), args.json)
-        return _print_result(bench_updates(args.agent, args.preset, args.updates, args.threads),
+        presets = args.preset.split(",") if args.preset else [None]
+        results = [bench_updates(args.agent, p, args.updates, args.threads) for p in presets]
+        return _print_result(results[0] if len(results) == 1 else
+                             {"bench": "updates", "agent": args.agent, "presets": results},
                              args.json)
     if args.bench == "learn":
         return _cmd_learn(args)
