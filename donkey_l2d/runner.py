@@ -152,11 +152,20 @@ def _summarise(cfg, core, results, wall_s) -> LoopResult:
                          "policy_version": t.get("drove_with"),
                          "driving_s": round(ep["driving_s"], 3),
                          "waiting_s": round(ep["policy_wait_s"], 3),
-                         "upload_s": _round(res.upload_s.get(ep["episode_id"])),
+                         "upload_s": _upload_s(res.upload_s.get(ep["episode_id"]),
+                                               t.get("train_s")),
                          "train_s": _round(t.get("train_s"))})
     first = next((r for r in rows if r["return"] >= FULL_RETURN), None)
     return LoopResult(config=asdict(cfg), episodes=rows, wall_s=round(wall_s, 2),
                       first_full=first)
+
+
+def _upload_s(ack_s: float | None, train_s: float | None) -> float | None:
+    """The car times send -> ack; the trainer acks once the episode is stored, trained on and
+    checkpointed, so the transfer and storing alone are that minus the training."""
+    if ack_s is None:
+        return None
+    return round(max(ack_s - (train_s or 0.0), 0.0), 3)
 
 
 def _round(x: float | None) -> float | None:
