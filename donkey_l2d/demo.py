@@ -117,9 +117,9 @@ def _watch(core: TrainerCore, proc: subprocess.Popen, t0: float, budget_s: float
         for h in core.history[shown:]:
             shown += 1
             mins = core.total_steps / CONTROL_HZ / 60.0
-            echo(f"episode {shown:3d}: return {h['return']:7.1f}  steps {h['steps']:4d}  "
-                 f"training {h['train_s']:5.1f} s  | driven {core.total_steps} steps "
-                 f"({mins:.1f} min at 20 Hz), wall {(time.monotonic() - t0) / 60:.1f} min")
+            echo(f"episode {shown:3d}: return {h['return']:7.1f}  steps {h['steps']:4d} "
+                 f"({h['steps'] / CONTROL_HZ:4.1f} s at 20 Hz)  training {h['train_s']:5.1f} s"
+                 f"  | driven {mins:.1f} min, wall {(time.monotonic() - t0) / 60:.1f} min")
             if h["return"] >= FULL_RETURN:
                 return "first full episode"
         if core.total_steps >= max_steps:

@@ -73,3 +73,8 @@ def test_bench_latency_and_updates(capsys):
     # both figures are rounded for display, so compare within the rounding
     assert abs(up["train_s_per_full_episode"] - up["s_per_update"] * 10) <= 1e-3
     assert main(["bench", "updates", "--agent", "random"]) == 2  # random does not learn
+    assert main(["bench", "updates", "--agent", "sac", "--preset", "paper,fast", "--updates",
+                 "2", "--json"]) == 0
+    both = json.loads(capsys.readouterr().out)["presets"]
+    assert [r["preset"] for r in both] == ["paper", "fast"]
+    assert all(r["s_per_update"] > 0 for r in both)

@@ -12,6 +12,7 @@ from __future__ import annotations
 import functools
 import json
 import time
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -59,14 +60,18 @@ def plot_learning_curves(per_seed: list[dict], path: Path, title: str) -> Path:
         if not s["returns"]:
             continue
         x = np.array(s["cumulative_steps"]) / CONTROL_HZ / 60.0
-        ax.plot(x, s["returns"], lw=0.8, alpha=0.45, label=f"seed {s['seed']}")
-        # each episode's return holds until the next one ends: a step function of driving time
+        ax.plot(x, s["returns"], lw=0.8, alpha=0.45, marker=".", ms=3, drawstyle="steps-post",
+                label=f"seed {s['seed']}")
+        # the latest finished episode's return, as a step function of driving time (unknown
+        # before the first episode ends)
         idx = np.searchsorted(np.array(s["cumulative_steps"]), grid, side="right")
-        held = np.array(s["returns"] + [s["returns"][-1]])
-        curves.append(held[np.minimum(idx, len(s["returns"]))])
+        held = np.array([np.nan] + s["returns"], float)
+        curves.append(held[idx])
     if curves:
         c = np.array(curves)
-        m, sd = c.mean(axis=0), c.std(axis=0)
+        with warnings.catch_warnings():  # grid points before every seed's first episode
+            warnings.simplefilter("ignore", RuntimeWarning)
+            m, sd = np.nanmean(c, axis=0), np.nanstd(c, axis=0)
         minutes = grid / CONTROL_HZ / 60.0
         ax.plot(minutes, m, color="k", lw=2, label="mean over seeds")
         ax.fill_between(minutes, m - sd, m + sd, color="k", alpha=0.12, label="±1 std")
