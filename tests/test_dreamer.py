@@ -213,6 +213,10 @@ def test_presets_and_config_errors():
     assert paper.batch_size == 50 and paper.seq_len == 50 and paper.depth == 32
     assert paper.updates_for(1000) == 100 and paper.updates_for(60) == 100
     assert cpu.updates_for(1000) == 80 and cpu.updates_for(60) == 50
+    for preset, want in (("cpu", 1.0), ("paper", 5.0)):  # the actor's initial std (pre-tanh)
+        lr = tiny(preset, actor_init_std=DreamerConfig.preset(preset).actor_init_std)
+        std = lr.actor(torch.zeros(2, lr.sizes.feat))[1]
+        assert std.detach().mean().item() == pytest.approx(want, rel=0.05)
     with pytest.raises(ValueError, match="unknown Dreamer preset"):
         DreamerConfig.preset("gpu-max")
     with pytest.raises(ValueError, match="no field"):

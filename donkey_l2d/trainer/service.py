@@ -170,7 +170,8 @@ def _tensorboard(core: TrainerCore):
 
 def _parse(argv: list[str] | None) -> argparse.Namespace:
     p = argparse.ArgumentParser(prog="donkey-l2d-trainer", description=__doc__.splitlines()[0])
-    p.add_argument("--agent", required=True, help="agent name (see donkey_l2d.agents)")
+    p.add_argument("--agent", required=True,
+                   help="the agent to train: dreamer, sac, sac-pixels or example")
     p.add_argument("--broker", default=None, help="mqtt://host:port or mqtts://host:port")
     p.add_argument("--embedded-broker", action="store_true",
                    help="start an in-process broker on 127.0.0.1 (no install needed)")
@@ -184,8 +185,11 @@ def _parse(argv: list[str] | None) -> argparse.Namespace:
     group.add_argument("--all-cars", action="store_true", help="serve every car id")
     p.add_argument("--data-dir", default="trainer-data")
     p.add_argument("--task", default="steer", choices=["steer", "speed"])
-    p.add_argument("--preset", default=None)
-    p.add_argument("--updates", type=int, default=None, help="updates per episode")
+    p.add_argument("--preset", default=None,
+                   help="the agent's preset (dreamer: cpu (default), paper; sac: paper "
+                   "(default), fast); the car's L2D_MODEL_PRESET must match")
+    p.add_argument("--updates", type=int, default=None,
+                   help="updates per episode (default: the preset's)")
     p.add_argument("--max-episodes", type=int, default=None)
     p.add_argument("--username", default=None)
     p.add_argument("--password-file", default=None, help="file whose first line is the password")

@@ -75,6 +75,11 @@ class DreamerConfig:
     gamma: float = 0.99
     lam: float = 0.95
     """Discount and lambda of the lambda-returns (orig)."""
+    actor_init_std: float = 5.0
+    """Std of the actor's Gaussian (before tanh) at initialisation (v1: 5). Ours for ``cpu``:
+    1. With 5, imagination samples near-random +-1 steering whatever the mean, so the mean the
+    car drives gets almost no learning signal; we saw it settle on a hard turn that leaves
+    Track 1 after ~35 steps, episode after episode (14 and 24+ episodes in two seeds)."""
     expl_noise: float = 0.3
     """Std of the Gaussian noise the car adds to the actor's mode while collecting (orig)."""
     random_episodes: int = 5
@@ -121,6 +126,9 @@ class DreamerConfig:
         if self.train_ratio is not None and self.train_ratio <= 0:
             raise ValueError(f"DreamerConfig.train_ratio must be > 0 or None, got "
                              f"{self.train_ratio}")
+        if self.actor_init_std <= 0:
+            raise ValueError(f"DreamerConfig.actor_init_std must be > 0, got "
+                             f"{self.actor_init_std}")
         if not (0 < self.gamma <= 1 and 0 <= self.lam <= 1):
             raise ValueError("DreamerConfig: gamma must be in (0, 1] and lam in [0, 1]")
 
@@ -168,5 +176,5 @@ _PRESETS: dict[str, dict] = {
     # prices a full 1000-step episode at 80 updates, ~40 s, under its 50 s of driving.
     "cpu": {"depth": 16, "embed": 256, "batch_size": 16, "seq_len": 32, "hidden": 200,
             "imag_starts": 256, "train_ratio": 0.08, "min_updates": 50, "max_updates": 80,
-            "random_episodes": 3},
+            "random_episodes": 3, "actor_init_std": 1.0},
 }

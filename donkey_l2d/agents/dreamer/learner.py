@@ -71,6 +71,7 @@ class DreamerLearner(Learner):
         self.device = pick_device(c.device)
         self.sizes = s = c.sizes(self.action_dim)
         self.encoder, self.rssm, self.actor = policy_modules(s, seed)
+        self.actor.set_init_std(c.actor_init_std)
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(seed + 1)
             self.decoder = Decoder(s.feat, s.depth)

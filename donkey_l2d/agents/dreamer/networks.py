@@ -13,7 +13,8 @@ Shapes (L2D_FACTS "Dreamer"; depth d = 32 in the paper):
 - Heads on the model state s = [z, h]: value(s); reward(s, a) and continue(s, a) take the
   action too, because our records pair an action with what it earned and the car never sees
   the frame after it drove off (ours; the paper's heads see the state only).
-- Actor: tanh-Gaussian, mean 5 tanh(mu / 5), std softplus(x + 5) + 1e-4 (v1's settings).
+- Actor: tanh-Gaussian, mean 5 tanh(mu / 5), std softplus(x + c) + 1e-4 with c chosen so
+  the initial std is ``init_std`` (v1: 5; the car drives the mode and ignores the std).
 """
 
 from __future__ import annotations
@@ -28,7 +29,6 @@ from torch import nn
 VIEW = 40  #: side of the preprocessed grayscale view (full frame, orig Dreamer)
 MIN_STD = 0.1  #: of the RSSM's Gaussians (v1)
 ACTOR_MEAN_SCALE = 5.0
-ACTOR_INIT_STD = 5.0
 ACTOR_MIN_STD = 1e-4
 
 
@@ -117,10 +117,14 @@ class RSSM(nn.Module):
 
 
 class Actor(nn.Module):
-    def __init__(self, s: Sizes) -> None:
+    def __init__(self, s: Sizes, init_std: float = 5.0) -> None:
         super().__init__()
         self.net = mlp(s.feat, 2 * s.action_dim, s.hidden, s.actor_layers)
-        self._raw_init_std = math.log(math.exp(ACTOR_INIT_STD) - 1.0)
+        self.set_init_std(init_std)
+
+    def set_init_std(self, init_std: float) -> None:
+        """The std offset is a constant, not a weight: the learner sets it from its config."""
+        self._raw_init_std = math.log(math.expm1(init_std))
 
     def forward(self, feat: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         mu, raw = self.net(feat).chunk(2, dim=-1)
