@@ -77,9 +77,8 @@ class DreamerConfig:
     """Discount and lambda of the lambda-returns (orig)."""
     actor_init_std: float = 5.0
     """Std of the actor's Gaussian (before tanh) at initialisation (v1: 5). Ours for ``cpu``:
-    1. With 5, imagination samples near-random +-1 steering whatever the mean, so the mean the
-    car drives gets almost no learning signal; we saw it settle on a hard turn that leaves
-    Track 1 after ~35 steps, episode after episode (14 and 24+ episodes in two seeds)."""
+    1, so the actions imagination samples follow the mean the car drives; with 5 they are
+    near-random +-1 steering whatever the mean."""
     expl_noise: float = 0.3
     """Std of the Gaussian noise the car adds to the actor's mode while collecting (orig)."""
     random_episodes: int = 5

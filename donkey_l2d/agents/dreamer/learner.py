@@ -5,8 +5,10 @@ One update (``DreamerLearner._update``; L2D_FACTS "Dreamer", Dreamer v1 where it
 1. World model on ``batch_size`` sequences of ``seq_len`` records: encode every frame (one
    batched conv pass), filter them through the RSSM (the state restarts from zero at each
    episode's first record), then one loss: the image reconstruction (unit Gaussian, summed
-   over pixels), the reward and continue of each record's action, and the KL of posterior to
-   prior, which costs nothing below ``free_nats``. One Adam step, gradient norm clipped.
+   over pixels), the reward and continue of each record's action predicted from the prior
+   state that action leads to (the car never sees the frame after it drove off, so there is
+   no posterior there), and the KL of posterior to prior, which costs nothing below
+   ``free_nats``. One Adam step, gradient norm clipped.
 2. Behaviour: from every posterior state of the batch (detached), imagine ``horizon`` steps
    with the actor's sampled actions through the prior. The world model's parameters are
    frozen for this (``requires_grad_(False)``): gradients flow through its activations back
@@ -75,8 +77,8 @@ class DreamerLearner(Learner):
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(seed + 1)
             self.decoder = Decoder(s.feat, s.depth)
-            self.reward = mlp(s.feat + s.action_dim, 1, s.hidden, c.reward_layers)
-            self.cont = mlp(s.feat + s.action_dim, 1, s.hidden, 2)
+            self.reward = mlp(s.feat, 1, s.hidden, c.reward_layers)
+            self.cont = mlp(s.feat, 1, s.hidden, 2)
             self.value = mlp(s.feat, 1, s.hidden, c.value_layers)
         self.value_target = copy.deepcopy(self.value).requires_grad_(False)
         for m in self._modules().values():
@@ -216,14 +218,22 @@ class DreamerLearner(Learner):
         B, L, _ = feat.shape
         recon = self._decode(feat.reshape(B * L, -1))
         image = 0.5 * (recon - b["obs"].reshape(B * L, 1, VIEW, VIEW)).pow(2).sum((1, 2, 3))
-        fa = torch.cat([feat, b["action"]], -1)
-        reward = 0.5 * (self.reward(fa).squeeze(-1) - b["reward"]).pow(2)
-        cont = F.binary_cross_entropy_with_logits(self.cont(fa).squeeze(-1), b["cont"])
+        nxt = self._next_state(feat.reshape(B * L, -1), b["action"].reshape(B * L, -1))
+        reward = 0.5 * (self.reward(nxt).view(B, L) - b["reward"]).pow(2)
+        cont = F.binary_cross_entropy_with_logits(self.cont(nxt).view(B, L), b["cont"])
         kl = gaussian_kl(post["qm"], post["qs"], post["pm"], post["ps"]).sum(-1).mean()
         loss = (image.mean() + reward.mean() + c.cont_scale * cont
                 + c.kl_scale * torch.clamp(kl, min=c.free_nats))
         parts = {"image": image.mean(), "reward": reward.mean(), "cont": cont, "kl": kl}
         return loss, parts, feat.detach()
+
+    def _next_state(self, feat: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        """The prior model state after ``action`` from ``feat``: where a record's reward and
+        continue are predicted, since the car never sees the frame after it drove off."""
+        s = self.sizes
+        h = self.rssm.deter_step(feat[:, : s.stoch], action, feat[:, s.stoch :])
+        pm, ps = self.rssm.prior(h)
+        return torch.cat([pm + ps * self._randn(pm), h], -1)
 
     def imagine(self, start: torch.Tensor) -> tuple[torch.Tensor, ...]:
         """From (N, feat) start states: feats (H+1, N, F), rewards and continue probabilities
@@ -235,13 +245,13 @@ class DreamerLearner(Learner):
             with self._imag_ctx():
                 mean, std = self.actor(feats[-1])
                 a = torch.tanh(mean.float() + std.float() * self._randn(mean))
-                fa = torch.cat([feats[-1], a], -1)
-                rewards.append(self.reward(fa).squeeze(-1).float())
-                conts.append(torch.sigmoid(self.cont(fa).squeeze(-1).float()))
                 h = self.rssm.deter_step(z, a, h).float()
                 pm, ps = self.rssm.prior(h)
             z = pm.float() + ps.float() * self._randn(pm)
             feats.append(torch.cat([z, h], -1))
+            with self._imag_ctx():
+                rewards.append(self.reward(feats[-1]).squeeze(-1).float())
+                conts.append(torch.sigmoid(self.cont(feats[-1]).squeeze(-1).float()))
         return torch.stack(feats), torch.stack(rewards), torch.stack(conts)
 
     def _behaviour_losses(self, start: torch.Tensor) -> tuple[torch.Tensor, ...]:

@@ -10,9 +10,10 @@ Shapes (L2D_FACTS "Dreamer"; depth d = 32 in the paper):
   4x4 stride 2 (5 -> 10 -> 20 -> 40), ReLU; the mean of a unit-variance Gaussian per pixel.
 - RSSM: h_t = GRU(h_{t-1}, MLP([z_{t-1}, a_{t-1}])); prior p(z_t | h_t); posterior
   q(z_t | h_t, embed_t, speed_t); diagonal Gaussians, std = softplus + 0.1 (v1), ELU MLPs.
-- Heads on the model state s = [z, h]: value(s); reward(s, a) and continue(s, a) take the
-  action too, because our records pair an action with what it earned and the car never sees
-  the frame after it drove off (ours; the paper's heads see the state only).
+- Heads on the model state s = [z, h] only (v1): value(s); reward(s') and continue(s') of
+  the state s' an action leads to (learner.py), so an action acts on them only through the
+  dynamics. (A first version fed the action to the reward and continue heads too; its actor
+  found their extrapolation and steered hard into the edge, episode after episode.)
 - Actor: tanh-Gaussian, mean 5 tanh(mu / 5), std softplus(x + c) + 1e-4 with c chosen so
   the initial std is ``init_std`` (v1: 5; the car drives the mode and ignores the std).
 """
