@@ -57,7 +57,7 @@ def test_free_nats_stop_the_kl_gradient(episode, free_nats, prior_learns):
     lr = tiny(free_nats=free_nats)
     lr.add_episode(episode)
     _, parts, _ = lr._model_loss(lr._batch(8))
-    assert float(parts["kl"]) < 1e6
+    assert float(parts["kl"].detach()) < 1e6
     torch.clamp(parts["kl"], min=lr.config.free_nats).backward()  # the loss's KL term
     grads = [p.grad for p in lr.rssm.img_out.parameters()]
     got = any(g is not None and g.abs().sum() > 0 for g in grads)
