@@ -30,6 +30,7 @@ import numpy as np
 
 from . import channels as ch
 from ._donkeycar import import_donkeycar
+from .agents import get_agent
 from .bench.learn import CONTROL_HZ, first_full, plot_learning_curves
 from .brokers import EmbeddedBroker
 from .carfolder import create_car
@@ -48,7 +49,10 @@ def run_demo(agent: str = "dreamer", track: str = "1", out: str | Path = "runs",
              preset: str | None = None, seed: int = 0, budget_min: float = 30.0,
              max_steps: int = 20_000, echo=print) -> dict:
     """Run the loop until the first full episode or a budget; returns the summary."""
-    load_track(track)  # a bad track name fails here, before anything starts
+    load_track(track)  # a bad track or agent fails here, before anything starts
+    if get_agent(agent).make_learner is None:
+        raise ValueError(f"agent {agent!r} does not learn; the demo needs one that does "
+                         "(dreamer, sac, sac-pixels, example)")
     run_dir = Path(out) / f"demo-{agent}-track{track.replace(':', '')}-" \
                           f"{time.strftime('%Y%m%d-%H%M%S')}"
     run_dir.mkdir(parents=True, exist_ok=True)
@@ -64,6 +68,8 @@ def run_demo(agent: str = "dreamer", track: str = "1", out: str | Path = "runs",
     driver.start()
     try:
         service.run()  # trains on this (main) thread: torch runs slower from other threads
+    except KeyboardInterrupt:  # Ctrl-C: stop the car cleanly and still write the report
+        outcome.setdefault("reason", "interrupted (Ctrl-C)")
     finally:
         service.stopped.set()
         driver.join(timeout=120)
@@ -90,8 +96,8 @@ def _drive(service, core, car, run_dir, track, seed, preset, agent, budget_s, ma
             proc = subprocess.Popen(
                 [sys.executable, "manage.py", "drive", "--model", agent, "--sim", "--track",
                  track, "--broker", f"mqtt://{service.url.host}:{service.url.port}"],
-                cwd=car, stdout=log, stderr=subprocess.STDOUT,
-                env={**os.environ, "PYTHONUNBUFFERED": "1"})
+                cwd=car, stdout=log, stderr=subprocess.STDOUT, start_new_session=True,
+                env={**os.environ, "PYTHONUNBUFFERED": "1"})  # Ctrl-C reaches us, not the car
             try:
                 outcome["reason"] = _watch(core, proc, t0, budget_s, max_steps, echo, run_dir,
                                            service.stopped)
@@ -210,7 +216,7 @@ def write_report(run_dir: Path, car: Path, core: TrainerCore, track_name: str, a
         echo(f"first full episode after {ff['steps']} driving steps, {ff['episodes']} episodes "
              f"and {ff['disengagements']} disengagements; {wall_s / 60:.1f} min wall clock")
     else:
-        echo(f"stopped at the {reason} without a full episode ({wall_s / 60:.1f} min)")
+        echo(f"stopped ({reason}) without a full episode after {wall_s / 60:.1f} min")
     echo(f"report in {run_dir}:")
     for name in files.values():
         echo(f"  {run_dir / name}")
