@@ -56,6 +56,8 @@ def _add_bench(sub) -> None:
     ln.add_argument("--agent", required=True)
     ln.add_argument("--track", default="1")
     ln.add_argument("--seeds", type=int, default=3)
+    ln.add_argument("--first-seed", type=int, default=0,
+                    help="seeds are first-seed .. first-seed + seeds - 1")
     ln.add_argument("--max-steps", type=int, default=10_000, help="driving-step budget per seed")
     ln.add_argument("--updates", type=int, default=None, help="updates per episode")
     ln.add_argument("--preset", default=None)
@@ -192,6 +194,7 @@ def _cmd_learn(args) -> int:
     if args.seeds < 1 or args.max_steps < 1:
         raise ValueError("--seeds and --max-steps must be >= 1")
     result = bench_learn(args.agent, track=args.track, seeds=args.seeds,
+                         first_seed=args.first_seed,
                          max_steps=args.max_steps, out=args.out, updates=args.updates,
                          preset=args.preset, progress=not args.json)
     if args.json:

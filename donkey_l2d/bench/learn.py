@@ -88,13 +88,13 @@ def plot_learning_curves(per_seed: list[dict], path: Path, title: str) -> Path:
 
 def bench_learn(agent: str, track: str = "1", seeds: int = 3, max_steps: int = 10_000,
                 out: str | Path | None = None, updates: int | None = None,
-                preset: str | None = None, progress: bool = True) -> dict:
+                preset: str | None = None, progress: bool = True, first_seed: int = 0) -> dict:
     from tqdm import tqdm
 
     out = Path(out or f"runs/learn-{agent}-track{track}-{time.strftime('%Y%m%d-%H%M%S')}")
     out.mkdir(parents=True, exist_ok=True)
     per_seed = []
-    for seed in range(seeds):
+    for seed in range(first_seed, first_seed + seeds):
         bar = tqdm(total=max_steps, desc=f"{agent} seed {seed}", unit="step",
                    disable=not progress, leave=True)
         cfg = LoopConfig(agent=agent, tracks=(track,), episodes=1_000_000, max_steps=max_steps,
@@ -105,7 +105,7 @@ def bench_learn(agent: str, track: str = "1", seeds: int = 3, max_steps: int = 1
     steps = [s["steps_to_first_full"] for s in per_seed]
     reached = [x for x in steps if x is not None]
     summary = {
-        "bench": "learn", "agent": agent, "track": track, "seeds": seeds,
+        "bench": "learn", "agent": agent, "track": track, "seeds": seeds, "first_seed": first_seed,
         "max_steps": max_steps, "preset": preset, "updates": updates,
         "steps_to_first_full": steps,
         "episodes_to_first_full": [s["episodes_to_first_full"] for s in per_seed],
