@@ -1,4 +1,4 @@
-"""Torch helpers the learners share: checkpoints without pickle, and a CPU feature probe.
+"""Torch helpers the agents share: learner checkpoints without pickle, and a CPU feature probe.
 
 Checkpoints: tensors in safetensors, everything else in JSON.
 
@@ -60,3 +60,59 @@ def cpu_has_bf16() -> bool:
     except OSError:
         return False
     return "avx512_bf16" in flags or "amx_bf16" in flags
+
+
+# --- whole learner checkpoints --------------------------------------------------------------
+def save_checkpoint(folder, stem: str, modules: dict[str, torch.nn.Module],
+                    optimizers: dict[str, torch.optim.Optimizer], gen: torch.Generator, rng,
+                    meta: dict[str, Any], extra: dict[str, torch.Tensor] | None = None) -> None:
+    """``<stem>.safetensors``: every module's state as ``<module>.<key>``, the optimiser
+    tensors, ``extra`` and the torch RNG; ``<stem>.json``: ``meta`` + numpy RNG + optimiser
+    scalars."""
+    import json
+    from pathlib import Path
+
+    from safetensors.torch import save_file
+
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    tensors = {f"{m}.{k}": v.detach().cpu().clone().contiguous()
+               for m, mod in modules.items() for k, v in mod.state_dict().items()}
+    tensors.update({k: v.detach().cpu().clone() for k, v in (extra or {}).items()})
+    tensors["rng/torch"] = gen.get_state()
+    optim_meta = {}
+    for name, opt in optimizers.items():
+        t, scalars = flatten_optimizer(f"optim/{name}", opt)
+        tensors.update({k: v.cpu() for k, v in t.items()})
+        optim_meta[name] = scalars
+    save_file(tensors, str(folder / f"{stem}.safetensors"))
+    full = {**meta, "rng_numpy": rng_to_json(rng), "optimizers": optim_meta}
+    (folder / f"{stem}.json").write_text(json.dumps(full, indent=1))
+
+
+def read_checkpoint_meta(folder, stem: str) -> dict[str, Any]:
+    import json
+    from pathlib import Path
+
+    return json.loads((Path(folder) / f"{stem}.json").read_text())
+
+
+def restore_checkpoint(folder, stem: str, meta: dict[str, Any],
+                       modules: dict[str, torch.nn.Module],
+                       optimizers: dict[str, torch.optim.Optimizer], gen: torch.Generator, rng,
+                       device: str = "cpu") -> dict[str, torch.Tensor]:
+    """Load what :func:`save_checkpoint` wrote into the same modules and optimisers; returns
+    all tensors (for the learner's ``extra`` ones)."""
+    from pathlib import Path
+
+    from safetensors.torch import load_file
+
+    tensors = load_file(str(Path(folder) / f"{stem}.safetensors"), device=device)
+    for m, mod in modules.items():
+        mod.load_state_dict({k[len(m) + 1:]: v for k, v in tensors.items()
+                             if k.startswith(m + ".")})
+    gen.set_state(tensors["rng/torch"].cpu())
+    for name, opt in optimizers.items():
+        unflatten_optimizer(f"optim/{name}", opt, tensors, meta["optimizers"][name])
+    rng_from_json(rng, meta["rng_numpy"])
+    return tensors

@@ -27,7 +27,6 @@ from __future__ import annotations
 
 import contextlib
 import copy
-import json
 from pathlib import Path
 
 import numpy as np
@@ -39,18 +38,16 @@ from ...tasks import Task, get_task
 from ..base import Episode, Learner
 from ..torch_utils import (
     cpu_has_bf16,
-    flatten_optimizer,
-    rng_from_json,
-    rng_to_json,
-    unflatten_optimizer,
+    read_checkpoint_meta,
+    restore_checkpoint,
+    save_checkpoint,
 )
 from .config import DreamerConfig
 from .networks import VIEW, Decoder, mlp
 from .policy import PREPROCESS, action_dim_of, export_weights, policy_modules
 from .replay import SequenceReplay
 
-MODEL_FILE = "dreamer.safetensors"
-META_FILE = "dreamer.json"
+CHECKPOINT = "dreamer"  #: dreamer.safetensors + dreamer.json
 _METRICS = ("losses/image", "losses/reward", "losses/cont", "losses/kl", "losses/model",
             "losses/actor", "losses/value", "train/imag_return", "train/value")
 
@@ -301,43 +298,22 @@ class DreamerLearner(Learner):
         return {"model": self.opt_model, "actor": self.opt_actor, "value": self.opt_value}
 
     def save(self, folder: Path) -> None:
-        from safetensors.torch import save_file
-
-        folder = Path(folder)
-        folder.mkdir(parents=True, exist_ok=True)
-        tensors = {f"{m}.{k}": v.detach().cpu().clone().contiguous()
-                   for m, mod in self._modules().items() for k, v in mod.state_dict().items()}
-        tensors["rng/torch"] = self.gen.get_state()
-        optim_meta = {}
-        for name, opt in self._optimizers().items():
-            t, meta = flatten_optimizer(f"optim/{name}", opt)
-            tensors.update({k: v.cpu() for k, v in t.items()})
-            optim_meta[name] = meta
-        save_file(tensors, str(folder / MODEL_FILE))
-        meta = {"agent": self.name, "version": self._version, "updates_done": self.updates_done,
-                "action_dim": self.action_dim, "config": self.config.to_dict(),
-                "rng_numpy": rng_to_json(self.rng), "optimizers": optim_meta}
-        (folder / META_FILE).write_text(json.dumps(meta, indent=1))
+        save_checkpoint(folder, CHECKPOINT, self._modules(), self._optimizers(), self.gen,
+                        self.rng, {"agent": self.name, "version": self._version,
+                                   "updates_done": self.updates_done,
+                                   "action_dim": self.action_dim,
+                                   "config": self.config.to_dict()})
 
     def load(self, folder: Path) -> None:
         """Restore a checkpoint; the replay starts EMPTY: re-add the run's episodes after."""
-        from safetensors.torch import load_file
-
-        folder = Path(folder)
-        meta = json.loads((folder / META_FILE).read_text())
+        meta = read_checkpoint_meta(folder, CHECKPOINT)
         if meta["action_dim"] != self.action_dim or meta["config"]["depth"] != self.config.depth:
             raise ValueError(f"{folder}: checkpoint of action_dim {meta['action_dim']}, conv "
                              f"depth {meta['config']['depth']}; this learner has "
                              f"{self.action_dim}, {self.config.depth}: resume it with the same "
                              "task and preset")
-        tensors = load_file(str(folder / MODEL_FILE), device=str(self.device))
-        for m, mod in self._modules().items():
-            mod.load_state_dict({k[len(m) + 1:]: v for k, v in tensors.items()
-                                 if k.startswith(m + ".")})
-        self.gen.set_state(tensors["rng/torch"].cpu())
-        for name, opt in self._optimizers().items():
-            unflatten_optimizer(f"optim/{name}", opt, tensors, meta["optimizers"][name])
-        rng_from_json(self.rng, meta["rng_numpy"])
+        restore_checkpoint(folder, CHECKPOINT, meta, self._modules(), self._optimizers(),
+                           self.gen, self.rng, device=str(self.device))
         self._version = int(meta["version"])
         self.updates_done = int(meta["updates_done"])
         self.replay = SequenceReplay(self.config.replay_capacity, self.action_dim)

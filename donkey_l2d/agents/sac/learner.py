@@ -28,7 +28,6 @@ from __future__ import annotations
 
 import contextlib
 import copy
-import json
 import math
 from pathlib import Path
 
@@ -40,18 +39,16 @@ from ...tasks import Preprocess, Task, get_task
 from ..base import Episode, Learner
 from ..torch_utils import (
     cpu_has_bf16,
-    flatten_optimizer,
-    rng_from_json,
-    rng_to_json,
-    unflatten_optimizer,
+    read_checkpoint_meta,
+    restore_checkpoint,
+    save_checkpoint,
 )
 from .config import SACConfig
 from .networks import Decoder, Encoder, TwinCritic
 from .policy import action_dim_of, export_weights, policy_modules
 from .replay import Replay
 
-MODEL_FILE = "sac.safetensors"
-META_FILE = "sac.json"
+CHECKPOINT = "sac"  #: sac.safetensors + sac.json
 _METRICS = ("losses/critic", "losses/actor", "losses/alpha", "losses/vae_recon",
             "losses/vae_kl", "train/q", "train/entropy")
 
@@ -269,47 +266,26 @@ class SACLearner(Learner):
         return {"critic": self.opt_critic, "actor": self.opt_actor, "alpha": self.opt_alpha}
 
     def save(self, folder: Path) -> None:
-        from safetensors.torch import save_file
-
-        folder = Path(folder)
-        folder.mkdir(parents=True, exist_ok=True)
-        tensors = {f"{m}.{k}": v.detach().clone().contiguous()
-                   for m, mod in self._modules().items() for k, v in mod.state_dict().items()}
-        tensors["log_alpha"] = self.log_alpha.detach().clone()
-        tensors["rng/torch"] = self.gen.get_state()
-        optim_meta = {}
-        for name, opt in self._optimizers().items():
-            t, meta = flatten_optimizer(f"optim/{name}", opt)
-            tensors.update(t)
-            optim_meta[name] = meta
-        save_file(tensors, str(folder / MODEL_FILE))
-        meta = {"agent": self.name, "version": self._version, "updates_done": self.updates_done,
-                "action_dim": self.action_dim, "config": self.config.to_dict(),
-                "rng_numpy": rng_to_json(self.rng), "optimizers": optim_meta}
-        (folder / META_FILE).write_text(json.dumps(meta, indent=1))
+        save_checkpoint(folder, CHECKPOINT, self._modules(), self._optimizers(), self.gen,
+                        self.rng, {"agent": self.name, "version": self._version,
+                                   "updates_done": self.updates_done,
+                                   "action_dim": self.action_dim,
+                                   "config": self.config.to_dict()},
+                        extra={"log_alpha": self.log_alpha})
 
     def load(self, folder: Path) -> None:
         """Restore a checkpoint; the replay starts EMPTY: re-add the run's episodes after."""
-        from safetensors.torch import load_file
-
-        folder = Path(folder)
-        meta = json.loads((folder / META_FILE).read_text())
+        meta = read_checkpoint_meta(folder, CHECKPOINT)
         if meta["action_dim"] != self.action_dim or meta["config"]["encoder_loss"] != (
                 self.config.encoder_loss):
             raise ValueError(f"{folder}: checkpoint of action_dim {meta['action_dim']}, encoder "
                              f"loss {meta['config']['encoder_loss']!r}; this learner has "
                              f"{self.action_dim}, {self.config.encoder_loss!r}: resume it "
                              "with the same task and agent")
-        tensors = load_file(str(folder / MODEL_FILE))
-        for m, mod in self._modules().items():
-            mod.load_state_dict({k[len(m) + 1:]: v for k, v in tensors.items()
-                                 if k.startswith(m + ".")})
+        tensors = restore_checkpoint(folder, CHECKPOINT, meta, self._modules(),
+                                     self._optimizers(), self.gen, self.rng)
         with torch.no_grad():
             self.log_alpha.copy_(tensors["log_alpha"])
-        self.gen.set_state(tensors["rng/torch"])
-        for name, opt in self._optimizers().items():
-            unflatten_optimizer(f"optim/{name}", opt, tensors, meta["optimizers"][name])
-        rng_from_json(self.rng, meta["rng_numpy"])
         self._version = int(meta["version"])
         self.updates_done = int(meta["updates_done"])
         self.replay = Replay(self.config.replay_capacity, self.action_dim)
