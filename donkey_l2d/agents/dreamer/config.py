@@ -19,10 +19,9 @@ tensor that does not fit.
 
 from __future__ import annotations
 
-import hashlib
-import json
-from dataclasses import asdict, dataclass, fields, replace
+from dataclasses import asdict, dataclass
 
+from ..presets import config_hash, from_preset
 from .networks import Sizes
 
 
@@ -145,20 +144,12 @@ class DreamerConfig:
         return asdict(self)
 
     def hash(self) -> str:
-        return hashlib.sha256(json.dumps(self.to_dict(), sort_keys=True).encode()
-                              ).hexdigest()[:16]
+        return config_hash(self)
 
     @classmethod
     def preset(cls, name: str | None = None, **overrides) -> DreamerConfig:
         """A named preset (None: ``cpu``), with field overrides on top."""
-        key = name or DEFAULT_PRESET
-        if key not in _PRESETS:
-            raise ValueError(f"unknown Dreamer preset {name!r}; choose one of: "
-                             f"{', '.join(sorted(_PRESETS))}")
-        bad = sorted(set(overrides) - {f.name for f in fields(cls)})
-        if bad:
-            raise ValueError(f"DreamerConfig has no field(s) {', '.join(bad)}")
-        return replace(cls(**_PRESETS[key]), **overrides)
+        return from_preset(cls, _PRESETS, DEFAULT_PRESET, "Dreamer", name, overrides)
 
 
 def preset_names() -> list[str]:

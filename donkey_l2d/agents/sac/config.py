@@ -17,10 +17,9 @@ sizes: the car builds its policy without a preset and validates weights against 
 
 from __future__ import annotations
 
-import hashlib
-import json
-from dataclasses import asdict, dataclass, fields, replace
+from dataclasses import asdict, dataclass
 
+from ..presets import config_hash, from_preset
 from .networks import Sizes
 
 
@@ -136,21 +135,12 @@ class SACConfig:
         return asdict(self)
 
     def hash(self) -> str:
-        return hashlib.sha256(json.dumps(self.to_dict(), sort_keys=True).encode()
-                              ).hexdigest()[:16]
+        return config_hash(self)
 
     @classmethod
     def preset(cls, name: str | None = None, **overrides) -> SACConfig:
         """A named preset (None: ``paper``), with field overrides on top."""
-        key = name or "paper"
-        if key not in _PRESETS:
-            raise ValueError(f"unknown SAC preset {name!r}; choose one of: "
-                             f"{', '.join(sorted(_PRESETS))}")
-        known = {f.name for f in fields(cls)}
-        bad = sorted(set(overrides) - known)
-        if bad:
-            raise ValueError(f"SACConfig has no field(s) {', '.join(bad)}")
-        return replace(cls(**_PRESETS[key]), **overrides)
+        return from_preset(cls, _PRESETS, "paper", "SAC", name, overrides)
 
 
 def preset_names() -> list[str]:
