@@ -21,6 +21,11 @@ import numpy as np
 TensorSpec = dict[str, tuple[str, tuple[int, ...]]]
 
 
+def action_dim_of(task) -> int:
+    """Policies act on steering (Task 1) or steering + speed (a task that controls speed)."""
+    return 2 if task is not None and task.controls_speed else 1
+
+
 def spec_of(tensors: dict[str, np.ndarray]) -> TensorSpec:
     return {k: (str(np.asarray(v).dtype), tuple(np.asarray(v).shape)) for k, v in tensors.items()}
 

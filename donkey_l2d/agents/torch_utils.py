@@ -11,6 +11,7 @@ from __future__ import annotations
 
 from typing import Any
 
+import numpy as np
 import torch
 
 
@@ -60,6 +61,33 @@ def cpu_has_bf16() -> bool:
     except OSError:
         return False
     return "avx512_bf16" in flags or "amx_bf16" in flags
+
+
+# --- policy weights on the wire (car side too) -------------------------------------------------
+def module_arrays(modules: dict[str, torch.nn.Module]) -> dict[str, np.ndarray]:
+    """``<prefix>.<key>``: float32 numpy copies of each module's state."""
+    return {f"{prefix}.{k}": v.detach().cpu().numpy().astype(np.float32, copy=True)
+            for prefix, module in modules.items() for k, v in module.state_dict().items()}
+
+
+def load_module_arrays(modules: dict[str, torch.nn.Module], tensors: dict[str, np.ndarray],
+                       spec: dict[str, tuple[str, tuple[int, ...]]], label: str,
+                       hint: str = "") -> None:
+    """Check ``tensors`` against the policy's ``spec`` (names, then shapes; ValueError naming
+    the first mismatch, ``hint`` appended to a shape error), then copy them into
+    ``modules``, laid out as :func:`module_arrays` writes them."""
+    if set(tensors) != set(spec):
+        missing, extra = sorted(set(spec) - set(tensors)), sorted(set(tensors) - set(spec))
+        raise ValueError(f"{label} weights do not fit: missing {missing[:5]}, unexpected "
+                         f"{extra[:5]}")
+    for name, (_, shape) in spec.items():
+        if tuple(np.shape(tensors[name])) != shape:
+            raise ValueError(f"{label} weights: {name} has shape {np.shape(tensors[name])}, "
+                             f"the policy needs {shape}{hint}")
+    with torch.no_grad():
+        for prefix, module in modules.items():
+            for k, v in module.state_dict().items():
+                v.copy_(torch.from_numpy(np.asarray(tensors[f"{prefix}.{k}"], np.float32)))
 
 
 # --- whole learner checkpoints --------------------------------------------------------------

@@ -9,10 +9,10 @@
 from __future__ import annotations
 
 from .. import PolicyContext, register_agent
-from ..base import AgentSpec
+from ..base import AgentSpec, action_dim_of
 from .config import DreamerConfig, preset_names
 from .learner import DreamerLearner
-from .policy import DreamerPolicy, action_dim_of
+from .policy import DreamerPolicy
 
 __all__ = ["DreamerConfig", "DreamerLearner", "DreamerPolicy", "preset_names"]
 

@@ -35,7 +35,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from ...tasks import Task, get_task
-from ..base import Episode, Learner
+from ..base import Episode, Learner, action_dim_of
 from ..torch_utils import (
     cpu_has_bf16,
     read_checkpoint_meta,
@@ -44,7 +44,7 @@ from ..torch_utils import (
 )
 from .config import DreamerConfig
 from .networks import VIEW, Decoder, mlp
-from .policy import PREPROCESS, action_dim_of, export_weights, policy_modules
+from .policy import PREPROCESS, export_weights, policy_modules
 from .replay import SequenceReplay
 
 CHECKPOINT = "dreamer"  #: dreamer.safetensors + dreamer.json

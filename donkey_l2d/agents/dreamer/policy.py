@@ -23,6 +23,8 @@ import numpy as np
 import torch
 
 from ...tasks import Preprocess
+from ..base import action_dim_of
+from ..torch_utils import load_module_arrays, module_arrays
 from .networks import RSSM, VIEW, Actor, Encoder, Sizes
 
 RANDOM_FLAG = "explore.random"  #: (1,) float32, 1.0 = act uniformly at random
@@ -38,23 +40,18 @@ def policy_modules(sizes: Sizes, seed: int = 0) -> tuple[Encoder, RSSM, Actor]:
         return Encoder(sizes.depth, sizes.embed), RSSM(sizes), Actor(sizes)
 
 
+def car_modules(encoder: Encoder, rssm: RSSM, actor: Actor) -> dict[str, torch.nn.Module]:
+    """What the car drives with, by wire prefix."""
+    return {"encoder": encoder, **{f"rssm.{n}": getattr(rssm, n) for n in CAR_RSSM},
+            "actor": actor}
+
+
 def export_weights(encoder: Encoder, rssm: RSSM, actor: Actor, random_actions: bool,
                    noise: float) -> dict[str, np.ndarray]:
-    def grab(prefix: str, module: torch.nn.Module) -> dict[str, np.ndarray]:
-        return {f"{prefix}.{k}": v.detach().cpu().numpy().astype(np.float32, copy=True)
-                for k, v in module.state_dict().items()}
-
-    out = grab("encoder", encoder)
-    for name in CAR_RSSM:
-        out.update(grab(f"rssm.{name}", getattr(rssm, name)))
-    out.update(grab("actor", actor))
+    out = module_arrays(car_modules(encoder, rssm, actor))
     out[RANDOM_FLAG] = np.array([1.0 if random_actions else 0.0], np.float32)
     out[NOISE] = np.array([noise], np.float32)
     return out
-
-
-def action_dim_of(task) -> int:
-    return 2 if task is not None and task.controls_speed else 1
 
 
 def clean_speed(speed: float) -> float:
@@ -90,22 +87,9 @@ class DreamerPolicy:
 
     def load_weights(self, tensors: dict[str, np.ndarray], version: int) -> None:
         """Copy validated wire tensors in (raises ValueError naming the first mismatch)."""
-        want = self.spec()
-        if set(tensors) != set(want):
-            missing, extra = sorted(set(want) - set(tensors)), sorted(set(tensors) - set(want))
-            raise ValueError(f"Dreamer weights do not fit: missing {missing[:5]}, unexpected "
-                             f"{extra[:5]}")
-        for key, (_, shape) in want.items():
-            if tuple(np.shape(tensors[key])) != shape:
-                raise ValueError(f"Dreamer weights: {key} has shape {np.shape(tensors[key])}, "
-                                 f"the policy needs {shape} (is the car's L2D_MODEL_PRESET the "
-                                 "trainer's preset?)")
-        modules = {"encoder": self.encoder, "actor": self.actor,
-                   **{f"rssm.{n}": getattr(self.rssm, n) for n in CAR_RSSM}}
-        with torch.no_grad():
-            for prefix, module in modules.items():
-                for k, v in module.state_dict().items():
-                    v.copy_(torch.from_numpy(np.asarray(tensors[f"{prefix}.{k}"], np.float32)))
+        load_module_arrays(car_modules(self.encoder, self.rssm, self.actor), tensors,
+                           self.spec(), "Dreamer", hint=" (is the car's L2D_MODEL_PRESET the "
+                           "trainer's preset?)")
         self.random_actions = bool(np.asarray(tensors[RANDOM_FLAG]).reshape(-1)[0] > 0.5)
         self.noise = float(np.asarray(tensors[NOISE]).reshape(-1)[0])
         self.version = int(version)

@@ -36,7 +36,7 @@ import torch
 from torch import nn
 
 from ...tasks import Preprocess, Task, get_task
-from ..base import Episode, Learner
+from ..base import Episode, Learner, action_dim_of
 from ..torch_utils import (
     cpu_has_bf16,
     read_checkpoint_meta,
@@ -45,7 +45,7 @@ from ..torch_utils import (
 )
 from .config import SACConfig
 from .networks import Decoder, Encoder, TwinCritic
-from .policy import action_dim_of, export_weights, policy_modules
+from .policy import export_weights, policy_modules
 from .replay import Replay
 
 CHECKPOINT = "sac"  #: sac.safetensors + sac.json

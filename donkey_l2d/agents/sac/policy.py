@@ -27,6 +27,8 @@ import numpy as np
 import torch
 
 from ...tasks import Preprocess
+from ..base import action_dim_of
+from ..torch_utils import load_module_arrays, module_arrays
 from .networks import CONTROL, HISTORY, VIEW, Actor, Encoder, Sizes
 
 RANDOM_FLAG = "explore.random"  #: weights tensor: (1,) float32, 1.0 = act uniformly at random
@@ -41,16 +43,9 @@ def policy_modules(sizes: Sizes, seed: int = 0) -> tuple[Encoder, Actor]:
 
 def export_weights(encoder: Encoder, actor: Actor, random_actions: bool) -> dict[str, np.ndarray]:
     """The wire tensors: encoder.* and actor.* (float32 copies) + the exploration flag."""
-    out = {f"encoder.{k}": v.detach().numpy().astype(np.float32, copy=True)
-           for k, v in encoder.state_dict().items()}
-    out.update({f"actor.{k}": v.detach().numpy().astype(np.float32, copy=True)
-                for k, v in actor.state_dict().items()})
+    out = module_arrays({"encoder": encoder, "actor": actor})
     out[RANDOM_FLAG] = np.array([1.0 if random_actions else 0.0], np.float32)
     return out
-
-
-def action_dim_of(task) -> int:
-    return 2 if task is not None and task.controls_speed else 1
 
 
 class SACPolicy:
@@ -82,19 +77,8 @@ class SACPolicy:
 
     def load_weights(self, tensors: dict[str, np.ndarray], version: int) -> None:
         """Copy validated wire tensors in (raises ValueError naming the first mismatch)."""
-        want = self.spec()
-        if set(tensors) != set(want):
-            missing, extra = sorted(set(want) - set(tensors)), sorted(set(tensors) - set(want))
-            raise ValueError(f"SAC weights do not fit: missing {missing[:5]}, unexpected "
-                             f"{extra[:5]}")
-        for name, (_, shape) in want.items():
-            if tuple(np.shape(tensors[name])) != shape:
-                raise ValueError(f"SAC weights: {name} has shape {np.shape(tensors[name])}, "
-                                 f"the policy needs {shape}")
-        with torch.no_grad():
-            for prefix, module in (("encoder.", self.encoder), ("actor.", self.actor)):
-                for k, v in module.state_dict().items():
-                    v.copy_(torch.from_numpy(np.asarray(tensors[prefix + k], np.float32)))
+        load_module_arrays({"encoder": self.encoder, "actor": self.actor}, tensors,
+                           self.spec(), "SAC")
         self.random_actions = bool(np.asarray(tensors[RANDOM_FLAG]).reshape(-1)[0] > 0.5)
         self.version = int(version)
 
