@@ -63,6 +63,16 @@ def cpu_has_bf16() -> bool:
     return "avx512_bf16" in flags or "amx_bf16" in flags
 
 
+def mlp(n_in: int, n_out: int, hidden: int, layers: int,
+        activation: type[torch.nn.Module]) -> torch.nn.Sequential:
+    """``layers`` hidden layers of ``hidden`` units, each followed by ``activation``."""
+    mods: list[torch.nn.Module] = []
+    for i in range(layers):
+        mods += [torch.nn.Linear(n_in if i == 0 else hidden, hidden), activation()]
+    mods.append(torch.nn.Linear(hidden if layers else n_in, n_out))
+    return torch.nn.Sequential(*mods)
+
+
 # --- policy weights on the wire (car side too) -------------------------------------------------
 def module_arrays(modules: dict[str, torch.nn.Module]) -> dict[str, np.ndarray]:
     """``<prefix>.<key>``: float32 numpy copies of each module's state."""

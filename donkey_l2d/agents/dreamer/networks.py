@@ -27,6 +27,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from ..torch_utils import mlp as shared_mlp
+
 VIEW = 40  #: side of the preprocessed grayscale view (full frame, orig Dreamer)
 MIN_STD = 0.1  #: of the RSSM's Gaussians (v1)
 ACTOR_MEAN_SCALE = 5.0
@@ -51,11 +53,8 @@ class Sizes:
 
 
 def mlp(n_in: int, n_out: int, hidden: int, layers: int) -> nn.Sequential:
-    mods: list[nn.Module] = []
-    for i in range(layers):
-        mods += [nn.Linear(n_in if i == 0 else hidden, hidden), nn.ELU()]
-    mods.append(nn.Linear(hidden if layers else n_in, n_out))
-    return nn.Sequential(*mods)
+    """ELU MLPs (v1)."""
+    return shared_mlp(n_in, n_out, hidden, layers, nn.ELU)
 
 
 class Encoder(nn.Module):

@@ -18,6 +18,8 @@ from dataclasses import dataclass
 import torch
 from torch import nn
 
+from ..torch_utils import mlp as shared_mlp
+
 VIEW = 40  #: side of the preprocessed grayscale view (tasks.Preprocess)
 HISTORY = 5  #: past control steps in the SAC input (original code)
 CONTROL = 3  #: values per past step: steering, speed command, measured speed (original code)
@@ -43,11 +45,8 @@ class Sizes:
 
 
 def mlp(n_in: int, n_out: int, hidden: int, layers: int) -> nn.Sequential:
-    mods: list[nn.Module] = []
-    for i in range(layers):
-        mods += [nn.Linear(n_in if i == 0 else hidden, hidden), nn.ReLU()]
-    mods.append(nn.Linear(hidden if layers else n_in, n_out))
-    return nn.Sequential(*mods)
+    """ReLU MLPs (paper)."""
+    return shared_mlp(n_in, n_out, hidden, layers, nn.ReLU)
 
 
 class Encoder(nn.Module):
