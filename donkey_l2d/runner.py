@@ -120,7 +120,7 @@ def _watch(cfg, core, service, cars, stop, on_progress) -> None:
     finally:
         stop.set()
         for car in cars:
-            if car.is_alive() or car.ident is not None:
+            if car.ident is not None:  # started
                 car.join(timeout=60)
         service.stopped.set()
 
