@@ -74,12 +74,49 @@ def _add_bench(sub) -> None:
     lp.add_argument("--seed", type=int, default=0)
     lp.add_argument("--out", default=None, help="run folder (default: runs/loop-<time>)")
     lp.add_argument("--json", action="store_true", help="print the summary JSON")
+    _add_suites(bsub)
     d = bsub.add_parser("detector", help="disengagement detector vs the sim's ground truth")
     d.add_argument("--tracks", default="1,2,3", help="comma-separated tracks")
     d.add_argument("--episodes", type=int, default=40, help="departure episodes per track")
     d.add_argument("--clean-episodes", type=int, default=5, help="clean expert episodes per track")
     d.add_argument("--seed", type=int, default=0)
     d.add_argument("--json", action="store_true", help="print one JSON object")
+
+
+def _suite_args(p, agents: str) -> None:
+    p.add_argument("--agents", default=agents, help="comma-separated agents")
+    p.add_argument("--seeds", type=int, default=3)
+    p.add_argument("--first-seed", type=int, default=0)
+    p.add_argument("--out", default="results", help="results folder (JSON + PNG)")
+    p.add_argument("--work", default="runs/bench",
+                   help="folder for the bulky run folders (tubs, checkpoints, final weights)")
+    p.add_argument("--quiet", action="store_true", help="no progress bars")
+
+
+def _add_suites(bsub) -> None:
+    t1 = bsub.add_parser("task1", help="L2D Task 1: steps to the first full episode and return "
+                         "vs driving time, agents x tracks x seeds (resumable)")
+    _suite_args(t1, "dreamer,sac,sac-pixels")
+    t1.add_argument("--tracks", default="1,2,3")
+    t1.add_argument("--max-steps", type=int, default=10_000, help="driving-step budget per run")
+    t1.add_argument("--budget-min", type=float, default=None,
+                    help="wall-clock budget per run, minutes (default: none)")
+    t1.add_argument("--preset", default=None, help="the agents' preset (default: their own)")
+
+
+def _cmd_suite(args) -> int:
+    from .bench.suite import parse_list
+
+    agents = parse_list(args.agents, "agents")
+    if args.bench == "task1":
+        from .bench.task1 import run_task1
+
+        summary = run_task1(agents, parse_list(args.tracks, "tracks"), seeds=args.seeds,
+                            first_seed=args.first_seed, max_steps=args.max_steps,
+                            budget_min=args.budget_min, out=args.out, work=args.work,
+                            preset=args.preset, progress=not args.quiet)
+        print(f"{summary['runs']} runs; table: {args.out}/task1/task1.json")
+    return 0
 
 
 def _add_detector(sub) -> None:
@@ -224,6 +261,8 @@ def _cmd_bench(args) -> int:
                              args.json)
     if args.bench == "learn":
         return _cmd_learn(args)
+    if args.bench in ("task1", "task2", "task3"):
+        return _cmd_suite(args)
     if args.bench == "loop":
         return _cmd_loop(args)
     if args.bench == "transfer":

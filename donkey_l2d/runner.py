@@ -20,6 +20,9 @@ from .trainer.core import TrainerCore
 from .trainer.service import TrainerService
 from .vehicle import DriveResult, drive
 
+#: the run's final policy, in the weights wire format (``manage.py drive --model <file>``)
+POLICY_FILE = "policy.l2dw"
+
 
 @dataclass(frozen=True)
 class LoopConfig:
@@ -37,6 +40,8 @@ class LoopConfig:
     warmup_steps: int = 20
     broker: str | None = None  #: default: an embedded broker on a free port
     realtime: bool = False  #: pace the sim cars at 20 Hz, as a real car drives
+    max_wall_s: float | None = None  #: also stop after this much wall clock
+    init_from: str | None = None  #: a learner checkpoint folder to start from (Task 3)
 
 
 @dataclass
@@ -77,6 +82,8 @@ def run_loop(cfg: LoopConfig, workdir: str | Path, on_progress=None) -> LoopResu
     url = cfg.broker or broker.url
     core = TrainerCore(cfg.agent, workdir / "trainer", task=cfg.task, preset=cfg.preset,
                        updates=cfg.updates, seed=cfg.seed)
+    if cfg.init_from is not None and not core.index:
+        core.learner.init_from(Path(cfg.init_from))
     service = TrainerService(core, url, car_id=None, quiet=True)
     stop = threading.Event()
     results: dict[str, DriveResult | Exception] = {}
@@ -101,18 +108,21 @@ def run_loop(cfg: LoopConfig, workdir: str | Path, on_progress=None) -> LoopResu
         raise RuntimeError(f"cars failed: {failed}")
     result = _summarise(cfg, core, results, time.monotonic() - t0)
     (workdir / "summary.json").write_text(result.to_json())
+    # the policy after training on every episode of the run (the car may not have fetched it)
+    (workdir / POLICY_FILE).write_bytes(core.weights_message())
     return result
 
 
 def _watch(cfg, core, service, cars, stop, on_progress) -> None:
     """Start the cars once the trainer is online; stop everything at the stop condition."""
+    t0 = time.monotonic()
     try:
         if not service.connected.wait(15):
             return  # service.run raises the error
         for car in cars:
             car.start()
         while any(c.is_alive() for c in cars):
-            if _should_stop(cfg, core):
+            if _should_stop(cfg, core, t0):
                 stop.set()
             if on_progress is not None:
                 on_progress(core.total_steps, core.history[-1] if core.history else None)
@@ -135,7 +145,9 @@ def _drive_car(cfg, index, track, url, workdir, stop, results) -> None:
         results[settings.L2D_CAR_ID] = e
 
 
-def _should_stop(cfg: LoopConfig, core: TrainerCore) -> bool:
+def _should_stop(cfg: LoopConfig, core: TrainerCore, t0: float) -> bool:
+    if cfg.max_wall_s is not None and time.monotonic() - t0 >= cfg.max_wall_s:
+        return True
     if cfg.max_steps is not None and core.total_steps >= cfg.max_steps:
         return True
     return cfg.stop_at_full and any(h["return"] >= FULL_RETURN for h in core.history)

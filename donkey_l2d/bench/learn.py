@@ -47,6 +47,13 @@ def _seed_summary(seed: int, result: LoopResult) -> dict:
             "wall_s": result.wall_s, "wall_split_s": split}
 
 
+def seed_curve(seed_summary: dict, grid: np.ndarray) -> np.ndarray:
+    """The latest finished episode's return at each driving step of ``grid`` (NaN before the
+    first episode ends; the last return after the run stopped)."""
+    idx = np.searchsorted(np.array(seed_summary["cumulative_steps"]), grid, side="right")
+    return np.array([np.nan] + seed_summary["returns"], float)[idx]
+
+
 def plot_learning_curves(per_seed: list[dict], path: Path, title: str) -> Path:
     import matplotlib
 
@@ -62,11 +69,7 @@ def plot_learning_curves(per_seed: list[dict], path: Path, title: str) -> Path:
         x = np.array(s["cumulative_steps"]) / CONTROL_HZ / 60.0
         ax.plot(x, s["returns"], lw=0.8, alpha=0.45, marker=".", ms=3, drawstyle="steps-post",
                 label=f"seed {s['seed']}")
-        # the latest finished episode's return, as a step function of driving time (unknown
-        # before the first episode ends)
-        idx = np.searchsorted(np.array(s["cumulative_steps"]), grid, side="right")
-        held = np.array([np.nan] + s["returns"], float)
-        curves.append(held[idx])
+        curves.append(seed_curve(s, grid))
     if curves:
         c = np.array(curves)
         with warnings.catch_warnings():  # grid points before every seed's first episode

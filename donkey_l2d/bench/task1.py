@@ -1,0 +1,185 @@
+"""``donkey-l2d bench task1``: L2D Task 1 (learn to steer) for agents x tracks x seeds.
+
+Each run is the real loop (``runner.run_loop``: embedded broker, trainer, a sim car through the
+donkeycar Vehicle, tubs over MQTT) until the first full episode or the budget. Per run it
+writes ``<out>/task1/runs/<agent>-track<T>-seed<S>.json`` (config, seed, versions, commit, the
+L2D counts, the return curve) and keeps the bulky run folder with the final policy
+(``policy.l2dw``, Task 2 evaluates it) under ``<work>/task1/``. A run whose JSON exists is
+done: an interrupted suite resumes at the runs it has not finished, and a second process
+started on the same suite takes the runs the first has not claimed.
+
+The aggregate (``<out>/task1/task1.json``) has, per agent and track, the steps, episodes and
+disengagements to the first full episode over seeds; the figure has return vs driving minutes
+(mean and std over seeds), one panel per track, as the paper's Figs. 4/5.
+"""
+
+from __future__ import annotations
+
+import functools
+import json
+import shutil
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+from ..runner import POLICY_FILE, LoopConfig, run_loop
+from .learn import _seed_summary, _tick, plot_learning_curves, seed_curve
+from .meta import run_meta, write_json
+from .suite import Claim, RunKey, check_tracks, grid
+
+TASK = "task1"
+
+
+def run_path(out: Path, key: RunKey) -> Path:
+    return Path(out) / TASK / "runs" / f"{key.name}.json"
+
+
+def work_path(work: Path, key: RunKey) -> Path:
+    return Path(work) / TASK / key.name
+
+
+def run_task1(agents: list[str], tracks: list[str], seeds: int = 3, first_seed: int = 0,
+              max_steps: int = 10_000, budget_min: float | None = None,
+              out: str | Path = "results", work: str | Path = "runs/bench",
+              preset: str | None = None, progress: bool = True, log=print) -> dict:
+    from tqdm import tqdm
+
+    check_tracks(tracks)
+    if max_steps < 1:
+        raise ValueError("--max-steps must be >= 1")
+    out, work = Path(out), Path(work)
+    keys = list(grid(agents, tracks, seeds, first_seed))
+    for i, key in enumerate(keys, 1):
+        path = run_path(out, key)
+        if path.exists():
+            log(f"[{i}/{len(keys)}] {key.name}: done earlier ({path})")
+            continue
+        with Claim(path) as claim:
+            if not claim.acquire():
+                log(f"[{i}/{len(keys)}] {key.name}: another process is running it, skipped")
+                continue
+            wd = work_path(work, key)
+            shutil.rmtree(wd, ignore_errors=True)  # an interrupted run starts over
+            cfg = LoopConfig(agent=key.agent, tracks=(key.track,), episodes=1_000_000,
+                             max_steps=max_steps, stop_at_full=True, seed=key.seed,
+                             preset=preset,
+                             max_wall_s=None if budget_min is None else budget_min * 60)
+            bar = tqdm(total=max_steps, desc=f"[{i}/{len(keys)}] {key.name}", unit="step",
+                       disable=not progress, leave=True)
+            result = run_loop(cfg, wd, on_progress=functools.partial(_tick, bar))
+            bar.close()
+            summary = _seed_summary(key.seed, result)
+            write_json(path, {"bench": TASK, "agent": key.agent, "track": key.track,
+                              "seed": key.seed, "max_steps": max_steps,
+                              "budget_min": budget_min, "preset": preset,
+                              "config": result.config, "meta": run_meta(), "result": summary,
+                              "policy": str(wd / POLICY_FILE)})
+            got = summary["steps_to_first_full"]
+            log(f"[{i}/{len(keys)}] {key.name}: " + (
+                f"first full episode after {got} steps ({summary['episodes_to_first_full']} "
+                f"episodes, {summary['disengagements_to_first_full']} disengagements)"
+                if got is not None else f"no full episode in {summary['driving_steps']} steps")
+                + f"; {summary['wall_s']:.0f} s")
+    return aggregate(out)
+
+
+def load_runs(out: Path) -> list[dict]:
+    folder = Path(out) / TASK / "runs"
+    runs = [json.loads(p.read_text()) for p in sorted(folder.glob("*.json"))]
+    return sorted(runs, key=lambda r: (r["agent"], r["track"], r["seed"]))
+
+
+def _stats(values: list) -> dict:
+    reached = [v for v in values if v is not None]
+    return {"values": values, "reached": len(reached), "runs": len(values),
+            "median": float(np.median(reached)) if reached else None,
+            "mean": float(np.mean(reached)) if reached else None,
+            "std": float(np.std(reached)) if reached else None}
+
+
+def aggregate(out: str | Path) -> dict:
+    """Table + figure of every finished run under ``out`` (whatever command produced them)."""
+    out = Path(out)
+    runs = load_runs(out)
+    cells: dict[str, dict] = {}
+    for r in runs:
+        cell = cells.setdefault(f"{r['agent']}/track{r['track']}",
+                                {"agent": r["agent"], "track": r["track"], "seeds": [],
+                                 "steps": [], "episodes": [], "disengagements": [],
+                                 "max_steps": [], "minutes": []})
+        res = r["result"]
+        cell["seeds"].append(r["seed"])
+        cell["steps"].append(res["steps_to_first_full"])
+        cell["episodes"].append(res["episodes_to_first_full"])
+        cell["disengagements"].append(res["disengagements_to_first_full"])
+        cell["max_steps"].append(r["max_steps"])
+        cell["minutes"].append(None if res["steps_to_first_full"] is None
+                               else round(res["steps_to_first_full"] / 20 / 60, 2))
+    table = []
+    for cell in cells.values():
+        table.append({"agent": cell["agent"], "track": cell["track"], "seeds": cell["seeds"],
+                      "max_steps": max(cell["max_steps"]),
+                      "steps_to_first_full": _stats(cell["steps"]),
+                      "episodes_to_first_full": _stats(cell["episodes"]),
+                      "disengagements_to_first_full": _stats(cell["disengagements"]),
+                      "driving_minutes_to_first_full": _stats(cell["minutes"])})
+    summary = {"bench": TASK, "runs": len(runs), "table": table, "figures": []}
+    if runs:
+        summary["figures"] = [str(p.relative_to(out)) for p in _figures(out, runs)]
+    write_json(out / TASK / "task1.json", summary)
+    return summary
+
+
+def _figures(out: Path, runs: list[dict]) -> list[Path]:
+    """The paper's view (one panel per track, agents overlaid) plus one figure per cell with
+    every seed, for a closer look."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    folder = out / TASK
+    paths = []
+    tracks = sorted({r["track"] for r in runs})
+    agents = sorted({r["agent"] for r in runs})
+    fig, axes = plt.subplots(1, len(tracks), figsize=(5 * len(tracks), 4), dpi=110,
+                             squeeze=False, sharey=True)
+    for ax, track in zip(axes[0], tracks, strict=True):
+        for agent in agents:
+            cell = [r["result"] for r in runs if r["agent"] == agent and r["track"] == track]
+            if not cell:
+                continue
+            minutes, mean, std = mean_curve(cell)
+            line, = ax.plot(minutes, mean, lw=1.8, label=f"{agent} ({len(cell)} seeds)")
+            ax.fill_between(minutes, mean - std, mean + std, color=line.get_color(), alpha=0.15)
+        ax.axhline(1000, color="green", ls="--", lw=1)
+        ax.set_title(f"Task 1, Track {track}")
+        ax.set_xlabel("driving minutes (steps / 20 Hz)")
+        ax.legend(fontsize=7, loc="lower right")
+    axes[0][0].set_ylabel("episode return (mean ± std over seeds)")
+    fig.tight_layout()
+    paths.append(folder / "task1_returns.png")
+    fig.savefig(paths[-1])
+    plt.close(fig)
+    for agent in agents:
+        for track in tracks:
+            cell = [r["result"] for r in runs if r["agent"] == agent and r["track"] == track]
+            if cell:
+                paths.append(plot_learning_curves(
+                    cell, folder / f"{agent}-track{track}.png",
+                    f"{agent} on Track {track}: return vs driving time"))
+    return paths
+
+
+def mean_curve(per_seed: list[dict], points: int = 200):
+    """Mean and std over seeds of the latest finished episode's return vs driving minutes.
+    A seed that stopped (at its first full episode) holds its last return from then on: the
+    run ends because it succeeded, and its policy drives on as well as it last did."""
+    end = max(max(s["cumulative_steps"] or [1]) for s in per_seed)
+    grid_steps = np.linspace(0, end, points)
+    curves = np.array([seed_curve(s, grid_steps) for s in per_seed])
+    with warnings.catch_warnings():  # grid points before every seed's first episode
+        warnings.simplefilter("ignore", RuntimeWarning)
+        mean, std = np.nanmean(curves, axis=0), np.nanstd(curves, axis=0)
+    return grid_steps / 20 / 60, mean, std
