@@ -102,6 +102,22 @@ def _add_suites(bsub) -> None:
     t1.add_argument("--budget-min", type=float, default=None,
                     help="wall-clock budget per run, minutes (default: none)")
     t1.add_argument("--preset", default=None, help="the agents' preset (default: their own)")
+    t2 = bsub.add_parser("task2", help="L2D Task 2: each Task 1 policy, fixed, on all three "
+                         "tracks; %% of the max return (Table I)")
+    _suite_args(t2, "dreamer,sac,sac-pixels")
+    t2.add_argument("--tracks", default="1,2,3", help="the Task 1 tracks trained on")
+    t2.add_argument("--episodes", type=int, default=5, help="episodes per track driven")
+    t3 = bsub.add_parser("task3", help="L2D Task 3: speed + steering from the Task 1 Track 1 "
+                         "weights; mean flying lap time (Table II)")
+    _suite_args(t3, "sac,dreamer")
+    t3.set_defaults(seeds=1)
+    t3.add_argument("--max-steps", type=int, default=10_000, help="driving-step budget per run")
+    t3.add_argument("--budget-min", type=float, default=None, help="wall-clock budget per run")
+    t3.add_argument("--converge", type=int, default=3,
+                    help="converged: this many full-length episodes in a row within 5%% return")
+    t3.add_argument("--laps", type=int, default=5, help="flying laps timed")
+    t3.add_argument("--imitation-steps", type=int, default=10_000,
+                    help="expert driving steps the imitation CNN learns from")
 
 
 def _cmd_suite(args) -> int:
@@ -116,6 +132,24 @@ def _cmd_suite(args) -> int:
                             budget_min=args.budget_min, out=args.out, work=args.work,
                             preset=args.preset, progress=not args.quiet)
         print(f"{summary['runs']} runs; table: {args.out}/task1/task1.json")
+    elif args.bench == "task2":
+        from .bench.task2 import run_task2
+
+        summary = run_task2(agents, parse_list(args.tracks, "tracks"), seeds=args.seeds,
+                            first_seed=args.first_seed, episodes=args.episodes, out=args.out,
+                            work=args.work, progress=not args.quiet)
+        print(f"{summary['runs']} policies evaluated; table: {args.out}/task2/task2.json")
+    else:
+        from .bench.task3 import run_task3
+
+        summary = run_task3(agents, seeds=args.seeds, first_seed=args.first_seed,
+                            max_steps=args.max_steps, budget_min=args.budget_min,
+                            converge=args.converge, laps=args.laps,
+                            imitation_steps=args.imitation_steps, out=args.out, work=args.work,
+                            progress=not args.quiet)
+        for row in summary["table"]:
+            print(f"{row['driver']:>10}: mean flying lap {row['mean_lap_s']} s "
+                  f"({row['completed']} runs completed the laps; paper {row['paper_s']} s)")
     return 0
 
 

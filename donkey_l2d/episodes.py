@@ -14,22 +14,31 @@ from .agents.base import Episode
 from .tasks import Task
 
 
-def load_episode(tub_dir: str | os.PathLike, task: Task) -> Episode:
-    """Read a finished episode tub (see parts/recorder.py for its schema)."""
+def read_tub(tub_dir: str | os.PathLike) -> tuple[list[dict], dict]:
+    """(records, manifest metadata) of any donkeycar tub; images stay file names (see
+    :func:`read_image`)."""
     import_donkeycar()
     from donkeycar.parts.tub_v2 import Tub
 
-    tub_dir = Path(tub_dir)
     tub = Tub(str(tub_dir), read_only=True)
     try:
-        records = list(tub)
-        meta = dict(tub.manifest.metadata)
+        return list(tub), dict(tub.manifest.metadata)
     finally:
         tub.close()
+
+
+def read_image(tub_dir: str | os.PathLike, record: dict) -> np.ndarray:
+    """The record's camera frame as an HxWx3 uint8 RGB array."""
+    return np.asarray(Image.open(Path(tub_dir) / "images" / record[ch.CAM_IMAGE]).convert("RGB"))
+
+
+def load_episode(tub_dir: str | os.PathLike, task: Task) -> Episode:
+    """Read a finished episode tub (see parts/recorder.py for its schema)."""
+    tub_dir = Path(tub_dir)
+    records, meta = read_tub(tub_dir)
     if not records:
         raise ValueError(f"{tub_dir}: the tub holds no records")
-    images = np.stack([np.asarray(Image.open(tub_dir / "images" / r[ch.CAM_IMAGE]).convert("RGB"))
-                       for r in records])
+    images = np.stack([read_image(tub_dir, r) for r in records])
 
     def col(key, dtype):
         return np.array([r[key] for r in records], dtype=dtype)

@@ -42,6 +42,9 @@ class LoopConfig:
     realtime: bool = False  #: pace the sim cars at 20 Hz, as a real car drives
     max_wall_s: float | None = None  #: also stop after this much wall clock
     init_from: str | None = None  #: a learner checkpoint folder to start from (Task 3)
+    #: also stop once this many episodes in a row drove their full length with returns within
+    #: CONVERGED_SPREAD of each other ("trained to convergence", Task 3)
+    converge_episodes: int | None = None
 
 
 @dataclass
@@ -150,7 +153,21 @@ def _should_stop(cfg: LoopConfig, core: TrainerCore, t0: float) -> bool:
         return True
     if cfg.max_steps is not None and core.total_steps >= cfg.max_steps:
         return True
+    if cfg.converge_episodes and converged(core.history, cfg.converge_episodes,
+                                            cfg.episode_steps):
+        return True
     return cfg.stop_at_full and any(h["return"] >= FULL_RETURN for h in core.history)
+
+
+CONVERGED_SPREAD = 0.05
+
+
+def converged(history: list[dict], k: int, episode_steps: int) -> bool:
+    last = history[-k:]
+    if len(last) < k or any(h["steps"] < episode_steps for h in last):
+        return False
+    returns = [h["return"] for h in last]
+    return max(returns) > 0 and (max(returns) - min(returns)) <= CONVERGED_SPREAD * max(returns)
 
 
 def _summarise(cfg, core, results, wall_s) -> LoopResult:

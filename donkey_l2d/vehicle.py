@@ -117,7 +117,8 @@ def _assemble(s, cfg, episodes, car_path, quiet, started, stop_event=None) -> _B
     _one_torch_thread()
     policy, agent = load_policy(s.L2D_MODEL, PolicyContext(task=task, seed=s.SIM_SEED,
                                                            world=world,
-                                                           preset=s.L2D_MODEL_PRESET))
+                                                           preset=s.L2D_MODEL_PRESET),
+                                models_dir=Path(car_path) / s.MODELS_PATH)
 
     if s.SIM:
         sensors = [(SimCamera(world), [], [ch.CAM_IMAGE], False),

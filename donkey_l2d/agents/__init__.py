@@ -8,6 +8,7 @@ trainer. See ``agents/example.py`` for the template of a new agent.
 
 from __future__ import annotations
 
+import os
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
@@ -20,12 +21,13 @@ _REGISTRY: dict[str, AgentSpec] = {}
 @dataclass(frozen=True)
 class PolicyContext:
     """What a policy factory may use: the task, a seed, the agent's preset (its network sizes
-    must be the trainer's) and (sim only) the world."""
+    must be the trainer's), whether to act without exploration, and (sim only) the world."""
 
     task: Any
     seed: int = 0
     world: Any = None
     preset: str | None = None
+    deterministic: bool = False  #: no exploration: evaluation (benchmark Tasks 2 and 3)
 
 
 def register_agent(spec: AgentSpec) -> None:
@@ -59,11 +61,15 @@ def make_policy(name: str, context: PolicyContext) -> Policy:
 WEIGHTS_SUFFIX = ".l2dw"
 
 
-def load_policy(model: str, context: PolicyContext) -> tuple[Policy, str]:
+def load_policy(model: str, context: PolicyContext,
+                models_dir: str | os.PathLike = "models") -> tuple[Policy, str]:
     """``model`` is an agent name, or a weights file (``*.l2dw``, the wire format the trainer
-    publishes and the car keeps in ``models/``); returns the policy and its agent's name."""
+    publishes and the car keeps in ``models_dir``); returns the policy and its agent's name.
+    The name of an agent trained offline (``AgentSpec.weights_file``) means its file in
+    ``models_dir``."""
     from pathlib import Path
 
+    model = _offline_weights(model, Path(models_dir))
     if not model.endswith(WEIGHTS_SUFFIX) and not Path(model).is_file():
         return make_policy(model, context), model
     from .. import protocol
@@ -84,6 +90,19 @@ def load_policy(model: str, context: PolicyContext) -> tuple[Policy, str]:
     return policy, agent
 
 
+def _offline_weights(model: str, models_dir) -> str:
+    """``--model imitation`` -> ``<models_dir>/imitation.l2dw``: a policy with no learner
+    has no trainer to send it weights, and untrained it would only drive off the track."""
+    _load_builtins()
+    spec = _REGISTRY.get(model)
+    if spec is None or spec.weights_file is None:
+        return model
+    path = models_dir / spec.weights_file
+    if not path.is_file():
+        raise ValueError(f"--model {model}: no trained weights at {path}; {spec.weights_hint}")
+    return str(path)
+
+
 def make_learner(name: str, task: Any, preset: str | None = None, seed: int = 0) -> Learner:
     spec = get_agent(name)
     if spec.make_learner is None:
@@ -94,6 +113,6 @@ def make_learner(name: str, task: Any, preset: str | None = None, seed: int = 0)
 
 def _load_builtins() -> None:
     # importing registers them, once
-    from . import example, simple  # noqa: F401
+    from . import example, imitation, simple  # noqa: F401
     from .dreamer import DreamerPolicy  # noqa: F401  (registers dreamer)
     from .sac import SACPolicy  # noqa: F401  (registers sac, sac-pixels)

@@ -114,6 +114,10 @@ class Learner(abc.ABC):
     @abc.abstractmethod
     def load(self, folder: Path) -> None: ...
 
+    def init_from(self, folder: Path) -> None:
+        """Start from another run's checkpoint (Task 3 starts from Task 1's weights)."""
+        raise ValueError(f"{type(self).__name__} cannot start from another run's weights")
+
 
 @dataclass(frozen=True)
 class AgentSpec:
@@ -121,3 +125,7 @@ class AgentSpec:
     make_policy: Callable[[Any], Policy]  #: PolicyContext -> policy
     make_learner: Callable[..., Learner] | None = None  #: (task, preset, seed) -> learner
     description: str = ""
+    #: a policy trained offline (no learner; ``imitation``): ``--model <name>`` drives this
+    #: weights file of the car's models folder, and refuses to drive untrained without it
+    weights_file: str | None = None
+    weights_hint: str = ""  #: how to make ``weights_file``, for the error when it is missing

@@ -154,3 +154,69 @@ def restore_checkpoint(folder, stem: str, meta: dict[str, Any],
         unflatten_optimizer(f"optim/{name}", opt, tensors, meta["optimizers"][name])
     rng_from_json(rng, meta["rng_numpy"])
     return tensors
+
+
+# --- starting a task from another task's weights (Task 3 from Task 1) -----------------------
+def widen_from_checkpoint(folder, stem: str, modules: dict[str, torch.nn.Module]) -> dict:
+    """Copy a checkpoint's module weights into modules whose action is WIDER (Task 1 steers,
+    Task 3 also sets the speed). Our networks take the action as the LAST input columns and
+    put Gaussian heads' outputs as ``[means | stds]`` rows, so a tensor that differs only in
+    its input columns gets the old columns first, and one that differs in its rows gets each
+    old half at the start of the new half; the new rows and columns keep their fresh
+    initialisation. Any other mismatch is a ValueError. Returns all checkpoint tensors."""
+    from pathlib import Path
+
+    from safetensors.torch import load_file
+
+    tensors = load_file(str(Path(folder) / f"{stem}.safetensors"))
+    with torch.no_grad():
+        for m, mod in modules.items():
+            for k, new in mod.state_dict().items():
+                name = f"{m}.{k}"
+                if name not in tensors:
+                    raise ValueError(f"{folder}: no {name} in the checkpoint (another agent?)")
+                _widen_into(new, tensors[name].to(new.dtype), name)
+    return tensors
+
+
+def _widen_into(new: torch.Tensor, old: torch.Tensor, name: str) -> None:
+    if new.shape == old.shape:
+        new.copy_(old)
+    elif new.dim() == 2 and new.shape[0] == old.shape[0] and new.shape[1] > old.shape[1]:
+        new[:, : old.shape[1]] = old  # extra action inputs
+    elif new.dim() in (1, 2) and new.shape[1:] == old.shape[1:] and new.shape[0] > old.shape[0] \
+            and new.shape[0] % 2 == 0 and old.shape[0] % 2 == 0:
+        half_new, half_old = new.shape[0] // 2, old.shape[0] // 2  # [means | stds] heads
+        new[:half_old] = old[:half_old]
+        new[half_new:half_new + half_old] = old[half_old:]
+    else:
+        raise ValueError(f"cannot start {name} {tuple(new.shape)} from {tuple(old.shape)}")
+
+
+def set_head_action(head: torch.nn.Linear, index: int, pre_tanh: float) -> None:
+    """Make a ``[means | stds]`` head's mean of action ``index`` the constant ``pre_tanh``
+    (zero weights): a newly controlled action starts where the old task held it."""
+    with torch.no_grad():
+        head.weight[index].zero_()
+        head.bias[index] = pre_tanh
+
+
+def init_learner_from(learner, folder, stem: str, head: torch.nn.Linear) -> dict:
+    """Start ``learner`` from a checkpoint of the same agent on a task with the same or a
+    narrower action (Task 3 from Task 1): weights widened (:func:`widen_from_checkpoint`), the
+    new speed action starting at the old task's fixed speed, fresh optimisers, an empty
+    replay and no random seed episodes (the policy already drives)."""
+    import math
+
+    meta = read_checkpoint_meta(folder, stem)
+    if meta.get("agent") != learner.name:
+        raise ValueError(f"{folder}: a checkpoint of {meta.get('agent')!r}, not {learner.name!r}")
+    if meta["action_dim"] > learner.action_dim:
+        raise ValueError(f"{folder}: its action has {meta['action_dim']} dimensions, this "
+                         f"task's {learner.action_dim}")
+    tensors = widen_from_checkpoint(folder, stem, learner._modules())
+    if meta["action_dim"] < learner.action_dim:
+        task = learner.task
+        set_head_action(head, 1, math.atanh(task.speed_action(task.fixed_speed)))
+    learner.pretrained = True
+    return tensors

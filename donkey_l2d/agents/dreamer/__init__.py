@@ -19,7 +19,8 @@ __all__ = ["DreamerConfig", "DreamerLearner", "DreamerPolicy", "preset_names"]
 
 def _policy(ctx: PolicyContext) -> DreamerPolicy:
     sizes = DreamerConfig.preset(ctx.preset).sizes(action_dim_of(ctx.task))
-    return DreamerPolicy(task=ctx.task, seed=ctx.seed, sizes=sizes)
+    return DreamerPolicy(task=ctx.task, seed=ctx.seed, sizes=sizes,
+                         deterministic=ctx.deterministic)
 
 
 def _learner(task=None, preset: str | None = None, seed: int = 0) -> DreamerLearner:

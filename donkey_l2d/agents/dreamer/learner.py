@@ -38,6 +38,7 @@ from ...tasks import Task, get_task
 from ..base import Episode, Learner, action_dim_of
 from ..torch_utils import (
     cpu_has_bf16,
+    init_learner_from,
     read_checkpoint_meta,
     restore_checkpoint,
     save_checkpoint,
@@ -94,6 +95,7 @@ class DreamerLearner(Learner):
         self.updates_done = 0
         self.episodes_added = 0
         self.last_episode_steps = 0
+        self.pretrained = False  #: started from another run's weights (init_from)
 
     def _adam(self, params, lr: float) -> torch.optim.Adam:
         return torch.optim.Adam(params, lr=lr, eps=self.config.adam_eps, fused=True)
@@ -111,7 +113,7 @@ class DreamerLearner(Learner):
 
     @property
     def random_actions(self) -> bool:
-        return self.episodes_added < self.config.random_episodes
+        return not self.pretrained and self.episodes_added < self.config.random_episodes
 
     def add_episode(self, episode: Episode) -> None:
         if len(episode):
@@ -302,7 +304,12 @@ class DreamerLearner(Learner):
                         self.rng, {"agent": self.name, "version": self._version,
                                    "updates_done": self.updates_done,
                                    "action_dim": self.action_dim,
+                                   "pretrained": self.pretrained,
                                    "config": self.config.to_dict()})
+
+    def init_from(self, folder: Path) -> None:
+        """Start from a Task 1 checkpoint of this agent (``torch_utils.init_learner_from``)."""
+        init_learner_from(self, folder, CHECKPOINT, self.actor.net[-1])
 
     def load(self, folder: Path) -> None:
         """Restore a checkpoint; the replay starts EMPTY: re-add the run's episodes after."""
@@ -316,6 +323,7 @@ class DreamerLearner(Learner):
                            self.gen, self.rng, device=str(self.device))
         self._version = int(meta["version"])
         self.updates_done = int(meta["updates_done"])
+        self.pretrained = bool(meta.get("pretrained", False))
         self.replay = SequenceReplay(self.config.replay_capacity, self.action_dim)
         self.episodes_added = 0
         self.last_episode_steps = 0

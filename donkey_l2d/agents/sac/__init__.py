@@ -25,7 +25,7 @@ __all__ = ["SACConfig", "SACLearner", "SACPolicy", "preset_names"]
 
 def _policy(name: str):
     def make(ctx: PolicyContext) -> SACPolicy:
-        return SACPolicy(task=ctx.task, seed=ctx.seed, name=name)
+        return SACPolicy(task=ctx.task, seed=ctx.seed, name=name, deterministic=ctx.deterministic)
     return make
 
 

@@ -39,6 +39,7 @@ from ...tasks import Preprocess, Task, get_task
 from ..base import Episode, Learner, action_dim_of
 from ..torch_utils import (
     cpu_has_bf16,
+    init_learner_from,
     read_checkpoint_meta,
     restore_checkpoint,
     save_checkpoint,
@@ -104,6 +105,7 @@ class SACLearner(Learner):
         self.updates_done = 0
         self.episodes_added = 0
         self.last_episode_steps = 0
+        self.pretrained = False  #: started from another run's weights (init_from)
 
     # --- Learner interface ---------------------------------------------------------------------
     @property
@@ -127,7 +129,7 @@ class SACLearner(Learner):
     @property
     def random_actions(self) -> bool:
         """The car drives uniformly at random until ``random_episodes`` episodes are in."""
-        return self.episodes_added < self.config.random_episodes
+        return not self.pretrained and self.episodes_added < self.config.random_episodes
 
     def policy_weights(self) -> dict[str, np.ndarray]:
         return export_weights(self.encoder, self.actor, self.random_actions)
@@ -270,8 +272,16 @@ class SACLearner(Learner):
                         self.rng, {"agent": self.name, "version": self._version,
                                    "updates_done": self.updates_done,
                                    "action_dim": self.action_dim,
+                                   "pretrained": self.pretrained,
                                    "config": self.config.to_dict()},
                         extra={"log_alpha": self.log_alpha})
+
+    def init_from(self, folder: Path) -> None:
+        """Start from a Task 1 checkpoint of this agent (``torch_utils.init_learner_from``)."""
+        tensors = init_learner_from(self, folder, CHECKPOINT, self.actor.net[-1])
+        with torch.no_grad():
+            self.log_alpha.copy_(tensors["log_alpha"])
+        self.critic_target.load_state_dict(self.critic.state_dict())  # new action columns
 
     def load(self, folder: Path) -> None:
         """Restore a checkpoint; the replay starts EMPTY: re-add the run's episodes after."""
@@ -288,6 +298,7 @@ class SACLearner(Learner):
             self.log_alpha.copy_(tensors["log_alpha"])
         self._version = int(meta["version"])
         self.updates_done = int(meta["updates_done"])
+        self.pretrained = bool(meta.get("pretrained", False))
         self.replay = Replay(self.config.replay_capacity, self.action_dim)
         self.episodes_added = 0
         self.last_episode_steps = 0

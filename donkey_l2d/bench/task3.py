@@ -1,0 +1,151 @@
+"""``donkey-l2d bench task3``: L2D Task 3 (drive fast). The agents control steering AND speed
+(Task 3's reward: speed / max speed per step, -10 x that for driving off) on Track 1, starting
+from their Task 1 Track 1 weights (same seed), trained until converged (``--converge``
+episodes in a row of full length with returns within 5 %) or the budget. Then each driver does
+``--laps`` flying laps with exploration off; the table has the mean lap time per driver, as the
+paper's Table II:
+
+- ``expert``: the sim's scripted driver at Task 3's top speed (our stand-in for the human row);
+- ``imitation``: the categorical CNN trained on ``--imitation-steps`` steps of the expert's
+  driving, recorded as tubs through the car's own loop (the same data a person's driving with
+  the web controller gives);
+- the RL agents (one row per seed).
+
+One JSON per row under ``<out>/task3/runs/``, resumable like Task 1.
+"""
+
+from __future__ import annotations
+
+import functools
+import json
+import math
+import shutil
+from pathlib import Path
+
+import numpy as np
+
+from ..runner import POLICY_FILE, LoopConfig, run_loop
+from . import task1
+from .evaluate import expert, lap_times, load_policy_file
+from .learn import _seed_summary, _tick
+from .meta import run_meta, write_json
+from .suite import Claim, RunKey
+
+TASK = "task3"
+TRACK = "1"  #: the paper drove Task 3 on Track 1
+#: paper, Table II (real car, Track 1), seconds
+PAPER_LAPS = {"expert": 5.82, "imitation": 6.62, "sac": 4.92, "dreamer": 5.79}
+
+
+def _row_path(out: Path, name: str) -> Path:
+    return out / TASK / "runs" / f"{name}.json"
+
+
+def run_task3(agents: list[str], seeds: int = 1, first_seed: int = 0, max_steps: int = 10_000,
+              budget_min: float | None = None, converge: int = 3, laps: int = 5,
+              imitation_steps: int = 10_000, out: str | Path = "results",
+              work: str | Path = "runs/bench", progress: bool = True, log=print) -> dict:
+    if laps < 1 or max_steps < 1 or imitation_steps < 1000 or converge < 1:
+        raise ValueError("--laps, --max-steps, --converge must be >= 1 and --imitation-steps "
+                         ">= 1000 (one episode)")
+    out, work = Path(out), Path(work)
+    keys = [RunKey(a, TRACK, s) for a in agents for s in range(first_seed, first_seed + seeds)]
+    missing = [k.name for k in keys if not task1.run_path(out, k).exists()]
+    if missing:
+        raise ValueError(f"Task 3 starts from Task 1's Track 1 weights; not finished yet: "
+                         f"{', '.join(missing)} (run `donkey-l2d bench task1 --tracks 1` first)")
+    rows = [("expert", lambda: _expert_row(laps)),
+            ("imitation", lambda: _imitation_row(work, laps, imitation_steps, progress))]
+    rows += [(k.name, functools.partial(_agent_row, k, work, max_steps, budget_min, converge,
+                                        laps, progress)) for k in keys]
+    for i, (name, make) in enumerate(rows, 1):
+        path = _row_path(out, name)
+        if path.exists():
+            continue
+        with Claim(path) as claim:
+            if not claim.acquire():
+                log(f"[{i}/{len(rows)}] {name}: another process is running it, skipped")
+                continue
+            row = make()
+            write_json(path, {"bench": TASK, "name": name, "track": TRACK, "laps": laps,
+                              "meta": run_meta(), **row})
+            got = row["laps_result"]["mean_lap_s"]
+            log(f"[{i}/{len(rows)}] {name}: " + (f"mean flying lap {got:.2f} s" if got else
+                f"{row['laps_result']['flying_laps']} of {laps} flying laps (left the track)"))
+    return aggregate(out)
+
+
+def _expert_row(laps: int) -> dict:
+    return {"driver": "expert", "laps_result": lap_times(expert("speed"), TRACK, laps=laps)}
+
+
+def _imitation_row(work: Path, laps: int, steps: int, progress: bool) -> dict:
+    from ..agents.imitation.train import train_imitation
+
+    folder = work / TASK / "imitation"
+    shutil.rmtree(folder, ignore_errors=True)
+    tubs = record_expert_tubs(folder / "car", episodes=math.ceil(steps / 1000))
+    weights = folder / "imitation.l2dw"
+    report = train_imitation(tubs, weights, task="speed", progress=progress)
+    policy = load_policy_file(weights, task="speed")
+    return {"driver": "imitation", "training": report, "tubs": len(tubs),
+            "laps_result": lap_times(policy, TRACK, laps=laps)}
+
+
+def record_expert_tubs(car: Path, episodes: int, seed: int = 0) -> list[Path]:
+    """The expert drives ``episodes`` Task 3 episodes through the car's own vehicle loop; the
+    car records each as a donkeycar tub, as it would a person's driving."""
+    from ..runner import _CarSettings
+    from ..vehicle import drive
+
+    settings = _CarSettings(LoopConfig(agent="expert", task="speed", seed=seed), 0, TRACK, None)
+    result = drive(settings, model="expert", episodes=episodes, car_path=car, quiet=True)
+    if len(result.tubs) < episodes:
+        raise RuntimeError(f"the expert drove {len(result.tubs)} of {episodes} episodes")
+    return list(result.tubs)
+
+
+def _agent_row(key: RunKey, work: Path, max_steps: int, budget_min: float | None,
+               converge: int, laps: int, progress: bool) -> dict:
+    from tqdm import tqdm
+
+    start = task1.work_path(work, key) / "trainer" / "checkpoint" / "learner"
+    if not start.is_dir():
+        raise ValueError(f"no Task 1 checkpoint at {start}: the Task 1 run folder is gone "
+                         "(rerun bench task1 for it)")
+    wd = work / TASK / key.name
+    shutil.rmtree(wd, ignore_errors=True)
+    cfg = LoopConfig(agent=key.agent, tracks=(TRACK,), task="speed", episodes=1_000_000,
+                     max_steps=max_steps, stop_at_full=False, seed=key.seed,
+                     init_from=str(start), converge_episodes=converge,
+                     max_wall_s=None if budget_min is None else budget_min * 60)
+    bar = tqdm(total=max_steps, desc=f"task3 {key.name}", unit="step", disable=not progress)
+    result = run_loop(cfg, wd, on_progress=functools.partial(_tick, bar))
+    bar.close()
+    policy = load_policy_file(wd / POLICY_FILE, task="speed")
+    return {"driver": key.agent, "seed": key.seed, "config": result.config,
+            "training": _seed_summary(key.seed, result),
+            "laps_result": lap_times(policy, TRACK, laps=laps)}
+
+
+def aggregate(out: str | Path) -> dict:
+    out = Path(out)
+    runs = [json.loads(p.read_text()) for p in sorted((out / TASK / "runs").glob("*.json"))]
+    table = {}
+    for r in runs:
+        row = table.setdefault(r["driver"], {"driver": r["driver"], "runs": [],
+                                             "paper_s": PAPER_LAPS.get(r["driver"])})
+        row["runs"].append({"name": r["name"], "mean_lap_s": r["laps_result"]["mean_lap_s"],
+                            "flying_laps": r["laps_result"]["flying_laps"],
+                            "lap_times_s": r["laps_result"]["lap_times_s"]})
+    for row in table.values():
+        done = [x["mean_lap_s"] for x in row["runs"] if x["mean_lap_s"] is not None]
+        row["mean_lap_s"] = round(float(np.mean(done)), 2) if done else None
+        row["std_lap_s"] = round(float(np.std(done)), 2) if done else None
+        row["completed"] = f"{len(done)}/{len(row['runs'])}"
+    order = ["expert", "imitation", "sac", "dreamer"]
+    rows = sorted(table.values(), key=lambda r: (order.index(r["driver"])
+                                                 if r["driver"] in order else 99, r["driver"]))
+    summary = {"bench": TASK, "runs": len(runs), "table": rows}
+    write_json(out / TASK / "task3.json", summary)
+    return summary
