@@ -75,6 +75,10 @@ def _add_bench(sub) -> None:
     lp.add_argument("--out", default=None, help="run folder (default: runs/loop-<time>)")
     lp.add_argument("--json", action="store_true", help="print the summary JSON")
     _add_suites(bsub)
+    r = bsub.add_parser("report", help="a results folder -> REPORT.md with the L2D tables "
+                        "and figures (and the README's results block with --readme)")
+    r.add_argument("--out", default="results", help="the results folder")
+    r.add_argument("--readme", default=None, help="also fill this README's results block")
     d = bsub.add_parser("detector", help="disengagement detector vs the sim's ground truth")
     d.add_argument("--tracks", default="1,2,3", help="comma-separated tracks")
     d.add_argument("--episodes", type=int, default=40, help="departure episodes per track")
@@ -297,6 +301,11 @@ def _cmd_bench(args) -> int:
         return _cmd_learn(args)
     if args.bench in ("task1", "task2", "task3"):
         return _cmd_suite(args)
+    if args.bench == "report":
+        from .bench.report import write_report
+
+        print(f"report: {write_report(args.out, args.readme)}")
+        return 0
     if args.bench == "loop":
         return _cmd_loop(args)
     if args.bench == "transfer":

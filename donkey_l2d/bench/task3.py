@@ -54,10 +54,10 @@ def run_task3(agents: list[str], seeds: int = 1, first_seed: int = 0, max_steps:
     if missing:
         raise ValueError(f"Task 3 starts from Task 1's Track 1 weights; not finished yet: "
                          f"{', '.join(missing)} (run `donkey-l2d bench task1 --tracks 1` first)")
-    rows = [("expert", lambda: _expert_row(laps)),
-            ("imitation", lambda: _imitation_row(work, laps, imitation_steps, progress))]
-    rows += [(k.name, functools.partial(_agent_row, k, work, max_steps, budget_min, converge,
-                                        laps, progress)) for k in keys]
+    rows = [(k.name, functools.partial(_agent_row, k, work, max_steps, budget_min, converge,
+                                       laps, progress)) for k in keys]
+    rows += [("expert", lambda: _expert_row(laps)),
+             ("imitation", lambda: _imitation_row(work, laps, imitation_steps, progress))]
     for i, (name, make) in enumerate(rows, 1):
         path = _row_path(out, name)
         if path.exists():

@@ -55,9 +55,14 @@ def check_image(image: np.ndarray, where: str = "image") -> None:
                          f"{getattr(image, 'dtype', '')}")
 
 
-def to_input(images: np.ndarray) -> torch.Tensor:
-    """(N, 120, 160, 3) uint8 frames -> (N, 3, 80, 160) float32 in [0, 1]."""
-    x = torch.from_numpy(np.ascontiguousarray(images[:, CROP_TOP:]))
+def crop(frames: np.ndarray) -> np.ndarray:
+    """(N, 120, 160, 3) -> (N, 80, 160, 3), a view; training keeps only this part in memory."""
+    return frames[:, CROP_TOP:]
+
+
+def to_input(cropped: np.ndarray) -> torch.Tensor:
+    """(N, 80, 160, 3) uint8 cropped frames -> (N, 3, 80, 160) float32 in [0, 1]."""
+    x = torch.from_numpy(np.ascontiguousarray(cropped))
     return x.permute(0, 3, 1, 2).float().mul_(1.0 / 255.0)
 
 

@@ -27,6 +27,7 @@ from .network import (
     CategoricalCNN,
     bin_centres,
     check_image,
+    crop,
     new_network,
     to_input,
 )
@@ -67,7 +68,7 @@ class ImitationPolicy:
     def act(self, image: np.ndarray, speed: float) -> tuple[float, float]:
         check_image(image, "imitation policy")
         with torch.inference_mode():
-            steering_logits, speed_logits = self.net(to_input(image[None]))
+            steering_logits, speed_logits = self.net(to_input(crop(image[None])))
         steering = float(self._steering[int(steering_logits[0].argmax())])
         if not self.controls_speed:
             return steering, 0.0

@@ -1,0 +1,177 @@
+"""``donkey-l2d bench report``: a results folder -> one Markdown page with the L2D tables and
+figures, rendered from the JSON the suites wrote (never typed by hand). With ``--readme`` it
+also replaces the README's block between the two ``l2d-results`` markers, so the README shows
+the numbers of the committed results files; a test checks they agree.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+from pathlib import Path
+
+BEGIN, END = "<!-- l2d-results:begin -->", "<!-- l2d-results:end -->"
+#: L2D_FACTS "Results to beat": real-car Task 2 (% of max return) as (SAC+VAE, Dreamer)
+PAPER_TASK2 = {"1": {"1": (100, 100), "2": (100, 100), "3": (100, 100)},
+               "2": {"1": (100, 100), "2": (50.6, 89.7), "3": (94.8, 47.8)},
+               "3": {"1": (21.7, 98.9), "2": (22.3, 25.0), "3": (100, 100)}}
+PAPER_TASK1 = {"dreamer": "1.2k-2.5k", "sac": "4.7k-5.4k (2 of 5 runs never)",
+               "sac-pixels": "never (sim)"}
+
+
+def _load(out: Path, task: str) -> dict | None:
+    path = out / task / f"{task}.json"
+    return json.loads(path.read_text()) if path.exists() else None
+
+
+def _fmt_counts(stats: dict) -> str:
+    vals = stats["values"]
+    if not vals:
+        return "–"
+    shown = ", ".join("–" if v is None else f"{v:g}" for v in vals)
+    if stats["median"] is None:
+        return f"none reached ({shown})"
+    return f"**{stats['median']:g}** ({shown})"
+
+
+def task1_section(out: Path, link: str) -> list[str]:
+    t1 = _load(out, "task1")
+    if not t1 or not t1["table"]:
+        return []
+    tracks = sorted({c["track"] for c in t1["table"]})
+    agents = sorted({c["agent"] for c in t1["table"]})
+    cells = {(c["agent"], c["track"]): c for c in t1["table"]}
+    lines = ["### Task 1: driving steps to the first full episode (sim)", "",
+             "Median over seeds (each seed's value in brackets; – = not reached within the "
+             "budget). Episodes and disengagements before it below. Real car (paper logs) for "
+             "comparison.", "",
+             "| agent | " + " | ".join(f"Track {t}" for t in tracks) + " | real car, paper |",
+             "|---|" + "---|" * len(tracks) + "---|"]
+    for a in agents:
+        row = [_fmt_counts(cells[(a, t)]["steps_to_first_full"]) if (a, t) in cells else "–"
+               for t in tracks]
+        lines.append(f"| {a} | " + " | ".join(row) + f" | {PAPER_TASK1.get(a, '')} |")
+    lines += ["", "| agent | " + " | ".join(f"T{t} episodes / disengagements" for t in tracks)
+              + " |", "|---|" + "---|" * len(tracks)]
+    for a in agents:
+        row = []
+        for t in tracks:
+            c = cells.get((a, t))
+            row.append("–" if c is None else
+                       f"{_med(c['episodes_to_first_full'])} / "
+                       f"{_med(c['disengagements_to_first_full'])}")
+        lines.append(f"| {a} | " + " | ".join(row) + " |")
+    lines += ["", f"![Task 1 return vs driving minutes]({link}task1/task1_returns.png)", ""]
+    return lines
+
+
+def _med(stats: dict) -> str:
+    return "–" if stats["median"] is None else f"{stats['median']:g}"
+
+
+def task2_section(out: Path, link: str) -> list[str]:
+    t2 = _load(out, "task2")
+    if not t2 or not t2["tables"]:
+        return []
+    lines = ["### Task 2: generalisation, % of the maximum return (sim)", "",
+             "Each Task 1 policy, fixed and without exploration, drives 5 episodes per track; "
+             "mean ± std over the episodes of all seeds. Paper (real car) as SAC+VAE / "
+             "Dreamer.", "",
+             "| agent | trained on | driven on T1 | driven on T2 | driven on T3 | paper T1 | "
+             "paper T2 | paper T3 |", "|---|---|---|---|---|---|---|---|"]
+    for agent, rows in sorted(t2["tables"].items()):
+        for train, cells in sorted(rows.items()):
+            got = [f"{cells[c]['mean_pct']:.0f} ± {cells[c]['std_pct']:.0f}" if c in cells
+                   else "–" for c in ("1", "2", "3")]
+            paper = [f"{PAPER_TASK2[train][c][0]:g} / {PAPER_TASK2[train][c][1]:g}"
+                     for c in ("1", "2", "3")]
+            lines.append(f"| {agent} | T{train} | " + " | ".join(got) + " | "
+                         + " | ".join(paper) + " |")
+    lines += ["", f"![Task 2 generalisation]({link}task2/task2_generalisation.png)", ""]
+    return lines
+
+
+def task3_section(out: Path, link: str) -> list[str]:
+    t3 = _load(out, "task3")
+    if not t3 or not t3["table"]:
+        return []
+    lines = ["### Task 3: mean flying lap time on Track 1, seconds (sim)", "",
+             "5 flying laps with exploration off; the RL agents start from their Task 1 weights. "
+             "Our expert is the sim's scripted driver (the paper's row is a human).", "",
+             "| driver | mean lap (s) | runs completing 5 laps | per run | paper, real car |",
+             "|---|---|---|---|---|"]
+    for row in t3["table"]:
+        mean = "–" if row["mean_lap_s"] is None else (
+            f"**{row['mean_lap_s']:.2f}**" + (f" ± {row['std_lap_s']:.2f}"
+                                              if len(row["runs"]) > 1 else ""))
+        per = ", ".join("off" if r["mean_lap_s"] is None else f"{r['mean_lap_s']:.2f}"
+                        for r in row["runs"])
+        paper = "" if row["paper_s"] is None else f"{row['paper_s']:.2f}"
+        lines.append(f"| {row['driver']} | {mean} | {row['completed']} | {per} | {paper} |")
+    return lines + [""]
+
+
+def provenance(out: Path) -> list[str]:
+    commits, machines = set(), set()
+    for p in sorted(out.glob("task*/runs/*.json")):
+        meta = json.loads(p.read_text()).get("meta", {})
+        if meta.get("git", {}).get("commit"):
+            commits.add(meta["git"]["commit"][:8])
+        m = meta.get("machine", {})
+        if m:
+            machines.add(f"{m.get('cpus')} CPUs, {m.get('platform', '')}")
+    return [f"Runs from commits {', '.join(sorted(commits)) or 'unknown'}; machines: "
+            f"{'; '.join(sorted(machines)) or 'unknown'}.", ""]
+
+
+COMMANDS = ["donkey-l2d bench task1 --agents dreamer,sac,sac-pixels --tracks 1,2,3 --seeds 3",
+            "donkey-l2d bench task2 --agents dreamer,sac,sac-pixels --tracks 1,2,3 --seeds 3",
+            "donkey-l2d bench task3 --agents sac,dreamer --seeds 1",
+            "donkey-l2d bench report --readme README.md"]
+
+
+def render(out: str | Path, link: str = "") -> str:
+    """The Markdown of every suite found under ``out``; figure links prefixed by ``link``."""
+    out = Path(out)
+    body = task1_section(out, link) + task2_section(out, link) + task3_section(out, link)
+    if not body:
+        raise ValueError(f"no suite results under {out} (run `donkey-l2d bench task1` first)")
+    cmds = ["Reproduce (a results folder per run; `--seeds 1 --max-steps 2000` for a quick "
+            "look):", "", "```", *COMMANDS, "```", ""]
+    return "\n".join(body + provenance(out) + cmds)
+
+
+def write_report(out: str | Path, readme: str | Path | None = None) -> Path:
+    from . import task1, task2, task3
+
+    out = Path(out)
+    for suite in (task1, task2, task3):  # the tables from the run files as they are now
+        if (out / suite.TASK / "runs").is_dir():
+            suite.aggregate(out)
+    page = out / "REPORT.md"
+    page.write_text("# L2D benchmark results\n\n" + render(out))
+    if readme is not None:
+        readme = Path(readme)
+        text = readme.read_text()
+        rel = _relative(out, readme.parent)
+        block = f"{BEGIN}\n{render(out, link=rel)}\n{END}"
+        if BEGIN not in text or END not in text:
+            raise ValueError(f"{readme} has no {BEGIN} ... {END} block to fill")
+        readme.write_text(re.sub(re.escape(BEGIN) + ".*?" + re.escape(END),
+                                 lambda _: block, text, flags=re.S))
+    return page
+
+
+def readme_block(readme: str | Path) -> str:
+    text = Path(readme).read_text()
+    m = re.search(re.escape(BEGIN) + "\n(.*?)\n" + re.escape(END), text, flags=re.S)
+    if m is None:
+        raise ValueError(f"{readme} has no results block")
+    return m.group(1)
+
+
+def _relative(out: Path, base: Path) -> str:
+    try:
+        return str(out.resolve().relative_to(base.resolve())) + "/"
+    except ValueError:
+        return str(out.resolve()) + "/"
