@@ -201,13 +201,17 @@ def set_head_action(head: torch.nn.Linear, index: int, pre_tanh: float) -> None:
         head.bias[index] = pre_tanh
 
 
-def init_learner_from(learner, folder, stem: str, head: torch.nn.Linear) -> dict:
+def init_learner_from(learner, folder, stem: str, head: torch.nn.Linear) -> tuple[dict, bool]:
     """Start ``learner`` from a checkpoint of the same agent on a task with the same or a
     narrower action (Task 3 from Task 1): weights widened (:func:`widen_from_checkpoint`), the
     new speed action starting at the old task's fixed speed, fresh optimisers, an empty
-    replay and no random seed episodes (the policy already drives)."""
+    replay and no random seed episodes (the policy already drives). Returns the checkpoint's
+    tensors and whether the action was widened."""
     import math
+    from pathlib import Path
 
+    if not (Path(folder) / f"{stem}.json").is_file():
+        raise ValueError(f"{folder}: not a {learner.name} checkpoint (no {stem}.json)")
     meta = read_checkpoint_meta(folder, stem)
     if meta.get("agent") != learner.name:
         raise ValueError(f"{folder}: a checkpoint of {meta.get('agent')!r}, not {learner.name!r}")
@@ -215,8 +219,9 @@ def init_learner_from(learner, folder, stem: str, head: torch.nn.Linear) -> dict
         raise ValueError(f"{folder}: its action has {meta['action_dim']} dimensions, this "
                          f"task's {learner.action_dim}")
     tensors = widen_from_checkpoint(folder, stem, learner._modules())
-    if meta["action_dim"] < learner.action_dim:
+    widened = meta["action_dim"] < learner.action_dim
+    if widened:
         task = learner.task
         set_head_action(head, 1, math.atanh(task.speed_action(task.fixed_speed)))
     learner.pretrained = True
-    return tensors
+    return tensors, widened

@@ -310,6 +310,8 @@ class DreamerLearner(Learner):
     def init_from(self, folder: Path) -> None:
         """Start from a Task 1 checkpoint of this agent (``torch_utils.init_learner_from``)."""
         init_learner_from(self, folder, CHECKPOINT, self.actor.net[-1])
+        # the RSSM sees the previous action: its new speed column starts at the fixed speed,
+        # a constant the widened weights have never seen; it is learnt from the first update
 
     def load(self, folder: Path) -> None:
         """Restore a checkpoint; the replay starts EMPTY: re-add the run's episodes after."""

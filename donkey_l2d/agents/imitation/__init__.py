@@ -17,14 +17,15 @@ from __future__ import annotations
 
 from .. import PolicyContext, register_agent
 from ..base import AgentSpec
-from .policy import AGENT, ImitationPolicy
 
-__all__ = ["ImitationPolicy"]
-
+AGENT = "imitation"
 WEIGHTS_FILE = f"{AGENT}.l2dw"  #: in the car's models folder (MODELS_PATH)
 
 
-def _policy(ctx: PolicyContext) -> ImitationPolicy:
+def _policy(ctx: PolicyContext):
+    # imported here, so that the CLI's parser (cli.py) and the registry load without torch
+    from .policy import ImitationPolicy
+
     return ImitationPolicy(task=ctx.task, seed=ctx.seed)
 
 

@@ -21,6 +21,7 @@ import torch
 
 from ..base import TensorSpec, spec_of
 from ..torch_utils import load_module_arrays, module_arrays
+from . import AGENT
 from .network import (
     STEERING_BINS,
     THROTTLE_BINS,
@@ -31,8 +32,6 @@ from .network import (
     new_network,
     to_input,
 )
-
-AGENT = "imitation"
 
 
 def export_weights(net: CategoricalCNN) -> dict[str, np.ndarray]:

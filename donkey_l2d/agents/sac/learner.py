@@ -45,7 +45,7 @@ from ..torch_utils import (
     save_checkpoint,
 )
 from .config import SACConfig
-from .networks import Decoder, Encoder, TwinCritic
+from .networks import CONTROL, HISTORY, Decoder, Encoder, TwinCritic
 from .policy import export_weights, policy_modules
 from .replay import Replay
 
@@ -278,10 +278,21 @@ class SACLearner(Learner):
 
     def init_from(self, folder: Path) -> None:
         """Start from a Task 1 checkpoint of this agent (``torch_utils.init_learner_from``)."""
-        tensors = init_learner_from(self, folder, CHECKPOINT, self.actor.net[-1])
+        tensors, widened = init_learner_from(self, folder, CHECKPOINT, self.actor.net[-1])
         with torch.no_grad():
             self.log_alpha.copy_(tensors["log_alpha"])
+            if widened:
+                self._recentre_speed_history()
         self.critic_target.load_state_dict(self.critic.state_dict())  # new action columns
+
+    def _recentre_speed_history(self) -> None:
+        """Task 1 recorded speed action 0 in the control history; Task 3 starts at the fixed
+        speed's action a0. Shift the first layers' biases by -a0 x those columns' weights so
+        the started policy and critic compute exactly what they did on Task 1."""
+        a0 = self.task.speed_action(self.task.fixed_speed)
+        cols = [self.sizes.latent + 1 + CONTROL * i + 1 for i in range(HISTORY)]
+        for first in (self.actor.net[0], self.critic.q1[0], self.critic.q2[0]):
+            first.bias -= a0 * first.weight[:, cols].sum(1)
 
     def load(self, folder: Path) -> None:
         """Restore a checkpoint; the replay starts EMPTY: re-add the run's episodes after."""
