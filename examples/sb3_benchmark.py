@@ -21,7 +21,6 @@ the wall clock does not.
 from __future__ import annotations
 
 import argparse
-import json
 import time
 from pathlib import Path
 

@@ -127,7 +127,8 @@ def test_task3_learner_starts_from_task1_weights_with_the_speed_action_added(age
     assert torch.equal(new.weight[0], old.weight[0]) and torch.equal(new.weight[2], old.weight[1])
     task = get_task("speed")
     assert not new.weight[1].any()
-    assert float(new.bias[1].detach()) == pytest.approx(math.atanh(task.speed_action(task.fixed_speed)))
+    held = math.atanh(task.speed_action(task.fixed_speed))
+    assert float(new.bias[1].detach()) == pytest.approx(held)
     assert not speed.random_actions  # no random seed episodes: the policy already drives
     speed.save(tmp_path / "t3")
     again = make_learner(agent, get_task("speed"), seed=3)
