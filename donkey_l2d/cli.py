@@ -7,6 +7,7 @@ import json
 import logging
 import sys
 
+from .agents.imitation import cli as imitation_cli
 from .sim.tracks import TRACK_NAMES, TrackError
 
 
@@ -343,12 +344,14 @@ def main(argv: list[str] | None = None) -> int:
     _add_bench(sub)
     _add_car(sub)
     _add_detector(sub)
+    imitation_cli.add_parser(sub)
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
     try:
         commands = {"demo": _cmd_demo, "bench": _cmd_bench, "createcar": _cmd_createcar,
                     "install-template": _cmd_install_template,
-                    "calibrate-detector": _cmd_calibrate_detector}
+                    "calibrate-detector": _cmd_calibrate_detector,
+                    "train-imitation": imitation_cli.run}
         return commands[args.command](args)
     except (TrackError, ValueError, PermissionError, RuntimeError) as e:
         print(f"donkey-l2d: error: {e}", file=sys.stderr)

@@ -56,11 +56,12 @@ def expert_tub(tmp_path_factory) -> Path:
 
 @pytest.fixture(scope="module")
 def trained(expert_tub, tmp_path_factory):
-    """(summary, weights file in a car's models folder): 4 epochs on the expert's tub."""
+    """(summary, weights file in a car's models folder): 8 epochs on the expert's tub
+    (about 5 s on one core)."""
     car = tmp_path_factory.mktemp("imitation-car")
     out = car / "models" / "imitation.l2dw"
-    summary = train_imitation([expert_tub], out, task="speed", epochs=4, batch=32,
-                              progress=False, config=ImitationConfig(patience=4))
+    summary = train_imitation([expert_tub], out, task="speed", epochs=8, batch=16,
+                              progress=False, config=ImitationConfig(patience=8))
     return summary, out
 
 
@@ -99,14 +100,14 @@ def test_training_on_an_expert_tub_lowers_the_loss_and_writes_its_files(trained,
     history = summary["history"]
     assert summary["records"] == EXPERT_STEPS and summary["sources"] == {"pilot": EXPERT_STEPS}
     assert summary["val_records"] == round(0.1 * EXPERT_STEPS)
-    chance = 0.5 * np.log(15) + 0.5 * np.log(20)  # both heads uniform
-    assert history[0]["train/loss"] == pytest.approx(chance, abs=0.3)
-    assert history[-1]["train/loss"] < 0.75 * history[0]["train/loss"], history
-    assert summary["best"]["val/loss"] < history[0]["val/loss"], history
+    chance = 0.5 * np.log(15) + 0.5 * np.log(20)  # 2.85: both heads uniform
+    assert history[0]["train/loss"] < chance + 0.3  # an epoch's mean: it falls within epoch 1
+    assert history[-1]["train/loss"] < 0.7 * history[0]["train/loss"], history
+    assert summary["best"]["val/loss"] < min(history[0]["val/loss"], 0.5 * chance), history
     assert summary["best"]["train/steering_acc"] > 1 / 15
     saved = json.loads(out.with_suffix(".json").read_text())
     assert saved["config"]["task"] == "speed" and saved["best_epoch"] == summary["best_epoch"]
-    assert saved["tub_tasks"] == {"speed": 1}
+    assert saved["tub_tasks"] == {"speed": 1} and saved["tub_models"] == {"expert": 1}
     assert out.with_suffix(".png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert protocol.read_weights_header(out.read_bytes()).agent == "imitation"
 
@@ -213,12 +214,16 @@ def test_drive_model_imitation_uses_the_cars_models_file(trained):
     car = out.parent.parent
     result = drive(_Cfg(), model="imitation", episodes=1, car_path=car, quiet=True)
     (episode,) = result.episodes
-    assert episode["steps"] > 20  # it drives on the track for a while, it does not crash at once
+    # half the episode, about a lap of Track 1 (a random policy leaves it within ~30 steps)
+    assert episode["steps"] >= EXPERT_STEPS // 2, episode
     records, meta = read_tub(result.tubs[0])
     assert meta["model"] == "imitation"
     assert {r[ch.POLICY_VERSION] for r in records} == {1}
-    speeds = {round(r[ch.PILOT_SPEED], 4) for r in records}
-    assert len(speeds) >= 1 and all(SPEED.min_speed <= v <= SPEED.max_speed for v in speeds)
+    setpoints = np.array([r[ch.PILOT_SPEED] for r in records])
+    actions = np.array([SPEED.speed_action(v) for v in setpoints])
+    assert np.abs(actions[:, None] - bin_centres(20)[None]).min(axis=1).max() < 1e-5
+    # it learned the expert's speed (1.1 m/s on average), not Task 1's 0.5 m/s
+    assert setpoints.mean() > 0.8, setpoints.mean()
 
 
 def test_manage_py_without_trained_weights_says_how_to_train(tmp_path):

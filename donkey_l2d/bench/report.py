@@ -108,7 +108,7 @@ def task3_section(out: Path, link: str) -> list[str]:
                         for r in row["runs"])
         paper = "" if row["paper_s"] is None else f"{row['paper_s']:.2f}"
         lines.append(f"| {row['driver']} | {mean} | {row['completed']} | {per} | {paper} |")
-    return lines + [""]
+    return lines + ["", f"![Task 3 training and lap times]({link}task3/task3.png)", ""]
 
 
 def provenance(out: Path) -> list[str]:

@@ -147,5 +147,42 @@ def aggregate(out: str | Path) -> dict:
     rows = sorted(table.values(), key=lambda r: (order.index(r["driver"])
                                                  if r["driver"] in order else 99, r["driver"]))
     summary = {"bench": TASK, "runs": len(runs), "table": rows}
+    if runs:
+        summary["figure"] = str(_figure(out, runs, rows).relative_to(out))
     write_json(out / TASK / "task3.json", summary)
     return summary
+
+
+def _figure(out: Path, runs: list[dict], rows: list[dict]) -> Path:
+    """Left: each RL run's Task 3 return while training; right: lap times vs the paper's."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (ax, bx) = plt.subplots(1, 2, figsize=(11, 4), dpi=110)
+    for r in runs:
+        t = r.get("training")
+        if t and t["returns"]:
+            minutes = np.array(t["cumulative_steps"]) / 20 / 60
+            ax.plot(minutes, t["returns"], marker=".", drawstyle="steps-post", label=r["name"])
+    ax.set_xlabel("driving minutes (steps / 20 Hz)")
+    ax.set_ylabel("Task 3 episode return")
+    ax.set_title("Task 3 training on Track 1 (from Task 1 weights)")
+    if ax.lines:
+        ax.legend(fontsize=7)
+    names = [row["driver"] for row in rows]
+    ours = [row["mean_lap_s"] or 0.0 for row in rows]
+    paper = [row["paper_s"] or 0.0 for row in rows]
+    x = np.arange(len(names))
+    bx.bar(x - 0.2, ours, 0.4, label="ours (sim)")
+    bx.bar(x + 0.2, paper, 0.4, label="paper (real car)")
+    bx.set_xticks(x, names)
+    bx.set_ylabel("mean flying lap, s (0: did not finish)")
+    bx.set_title("Task 3 lap times, Track 1")
+    bx.legend(fontsize=7)
+    fig.tight_layout()
+    path = out / TASK / "task3.png"
+    fig.savefig(path)
+    plt.close(fig)
+    return path

@@ -53,9 +53,11 @@ def run(args: argparse.Namespace) -> int:
         print(f"donkey-l2d {COMMAND}: error: {e}", file=sys.stderr)
         return 2
     b = s["best"]
+    models = ", ".join(f"{m} {n}" for m, n in sorted(s["tub_models"].items()))
     print(f"trained on {s['train_records']} records ({s['val_records']} held out) of "
-          f"{len(s['tubs'])} tub(s); best epoch {s['best_epoch']}/{len(s['history'])}: "
-          f"val loss {b['val/loss']:.3f}, steering acc {b['val/steering_acc']:.3f}, "
+          f"{len(s['tubs'])} tub(s) (driven by: {models}); best epoch "
+          f"{s['best_epoch']}/{len(s['history'])}: val loss {b['val/loss']:.3f}, "
+          f"steering acc {b['val/steering_acc']:.3f}, "
           f"speed acc {b['val/speed_acc']:.3f}; {s['train_s']:.0f} s")
     print(f"weights {s['weights']}, curves {s['curves']}, summary "
           f"{Path(s['weights']).with_suffix('.json')}")

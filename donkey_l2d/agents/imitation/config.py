@@ -17,16 +17,17 @@ class ImitationConfig:
     """Which task's actions to learn: "speed" (Task 3: steering + speed set-point) or "steer"
     (Task 1: steering; the speed head is not trained and the car ignores it)."""
     epochs: int = 20
-    """Most passes over the training records (donkeycar: 100; ours: 20, since a CPU epoch of
-    10k records takes about a minute and early stopping ended our runs before 20)."""
+    """Most passes over the training records (donkeycar: 100; ours: 20: an epoch of 10k
+    records takes ~20 s on one CPU thread, and on 10 expert episodes validation loss stopped
+    improving at epoch 14, so early stopping ended the run at 19)."""
     batch: int = 128
     """Records per gradient step (donkeycar BATCH_SIZE)."""
     lr: float = 1e-3
     """Adam learning rate (donkeycar LEARNING_RATE, Keras' Adam default)."""
     val_fraction: float = 0.1
     """Records held out for validation and early stopping, drawn at random as donkeycar does
-    (donkeycar: 0.2). Neighbouring frames are near duplicates, so validation loss is close to
-    training loss; it still stops training once the net starts fitting noise."""
+    (donkeycar: 0.2). Neighbouring frames are near duplicates, so validation is optimistic
+    about new tracks or lighting; it still stops training once the net only fits noise."""
     patience: int = 5
     """Epochs without a validation improvement before stopping (donkeycar
     EARLY_STOP_PATIENCE); the best epoch's weights are the ones written."""
@@ -39,8 +40,9 @@ class ImitationConfig:
     Task 3 a set-point too high for the next bend leaves the track as surely as a late turn,
     and at chance both losses have the same scale (ln 15 vs ln 20). Task "steer" uses 0."""
     min_records: int = 100
-    """Fewest usable records to train on (ours: below this there is not one lap of Track 1
-    at 0.5 m/s, about 240 steps, so no clone can drive it)."""
+    """Fewest usable records to train on (ours: a floor against training on a stub; 100 steps
+    are 5 s of driving, under a lap of Track 1, and the clone that drove 1000-step episodes
+    had 10,000)."""
     seed: int = 0
     """Seeds the initial weights, the validation split, the batch order and dropout."""
 

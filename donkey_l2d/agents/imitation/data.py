@@ -50,6 +50,8 @@ class Demonstrations:
     sources: dict[str, int] = field(default_factory=dict)  #: "pilot" / "user" -> records
     skipped: dict[str, int] = field(default_factory=dict)  #: reason -> records dropped
     tub_tasks: dict[str, int] = field(default_factory=dict)  #: manifest "task" -> tubs
+    #: manifest "model" -> tubs: the l2d car records the clone's own episodes in data/ too
+    tub_models: dict[str, int] = field(default_factory=dict)
 
     def __len__(self) -> int:
         return len(self.steering)
@@ -67,17 +69,18 @@ def find_tubs(paths: Sequence[str | os.PathLike]) -> list[Path]:
                          "donkey-l2d train-imitation ~/mycar/data")
     found: list[Path] = []
     for path in (Path(p).expanduser() for p in paths):
-        if is_tub(path):
-            found.append(path)
-            continue
-        inner = sorted(c for c in path.iterdir() if not c.name.startswith(".") and is_tub(c)) \
-            if path.is_dir() else []
-        if not inner:
-            why = "does not exist" if not path.exists() else \
-                "is not a donkeycar tub (no manifest.json) and holds no tubs"
-            raise ValueError(f"{path} {why}")
-        found.extend(inner)
+        found.extend([path] if is_tub(path) else _tubs_in(path))
     return list(dict.fromkeys(p.resolve() for p in found))
+
+
+def _tubs_in(folder: Path) -> list[Path]:
+    if not folder.exists():
+        raise ValueError(f"{folder} does not exist")
+    tubs = sorted(c for c in folder.iterdir() if not c.name.startswith(".") and is_tub(c)) \
+        if folder.is_dir() else []
+    if not tubs:
+        raise ValueError(f"{folder} is not a donkeycar tub (no manifest.json) and holds no tubs")
+    return tubs
 
 
 def record_label(record: dict, task: Task) -> tuple[str, tuple[float, float] | None]:
@@ -108,10 +111,11 @@ def load_demonstrations(tubs: Sequence[Path], task: Task, progress: bool = False
     from tqdm import tqdm
 
     frames, labels = [], []
-    sources, skipped, tasks = Counter(), Counter(), Counter()
+    sources, skipped, tasks, models = Counter(), Counter(), Counter(), Counter()
     for tub in tqdm(tubs, desc="reading tubs", unit="tub", disable=not progress):
         records, meta = read_tub(tub)
         tasks[meta.get("task", "unknown")] += 1
+        models[meta.get("model", "unknown")] += 1
         for record in records:
             source, label = record_label(record, task)
             if label is None:
@@ -125,4 +129,5 @@ def load_demonstrations(tubs: Sequence[Path], task: Task, progress: bool = False
     arr = np.asarray(labels, np.float32).reshape(-1, 2)
     return Demonstrations(np.stack(frames) if frames else np.zeros((0, 80, 160, 3), np.uint8),
                           np.clip(arr[:, 0], -1, 1), np.clip(arr[:, 1], -1, 1),
-                          [str(t) for t in tubs], dict(sources), dict(skipped), dict(tasks))
+                          [str(t) for t in tubs], dict(sources), dict(skipped), dict(tasks),
+                          dict(models))

@@ -11,8 +11,9 @@ not needed for the car's argmax.
 Input: the 120x160 RGB camera frame without its top ``CROP_TOP`` = 40 rows (the crop of
 ``tasks.Preprocess``, L2D_FACTS: rows of surroundings above the track, which the policy must
 not learn from), scaled to [0, 1] as donkeycar does. The crop costs nothing in what the car
-sees of the track and makes the network a third cheaper: the flattened features shrink from
-64x8x13 to 64x3x13 (the first dense layer from 666k to 250k weights).
+sees of the track and makes the network 40 % cheaper, 28 M instead of 48 M multiply-adds a
+frame: the flattened features shrink from 64x8x13 to 64x3x13 (the first dense layer from 666k
+to 250k weights, of 403k in all).
 
 Bins: as donkeycar's ``linear_bin``, ``n`` centres evenly from -1 to 1 *inclusive*, so full
 lock and (with 15, an odd count) straight ahead are exact bin centres. The second head

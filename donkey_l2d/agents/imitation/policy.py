@@ -10,7 +10,8 @@ in the road into straight ahead, the argmax picks one. The measured speed is not
 as in donkeycar's default model; for Task 1 (``steer``) the speed head is ignored and the
 speed action is 0 (the PD controller holds the task's fixed speed).
 
-Latency: about 28 M multiply-adds a frame; call ``torch.set_num_threads(1)`` in the car
+Latency: 28 M multiply-adds a frame, p50 1.3 ms / p99 1.7 ms on one thread of our 2-core
+machine (sharing it with two benchmark runs); call ``torch.set_num_threads(1)`` in the car
 process (``vehicle.py`` does), as for the other agents.
 """
 

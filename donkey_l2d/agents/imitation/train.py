@@ -69,13 +69,17 @@ def train_imitation(tubs: list[Path], out: Path, task: str = "speed", epochs: in
     read_s = time.perf_counter() - t0
     train_idx, val_idx = split(len(demos), cfg.val_fraction, cfg.seed)
     net, history, best = fit(demos, train_idx, val_idx, cfg, progress)
-    summary = {"config": cfg.as_dict(), "records": len(demos), "train_records": len(train_idx),
-               "val_records": len(val_idx), "tubs": demos.tubs, "sources": demos.sources,
-               "skipped": demos.skipped, "tub_tasks": demos.tub_tasks, "best_epoch": best,
-               "best": history[best - 1], "history": history,
+    summary = {"config": cfg.as_dict(), **_data_summary(demos, train_idx, val_idx),
+               "best_epoch": best, "best": history[best - 1], "history": history,
                "read_s": round(read_s, 2), "train_s": round(time.perf_counter() - t0 - read_s, 2)}
     write_outputs(Path(out), net, summary, cfg)
     return summary
+
+
+def _data_summary(demos: Demonstrations, train_idx: np.ndarray, val_idx: np.ndarray) -> dict:
+    return {"records": len(demos), "train_records": len(train_idx), "val_records": len(val_idx),
+            "tubs": demos.tubs, "sources": demos.sources, "skipped": demos.skipped,
+            "tub_tasks": demos.tub_tasks, "tub_models": demos.tub_models}
 
 
 def _check_enough(demos: Demonstrations, cfg: ImitationConfig) -> None:
@@ -119,6 +123,7 @@ def fit(demos: Demonstrations, train_idx: np.ndarray, val_idx: np.ndarray,
                 best_state = {k: v.clone() for k, v in net.state_dict().items()}
             elif epoch + 1 - best >= cfg.patience:
                 break
+        bar.close()
         net.load_state_dict(best_state)
     return net.eval(), history, best
 
