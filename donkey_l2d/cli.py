@@ -112,6 +112,9 @@ def _add_suites(bsub) -> None:
     _suite_args(t2, "dreamer,sac,sac-pixels")
     t2.add_argument("--tracks", default="1,2,3", help="the Task 1 tracks trained on")
     t2.add_argument("--episodes", type=int, default=5, help="episodes per track driven")
+    t2.add_argument("--max-extra", type=int, default=10,
+                    help="most extra training episodes until the fixed policy drives a full "
+                    "episode on its training track")
     t3 = bsub.add_parser("task3", help="L2D Task 3: speed + steering from the Task 1 Track 1 "
                          "weights; mean flying lap time (Table II)")
     _suite_args(t3, "sac,dreamer")
@@ -141,7 +144,8 @@ def _cmd_suite(args) -> int:
         from .bench.task2 import run_task2
 
         summary = run_task2(agents, parse_list(args.tracks, "tracks"), seeds=args.seeds,
-                            first_seed=args.first_seed, episodes=args.episodes, out=args.out,
+                            first_seed=args.first_seed, episodes=args.episodes,
+                            max_extra=args.max_extra, out=args.out,
                             work=args.work, progress=not args.quiet)
         print(f"{summary['runs']} policies evaluated; table: {args.out}/task2/task2.json")
     else:

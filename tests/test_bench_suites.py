@@ -29,8 +29,8 @@ def suite(tmp_path_factory):
     logs: list[str] = []
     t1 = task1.run_task1(["example"], ["1"], seeds=1, max_steps=150, out=out, work=work,
                          progress=False, log=logs.append)
-    t2 = task2.run_task2(["example"], ["1"], seeds=1, episodes=1, out=out, work=work,
-                         progress=False, log=logs.append)
+    t2 = task2.run_task2(["example"], ["1"], seeds=1, episodes=1, max_extra=1, out=out,
+                         work=work, progress=False, log=logs.append)
     return {"out": out, "work": work, "t1": t1, "t2": t2, "logs": logs}
 
 
@@ -60,10 +60,22 @@ def test_task1_resumes_finished_runs_without_rerunning(suite):
 
 def test_task2_evaluates_each_policy_on_all_three_tracks(suite):
     table = suite["t2"]["tables"]["example"]["1"]
-    assert sorted(table) == ["1", "2", "3"]
-    for cell in table.values():
+    assert sorted(table) == ["1", "2", "3", "extra_episodes"]
+    for cell in (table[t] for t in ("1", "2", "3")):
         assert len(cell["pct"]) == 1 and -1.0 <= cell["mean_pct"] <= 100.0
     assert (suite["out"] / "task2" / "task2_generalisation.png").stat().st_size > 0
+
+
+def test_task2_trains_a_copy_on_until_the_fixed_policy_drives_its_track(suite):
+    key = RunKey("example", "1", 0)
+    run = json.loads((suite["out"] / "task2" / "runs" / f"{key.name}.json").read_text())
+    assert run["extra_episodes"] is None and not run["trained"]  # the example never gets there
+    t1_state = task1.work_path(suite["work"], key) / "trainer" / "checkpoint" / "state.json"
+    t2_state = suite["work"] / "task2" / key.name / "trainer" / "checkpoint" / "state.json"
+    t1_eps = len(json.loads(t1_state.read_text())["index"])
+    assert len(json.loads(t2_state.read_text())["index"]) == t1_eps + 1  # one extra episode
+    assert run["weights"].startswith(str(suite["work"] / "task2"))
+    assert any("extra episode 1 of at most 1" in line for line in suite["logs"])
 
 
 def test_task2_and_task3_need_task1_first(tmp_path):

@@ -75,17 +75,21 @@ def task2_section(out: Path, link: str) -> list[str]:
         return []
     lines = ["### Task 2: generalisation, % of the maximum return (sim)", "",
              "Each Task 1 policy, fixed and without exploration, drives 5 episodes per track; "
-             "mean ± std over the episodes of all seeds. Paper (real car) as SAC+VAE / "
+             "mean ± std over the episodes of all seeds. Before that, a run trains on (extra "
+             "episodes, per seed) until its fixed policy drives a full episode on its own track "
+             "(\"not yet\": still not after the most allowed). Paper (real car) as SAC+VAE / "
              "Dreamer.", "",
-             "| agent | trained on | driven on T1 | driven on T2 | driven on T3 | paper T1 | "
-             "paper T2 | paper T3 |", "|---|---|---|---|---|---|---|---|"]
+             "| agent | trained on | driven on T1 | driven on T2 | driven on T3 | extra episodes "
+             "| paper T1 | paper T2 | paper T3 |", "|---|---|---|---|---|---|---|---|---|"]
     for agent, rows in sorted(t2["tables"].items()):
         for train, cells in sorted(rows.items()):
             got = [f"{cells[c]['mean_pct']:.0f} ± {cells[c]['std_pct']:.0f}" if c in cells
                    else "–" for c in ("1", "2", "3")]
             paper = [f"{PAPER_TASK2[train][c][0]:g} / {PAPER_TASK2[train][c][1]:g}"
                      for c in ("1", "2", "3")]
-            lines.append(f"| {agent} | T{train} | " + " | ".join(got) + " | "
+            extra = ", ".join("not yet" if x is None else str(x)
+                              for x in cells.get("extra_episodes", []))
+            lines.append(f"| {agent} | T{train} | " + " | ".join(got) + f" | {extra} | "
                          + " | ".join(paper) + " |")
     lines += ["", f"![Task 2 generalisation]({link}task2/task2_generalisation.png)", ""]
     return lines

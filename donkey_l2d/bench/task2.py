@@ -1,30 +1,40 @@
-"""``donkey-l2d bench task2``: L2D Task 2 (generalisation). Each Task 1 run's final policy,
-fixed and without exploration noise, drives ``--episodes`` episodes on each of the three
-tracks; the return is reported as % of the maximum 1000, mean and std over the episodes of all
-seeds, in the paper's Table I layout (rows: the track trained on; columns: the track driven).
+"""``donkey-l2d bench task2``: L2D Task 2 (generalisation). Each Task 1 run's policy, once
+trained, fixed and without exploration noise, drives ``--episodes`` episodes on each of the
+three tracks; the return is reported as % of the maximum 1000, mean and std over the episodes
+of all seeds, in the paper's Table I layout (rows: the track trained on; columns: driven on).
 
-Needs the Task 1 runs (their ``policy.l2dw`` under ``--work``). One JSON per Task 1 run under
+"Once trained": Task 1 stops at the first full episode (its metric), and a policy right after
+it can still be fragile (we saw Dreamer drive its first 3 laps with policy v6 and fail after
+30 steps with v7). So a copy of the Task 1 run goes on training, one episode at a time (at
+most ``--max-extra`` episodes), until its fixed policy drives a full episode on its training
+track under conditions (seed) that the evaluation does not use. The extra episodes are
+reported. Needs the Task 1 run folders under ``--work``; one JSON per Task 1 run under
 ``<out>/task2/runs/``: resumable like Task 1.
 """
 
 from __future__ import annotations
 
 import json
+import shutil
 from pathlib import Path
 
 import numpy as np
 
+from ..runner import POLICY_FILE, LoopConfig, run_loop
 from . import task1
 from .evaluate import evaluate_returns, load_policy_file
 from .meta import run_meta, write_json
-from .suite import L2D_TRACKS, Claim, check_tracks, grid
+from .suite import L2D_TRACKS, Claim, RunKey, check_tracks, grid
 
 TASK = "task2"
 
 
+CHECK_SEED = 500  #: sim seed of the "is it trained" check (evaluation uses 1000 + e)
+
+
 def run_task2(agents: list[str], tracks: list[str], seeds: int = 3, first_seed: int = 0,
-              episodes: int = 5, out: str | Path = "results", work: str | Path = "runs/bench",
-              progress: bool = True, log=print) -> dict:
+              episodes: int = 5, max_extra: int = 10, out: str | Path = "results",
+              work: str | Path = "runs/bench", progress: bool = True, log=print) -> dict:
     from tqdm import tqdm
 
     check_tracks(tracks)
@@ -45,7 +55,8 @@ def run_task2(agents: list[str], tracks: list[str], seeds: int = 3, first_seed: 
             if not claim.acquire():
                 log(f"[{i}/{len(keys)}] {key.name}: another process is evaluating it, skipped")
                 continue
-            weights = task1.work_path(work, key) / "policy.l2dw"
+            run = json.loads(task1.run_path(out, key).read_text())
+            weights, extra = trained_policy(key, run.get("preset"), work, max_extra, log)
             policy = load_policy_file(weights)
             per_track = {}
             for test in tqdm(L2D_TRACKS, desc=f"[{i}/{len(keys)}] {key.name}", unit="track",
@@ -53,11 +64,38 @@ def run_task2(agents: list[str], tracks: list[str], seeds: int = 3, first_seed: 
                 per_track[test] = evaluate_returns(policy, test, episodes=episodes)
             write_json(path, {"bench": TASK, "agent": key.agent, "train_track": key.track,
                               "seed": key.seed, "episodes": episodes, "weights": str(weights),
-                              "policy_version": policy.version, "meta": run_meta(),
+                              "policy_version": policy.version, "extra_episodes": extra,
+                              "trained": extra is not None, "meta": run_meta(),
                               "tracks": per_track})
             log(f"[{i}/{len(keys)}] {key.name}: " + ", ".join(
                 f"T{t} {r['mean_pct']:.0f}%" for t, r in per_track.items()))
     return aggregate(out)
+
+
+def trained_policy(key: RunKey, preset: str | None, work: Path, max_extra: int, log
+                   ) -> tuple[Path, int | None]:
+    """The run's policy once its fixed policy drives a full episode on its training track;
+    extra episodes are trained in a copy (``<work>/task2/<run>``), so Task 1's folder stays as
+    Task 1 left it (Task 3 starts from it). Returns the weights and the extra episodes (None:
+    still not there after ``max_extra``)."""
+    src = task1.work_path(work, key)
+    folder = src
+    for extra in range(max_extra + 1):
+        policy = load_policy_file(folder / POLICY_FILE)
+        if evaluate_returns(policy, key.track, episodes=1, seed=CHECK_SEED)["mean_pct"] >= 100:
+            return folder / POLICY_FILE, extra
+        if extra == max_extra:
+            break
+        if folder == src:
+            folder = work / TASK / key.name
+            shutil.rmtree(folder, ignore_errors=True)
+            shutil.copytree(src, folder)
+        log(f"{key.name}: not yet driving its track with exploration off; training on "
+            f"(extra episode {extra + 1} of at most {max_extra})")
+        run_loop(LoopConfig(agent=key.agent, tracks=(key.track,), episodes=1,
+                            stop_at_full=False, seed=key.seed + 1000 * (extra + 1),
+                            preset=preset), folder)
+    return folder / POLICY_FILE, None
 
 
 def aggregate(out: str | Path) -> dict:
@@ -66,13 +104,17 @@ def aggregate(out: str | Path) -> dict:
     tables: dict[str, dict] = {}
     for r in runs:
         rows = tables.setdefault(r["agent"], {})
+        extra = rows.setdefault(r["train_track"], {}).setdefault("extra_episodes", [])
+        extra.append(r.get("extra_episodes"))
         for test, res in r["tracks"].items():
             cell = rows.setdefault(r["train_track"], {}).setdefault(test, {"pct": [], "seeds": []})
             cell["pct"] += res["return_pct"]
             cell["seeds"].append(r["seed"])
     for rows in tables.values():
         for cells in rows.values():
-            for cell in cells.values():
+            for test, cell in cells.items():
+                if test == "extra_episodes":
+                    continue
                 cell["mean_pct"] = round(float(np.mean(cell["pct"])), 1)
                 cell["std_pct"] = round(float(np.std(cell["pct"])), 1)
     summary = {"bench": TASK, "runs": len(runs), "tables": tables}
@@ -100,7 +142,7 @@ def _figure(out: Path, tables: dict) -> Path:
         for i, t in enumerate(train):
             for j, c in enumerate(L2D_TRACKS):
                 cell = rows[t].get(c)
-                if cell:
+                if cell and "mean_pct" in cell:
                     ax.text(j, i, f"{cell['mean_pct']:.0f}\n±{cell['std_pct']:.0f}",
                             ha="center", va="center", fontsize=8)
         ax.set_xticks(range(len(L2D_TRACKS)), [f"T{c}" for c in L2D_TRACKS])
