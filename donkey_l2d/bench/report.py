@@ -24,11 +24,14 @@ def _load(out: Path, task: str) -> dict | None:
     return json.loads(path.read_text()) if path.exists() else None
 
 
-def _fmt_counts(stats: dict) -> str:
+def _fmt_counts(stats: dict, driven: list[int] | None = None) -> str:
+    """Median (every seed); a seed that stopped at its budget shows as > its driven steps."""
     vals = stats["values"]
     if not vals:
         return "–"
-    shown = ", ".join("–" if v is None else f"{v:g}" for v in vals)
+    driven = driven or [None] * len(vals)
+    shown = ", ".join((f">{d}" if d is not None else "–") if v is None else f"{v:g}"
+                      for v, d in zip(vals, driven, strict=True))
     if stats["median"] is None:
         return f"none reached ({shown})"
     return f"**{stats['median']:g}** ({shown})"
@@ -42,13 +45,14 @@ def task1_section(out: Path, link: str) -> list[str]:
     agents = sorted({c["agent"] for c in t1["table"]})
     cells = {(c["agent"], c["track"]): c for c in t1["table"]}
     lines = ["### Task 1: driving steps to the first full episode (sim)", "",
-             "Median over seeds (each seed's value in brackets; – = not reached within the "
-             "budget). Episodes and disengagements before it below. Real car (paper logs) for "
-             "comparison.", "",
+             "Median over the seeds that got there (each seed's value in brackets; >N: not "
+             "within the run's budget, after N steps). Episodes and disengagements before it "
+             "below. Real car (paper logs) for comparison.", "",
              "| agent | " + " | ".join(f"Track {t}" for t in tracks) + " | real car, paper |",
              "|---|" + "---|" * len(tracks) + "---|"]
     for a in agents:
-        row = [_fmt_counts(cells[(a, t)]["steps_to_first_full"]) if (a, t) in cells else "–"
+        row = [_fmt_counts(cells[(a, t)]["steps_to_first_full"],
+                           cells[(a, t)].get("driving_steps")) if (a, t) in cells else "–"
                for t in tracks]
         lines.append(f"| {a} | " + " | ".join(row) + f" | {PAPER_TASK1.get(a, '')} |")
     lines += ["", "| agent | " + " | ".join(f"T{t} episodes / disengagements" for t in tracks)

@@ -107,19 +107,20 @@ def aggregate(out: str | Path) -> dict:
         cell = cells.setdefault(f"{r['agent']}/track{r['track']}",
                                 {"agent": r["agent"], "track": r["track"], "seeds": [],
                                  "steps": [], "episodes": [], "disengagements": [],
-                                 "max_steps": [], "minutes": []})
+                                 "max_steps": [], "minutes": [], "driven": []})
         res = r["result"]
         cell["seeds"].append(r["seed"])
         cell["steps"].append(res["steps_to_first_full"])
         cell["episodes"].append(res["episodes_to_first_full"])
         cell["disengagements"].append(res["disengagements_to_first_full"])
         cell["max_steps"].append(r["max_steps"])
+        cell["driven"].append(res["driving_steps"])
         cell["minutes"].append(None if res["steps_to_first_full"] is None
                                else round(res["steps_to_first_full"] / 20 / 60, 2))
     table = []
     for cell in cells.values():
         table.append({"agent": cell["agent"], "track": cell["track"], "seeds": cell["seeds"],
-                      "max_steps": max(cell["max_steps"]),
+                      "max_steps": max(cell["max_steps"]), "driving_steps": cell["driven"],
                       "steps_to_first_full": _stats(cell["steps"]),
                       "episodes_to_first_full": _stats(cell["episodes"]),
                       "disengagements_to_first_full": _stats(cell["disengagements"]),
