@@ -121,6 +121,15 @@ def test_the_readme_shows_the_committed_results():
                                                                       link="results/")
 
 
+def test_expert_tubs_for_imitation_come_from_the_car_loop(tmp_path):
+    from donkey_l2d.episodes import load_episode
+
+    tubs = task3.record_expert_tubs(tmp_path / "car", episodes=1)
+    episode = load_episode(tubs[0], get_task("speed"))
+    assert len(tubs) == 1 and len(episode) == 1000 and not episode.terminal.any()
+    assert np.mean(episode.actions[:, 1]) > 0  # Task 3: the expert asks for more than mid speed
+
+
 def test_converged_wants_k_full_length_episodes_with_close_returns():
     full = [{"steps": 1000, "return": r} for r in (400.0, 410.0, 405.0)]
     assert converged(full, 3, 1000)

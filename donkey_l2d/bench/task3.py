@@ -84,7 +84,10 @@ def _imitation_row(work: Path, laps: int, steps: int, progress: bool) -> dict:
 
     folder = work / TASK / "imitation"
     shutil.rmtree(folder, ignore_errors=True)
-    tubs = record_expert_tubs(folder / "car", episodes=math.ceil(steps / 1000))
+    episodes = math.ceil(steps / 1000)
+    print(f"imitation: the expert drives {episodes} Task 3 episodes through the car's loop "
+          "(recorded as tubs), then the CNN trains on them")
+    tubs = record_expert_tubs(folder / "car", episodes=episodes)
     weights = folder / "imitation.l2dw"
     report = train_imitation(tubs, weights, task="speed", progress=progress)
     policy = load_policy_file(weights, task="speed")
@@ -98,7 +101,7 @@ def record_expert_tubs(car: Path, episodes: int, seed: int = 0) -> list[Path]:
     from ..runner import _CarSettings
     from ..vehicle import drive
 
-    settings = _CarSettings(LoopConfig(agent="expert", task="speed", seed=seed), 0, TRACK, None)
+    settings = _CarSettings(LoopConfig(agent="expert", task="speed", seed=seed), 0, TRACK, "")
     result = drive(settings, model="expert", episodes=episodes, car_path=car, quiet=True)
     if len(result.tubs) < episodes:
         raise RuntimeError(f"the expert drove {len(result.tubs)} of {episodes} episodes")
