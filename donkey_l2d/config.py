@@ -74,6 +74,8 @@ class L2DSettings:
             value = overrides.get(f.name)
             if value is None:
                 value = getattr(cfg, f.name, f.default)
+            if value is None:  # `X = None` in myconfig.py: the default, not the text "None"
+                value = f.default
             if f.default is None:  # optional strings (L2D_MODEL_PRESET)
                 values[f.name] = None if value is None else str(value)
             else:

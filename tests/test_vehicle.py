@@ -186,3 +186,12 @@ def test_drive_a_weights_file_without_a_trainer(car, tmp_path):
     assert "weights file" in res.stderr
     res = _manage(car, f"--model={tmp_path / 'missing.l2dw'}", "--sim")
     assert res.returncode != 0 and "cannot read the weights file" in res.stderr
+
+
+def test_a_setting_of_none_means_its_default_not_the_text_none():
+    from types import SimpleNamespace
+
+    from donkey_l2d.config import L2DSettings
+
+    s = L2DSettings.from_cfg(SimpleNamespace(L2D_BROKER_URL=None, L2D_CAR_ID=None))
+    assert s.L2D_BROKER_URL == "" and s.L2D_CAR_ID == L2DSettings().L2D_CAR_ID
