@@ -165,8 +165,8 @@ def _figure(out: Path, runs: list[dict], rows: list[dict]) -> Path:
 
     fig, (ax, bx) = plt.subplots(1, 2, figsize=(11, 4), dpi=110)
     for r in runs:
-        t = r.get("training")
-        if t and t["returns"]:
+        t = r.get("training") if r["driver"] not in ("expert", "imitation") else None
+        if t and t.get("returns"):
             minutes = np.array(t["cumulative_steps"]) / 20 / 60
             ax.plot(minutes, t["returns"], marker=".", drawstyle="steps-post", label=r["name"])
     ax.set_xlabel("driving minutes (steps / 20 Hz)")
