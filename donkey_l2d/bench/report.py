@@ -104,10 +104,12 @@ def task3_section(out: Path, link: str) -> list[str]:
     if not t3 or not t3["table"]:
         return []
     lines = ["### Task 3: mean flying lap time on Track 1, seconds (sim)", "",
-             "5 flying laps with exploration off; the RL agents start from their Task 1 weights. "
-             "Our expert is the sim's scripted driver (the paper's row is a human).", "",
-             "| driver | mean lap (s) | runs completing 5 laps | per run | paper, real car |",
-             "|---|---|---|---|---|"]
+             "5 flying laps with exploration off; the RL agents start from their Task 1 Track 1 "
+             "weights and train with Task 3's reward until converged (3 full-length episodes "
+             "within 5 %) or a budget. Our expert is the sim's scripted driver at Task 3's top "
+             "speed (the paper's row is a human); imitation learnt from 10k of its steps.", "",
+             "| driver | mean lap (s) | runs completing 5 laps | per run | Task 3 training | "
+             "paper, real car |", "|---|---|---|---|---|---|"]
     for row in t3["table"]:
         mean = "–" if row["mean_lap_s"] is None else (
             f"**{row['mean_lap_s']:.2f}**" + (f" ± {row['std_lap_s']:.2f}"
@@ -115,7 +117,9 @@ def task3_section(out: Path, link: str) -> list[str]:
         per = ", ".join("off" if r["mean_lap_s"] is None else f"{r['mean_lap_s']:.2f}"
                         for r in row["runs"])
         paper = "" if row["paper_s"] is None else f"{row['paper_s']:.2f}"
-        lines.append(f"| {row['driver']} | {mean} | {row['completed']} | {per} | {paper} |")
+        trained = "; ".join(r["training"] for r in row["runs"] if r.get("training")) or "–"
+        lines.append(f"| {row['driver']} | {mean} | {row['completed']} | {per} | {trained} | "
+                     f"{paper} |")
     return lines + ["", f"![Task 3 training and lap times]({link}task3/task3.png)", ""]
 
 

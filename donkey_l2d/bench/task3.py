@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..runner import POLICY_FILE, LoopConfig, run_loop
+from ..runner import POLICY_FILE, LoopConfig, converged, run_loop
 from . import task1
 from .evaluate import expert, lap_times, load_policy_file
 from .learn import _seed_summary, _tick
@@ -131,6 +131,23 @@ def _agent_row(key: RunKey, work: Path, max_steps: int, budget_min: float | None
             "laps_result": lap_times(policy, TRACK, laps=laps)}
 
 
+def _training_note(r: dict) -> str | None:
+    """How far an RL row trained and why it stopped (converged, or which budget)."""
+    t, cfg = r.get("training"), r.get("config")
+    if r["driver"] in ("expert", "imitation") or not t or not cfg:
+        return None
+    cum = t["cumulative_steps"]
+    steps = np.diff([0, *cum]).tolist()
+    history = [{"steps": n, "return": ret} for n, ret in zip(steps, t["returns"], strict=True)]
+    if converged(history, cfg["converge_episodes"] or 0, cfg["episode_steps"]):
+        why = "converged"
+    elif cfg["max_steps"] is not None and t["driving_steps"] >= cfg["max_steps"]:
+        why = "step budget"
+    else:
+        why = f"{cfg['max_wall_s'] / 60:.0f}-min budget"
+    return f"{t['driving_steps']} steps, {t['episodes']} episodes, {why}"
+
+
 def aggregate(out: str | Path) -> dict:
     out = Path(out)
     runs = [json.loads(p.read_text()) for p in sorted((out / TASK / "runs").glob("*.json"))]
@@ -140,7 +157,8 @@ def aggregate(out: str | Path) -> dict:
                                              "paper_s": PAPER_LAPS.get(r["driver"])})
         row["runs"].append({"name": r["name"], "mean_lap_s": r["laps_result"]["mean_lap_s"],
                             "flying_laps": r["laps_result"]["flying_laps"],
-                            "lap_times_s": r["laps_result"]["lap_times_s"]})
+                            "lap_times_s": r["laps_result"]["lap_times_s"],
+                            "training": _training_note(r)})
     for row in table.values():
         done = [x["mean_lap_s"] for x in row["runs"] if x["mean_lap_s"] is not None]
         row["mean_lap_s"] = round(float(np.mean(done)), 2) if done else None
