@@ -113,7 +113,7 @@ def task3_section(out: Path, link: str) -> list[str]:
     for row in t3["table"]:
         mean = "–" if row["mean_lap_s"] is None else (
             f"**{row['mean_lap_s']:.2f}**" + (f" ± {row['std_lap_s']:.2f}"
-                                              if len(row["runs"]) > 1 else ""))
+                                              if row["std_lap_s"] is not None else ""))
         per = ", ".join("off" if r["mean_lap_s"] is None else f"{r['mean_lap_s']:.2f}"
                         for r in row["runs"])
         paper = "" if row["paper_s"] is None else f"{row['paper_s']:.2f}"

@@ -162,7 +162,7 @@ def aggregate(out: str | Path) -> dict:
     for row in table.values():
         done = [x["mean_lap_s"] for x in row["runs"] if x["mean_lap_s"] is not None]
         row["mean_lap_s"] = round(float(np.mean(done)), 2) if done else None
-        row["std_lap_s"] = round(float(np.std(done)), 2) if done else None
+        row["std_lap_s"] = round(float(np.std(done)), 2) if len(done) > 1 else None
         row["completed"] = f"{len(done)}/{len(row['runs'])}"
     order = ["expert", "imitation", "sac", "dreamer"]
     rows = sorted(table.values(), key=lambda r: (order.index(r["driver"])
