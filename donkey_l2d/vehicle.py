@@ -258,7 +258,9 @@ def _add_link(veh, s: L2DSettings, agent: str, policy, pilot: PilotPart, car_pat
               started: list, quiet: bool):
     if not s.L2D_BROKER_URL:
         return None
-    if not hasattr(policy, "spec"):
+    from .agents import get_agent
+
+    if get_agent(agent).make_learner is None:  # random, expert, imitation (trained offline)
         raise ConfigError(f"model {agent!r} does not learn, so it needs no trainer: "
                           "drop --broker / L2D_BROKER_URL, or drive a trainable model")
     from .parts.link import CarLink

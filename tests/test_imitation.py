@@ -209,6 +209,19 @@ def test_registered_as_a_policy_only_agent():
         make_learner("imitation", SPEED)
 
 
+def test_drive_model_imitation_refuses_a_trainer(trained):
+    from donkey_l2d.config import ConfigError
+
+    _, out = trained
+
+    class WithBroker(_Cfg):
+        L2D_BROKER_URL = "mqtt://127.0.0.1:1"
+
+    with pytest.raises(ConfigError, match="does not learn"):
+        drive(WithBroker(), model="imitation", episodes=1, car_path=out.parent.parent,
+              quiet=True)
+
+
 def test_drive_model_imitation_uses_the_cars_models_file(trained):
     _, out = trained
     car = out.parent.parent
