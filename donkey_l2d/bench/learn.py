@@ -54,6 +54,19 @@ def seed_curve(seed_summary: dict, grid: np.ndarray) -> np.ndarray:
     return np.array([np.nan] + seed_summary["returns"], float)[idx]
 
 
+def mean_curve(per_seed: list[dict], points: int = 200):
+    """(driving minutes, mean, std) over seeds of the latest finished episode's return. A seed
+    that stopped (at its first full episode) holds its last return from then on: the run ends
+    because it succeeded, and its policy drives on as well as it last did."""
+    end = max(max(s["cumulative_steps"] or [1]) for s in per_seed)
+    grid = np.linspace(0, end, points)
+    curves = np.array([seed_curve(s, grid) for s in per_seed])
+    with warnings.catch_warnings():  # grid points before every seed's first episode
+        warnings.simplefilter("ignore", RuntimeWarning)
+        mean, std = np.nanmean(curves, axis=0), np.nanstd(curves, axis=0)
+    return grid / CONTROL_HZ / 60.0, mean, std
+
+
 def plot_learning_curves(per_seed: list[dict], path: Path, title: str) -> Path:
     import matplotlib
 
@@ -61,21 +74,14 @@ def plot_learning_curves(per_seed: list[dict], path: Path, title: str) -> Path:
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(7, 4.5), dpi=110)
-    grid = np.linspace(0, max(max(s["cumulative_steps"] or [1]) for s in per_seed), 200)
-    curves = []
     for s in per_seed:
         if not s["returns"]:
             continue
         x = np.array(s["cumulative_steps"]) / CONTROL_HZ / 60.0
         ax.plot(x, s["returns"], lw=0.8, alpha=0.45, marker=".", ms=3, drawstyle="steps-post",
                 label=f"seed {s['seed']}")
-        curves.append(seed_curve(s, grid))
-    if curves:
-        c = np.array(curves)
-        with warnings.catch_warnings():  # grid points before every seed's first episode
-            warnings.simplefilter("ignore", RuntimeWarning)
-            m, sd = np.nanmean(c, axis=0), np.nanstd(c, axis=0)
-        minutes = grid / CONTROL_HZ / 60.0
+    if any(s["returns"] for s in per_seed):
+        minutes, m, sd = mean_curve(per_seed)
         ax.plot(minutes, m, color="k", lw=2, label="mean over seeds")
         ax.fill_between(minutes, m - sd, m + sd, color="k", alpha=0.12, label="±1 std")
     ax.axhline(FULL_RETURN, color="green", ls="--", lw=1, label="full episode (3 laps)")

@@ -90,6 +90,22 @@ class Claim:
         self.release()
 
 
+def pending(runs: list[tuple[str, Path]], log) -> Iterator[tuple[str, Path]]:
+    """For each ``(name, result file)``: skip it when done, or when another process holds its
+    claim; else yield ``("[i/n] name", result file)`` while holding the claim (released when
+    the caller asks for the next one, or stops)."""
+    for i, (name, path) in enumerate(runs, 1):
+        label = f"[{i}/{len(runs)}] {name}"
+        if path.exists():
+            log(f"{label}: done earlier ({path})")
+            continue
+        with Claim(path) as claim:
+            if not claim.acquire():
+                log(f"{label}: another process is running it, skipped")
+                continue
+            yield label, path
+
+
 def _alive(pid: int | None) -> bool:
     if pid is None:
         return False

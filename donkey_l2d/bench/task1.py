@@ -18,15 +18,14 @@ from __future__ import annotations
 import functools
 import json
 import shutil
-import warnings
 from pathlib import Path
 
 import numpy as np
 
 from ..runner import POLICY_FILE, LoopConfig, run_loop
-from .learn import _seed_summary, _tick, plot_learning_curves, seed_curve
+from .learn import _seed_summary, _tick, mean_curve, plot_learning_curves
 from .meta import run_meta, write_json
-from .suite import Claim, RunKey, check_tracks, grid
+from .suite import RunKey, check_tracks, grid, pending
 
 TASK = "task1"
 
@@ -50,38 +49,36 @@ def run_task1(agents: list[str], tracks: list[str], seeds: int = 3, first_seed: 
         raise ValueError("--max-steps must be >= 1")
     out, work = Path(out), Path(work)
     keys = list(grid(agents, tracks, seeds, first_seed))
-    for i, key in enumerate(keys, 1):
-        path = run_path(out, key)
-        if path.exists():
-            log(f"[{i}/{len(keys)}] {key.name}: done earlier ({path})")
-            continue
-        with Claim(path) as claim:
-            if not claim.acquire():
-                log(f"[{i}/{len(keys)}] {key.name}: another process is running it, skipped")
-                continue
-            wd = work_path(work, key)
-            shutil.rmtree(wd, ignore_errors=True)  # an interrupted run starts over
-            cfg = LoopConfig(agent=key.agent, tracks=(key.track,), episodes=1_000_000,
-                             max_steps=max_steps, stop_at_full=True, seed=key.seed,
-                             preset=preset,
-                             max_wall_s=None if budget_min is None else budget_min * 60)
-            bar = tqdm(total=max_steps, desc=f"[{i}/{len(keys)}] {key.name}", unit="step",
-                       disable=not progress, leave=True)
-            result = run_loop(cfg, wd, on_progress=functools.partial(_tick, bar))
-            bar.close()
-            summary = _seed_summary(key.seed, result)
-            write_json(path, {"bench": TASK, "agent": key.agent, "track": key.track,
-                              "seed": key.seed, "max_steps": max_steps,
-                              "budget_min": budget_min, "preset": preset,
-                              "config": result.config, "meta": run_meta(), "result": summary,
-                              "policy": str(wd / POLICY_FILE)})
-            got = summary["steps_to_first_full"]
-            log(f"[{i}/{len(keys)}] {key.name}: " + (
-                f"first full episode after {got} steps ({summary['episodes_to_first_full']} "
-                f"episodes, {summary['disengagements_to_first_full']} disengagements)"
-                if got is not None else f"no full episode in {summary['driving_steps']} steps")
-                + f"; {summary['wall_s']:.0f} s")
+    by_name = {k.name: k for k in keys}
+    for label, path in pending([(k.name, run_path(out, k)) for k in keys], log):
+        key = by_name[path.stem]
+        wd = work_path(work, key)
+        shutil.rmtree(wd, ignore_errors=True)  # an interrupted run starts over
+        cfg = LoopConfig(agent=key.agent, tracks=(key.track,), episodes=1_000_000,
+                         max_steps=max_steps, stop_at_full=True, seed=key.seed, preset=preset,
+                         max_wall_s=None if budget_min is None else budget_min * 60)
+        bar = tqdm(total=max_steps, desc=label, unit="step", disable=not progress, leave=True)
+        result = run_loop(cfg, wd, on_progress=functools.partial(_tick, bar))
+        bar.close()
+        summary = _seed_summary(key.seed, result)
+        write_json(path, {"bench": TASK, "agent": key.agent, "track": key.track,
+                          "seed": key.seed, "max_steps": max_steps, "budget_min": budget_min,
+                          "preset": preset, "config": result.config, "meta": run_meta(),
+                          "result": summary, "policy": str(wd / POLICY_FILE)})
+        got = summary["steps_to_first_full"]
+        log(f"{label}: " + (
+            f"first full episode after {got} steps ({summary['episodes_to_first_full']} "
+            f"episodes, {summary['disengagements_to_first_full']} disengagements)"
+            if got is not None else f"no full episode in {summary['driving_steps']} steps")
+            + f"; {summary['wall_s']:.0f} s")
     return aggregate(out)
+
+
+def require(out: Path, keys: list[RunKey], needed_by: str, hint: str) -> None:
+    """A clear error naming the Task 1 runs a later task needs and that are not finished."""
+    missing = [k.name for k in keys if not run_path(out, k).exists()]
+    if missing:
+        raise ValueError(f"{needed_by}; not finished yet: {', '.join(missing)} ({hint})")
 
 
 def load_runs(out: Path) -> list[dict]:
@@ -172,15 +169,3 @@ def _figures(out: Path, runs: list[dict]) -> list[Path]:
                     f"{agent} on Track {track}: return vs driving time"))
     return paths
 
-
-def mean_curve(per_seed: list[dict], points: int = 200):
-    """Mean and std over seeds of the latest finished episode's return vs driving minutes.
-    A seed that stopped (at its first full episode) holds its last return from then on: the
-    run ends because it succeeded, and its policy drives on as well as it last did."""
-    end = max(max(s["cumulative_steps"] or [1]) for s in per_seed)
-    grid_steps = np.linspace(0, end, points)
-    curves = np.array([seed_curve(s, grid_steps) for s in per_seed])
-    with warnings.catch_warnings():  # grid points before every seed's first episode
-        warnings.simplefilter("ignore", RuntimeWarning)
-        mean, std = np.nanmean(curves, axis=0), np.nanstd(curves, axis=0)
-    return grid_steps / 20 / 60, mean, std

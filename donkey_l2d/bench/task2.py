@@ -24,7 +24,7 @@ from ..runner import POLICY_FILE, LoopConfig, run_loop
 from . import task1
 from .evaluate import evaluate_returns, load_policy_file
 from .meta import run_meta, write_json
-from .suite import L2D_TRACKS, Claim, RunKey, check_tracks, grid
+from .suite import L2D_TRACKS, RunKey, check_tracks, grid, pending
 
 TASK = "task2"
 
@@ -42,33 +42,25 @@ def run_task2(agents: list[str], tracks: list[str], seeds: int = 3, first_seed: 
         raise ValueError("--episodes must be >= 1")
     out, work = Path(out), Path(work)
     keys = list(grid(agents, tracks, seeds, first_seed))
-    missing = [k.name for k in keys if not task1.run_path(out, k).exists()]
-    if missing:
-        raise ValueError(f"Task 2 evaluates Task 1's policies; not finished yet: "
-                         f"{', '.join(missing)} (run `donkey-l2d bench task1` with the same "
-                         "--agents/--tracks/--seeds first)")
-    for i, key in enumerate(keys, 1):
-        path = out / TASK / "runs" / f"{key.name}.json"
-        if path.exists():
-            continue
-        with Claim(path) as claim:
-            if not claim.acquire():
-                log(f"[{i}/{len(keys)}] {key.name}: another process is evaluating it, skipped")
-                continue
-            run = json.loads(task1.run_path(out, key).read_text())
-            weights, extra = trained_policy(key, run.get("preset"), work, max_extra, log)
-            policy = load_policy_file(weights)
-            per_track = {}
-            for test in tqdm(L2D_TRACKS, desc=f"[{i}/{len(keys)}] {key.name}", unit="track",
-                             disable=not progress, leave=False):
-                per_track[test] = evaluate_returns(policy, test, episodes=episodes)
-            write_json(path, {"bench": TASK, "agent": key.agent, "train_track": key.track,
-                              "seed": key.seed, "episodes": episodes, "weights": str(weights),
-                              "policy_version": policy.version, "extra_episodes": extra,
-                              "trained": extra is not None, "meta": run_meta(),
-                              "tracks": per_track})
-            log(f"[{i}/{len(keys)}] {key.name}: " + ", ".join(
-                f"T{t} {r['mean_pct']:.0f}%" for t, r in per_track.items()))
+    task1.require(out, keys, "Task 2 evaluates Task 1's policies",
+                  "run `donkey-l2d bench task1` with the same --agents/--tracks/--seeds first")
+    by_name = {k.name: k for k in keys}
+    runs = [(k.name, out / TASK / "runs" / f"{k.name}.json") for k in keys]
+    for label, path in pending(runs, log):
+        key = by_name[path.stem]
+        run = json.loads(task1.run_path(out, key).read_text())
+        weights, extra = trained_policy(key, run.get("preset"), work, max_extra, log)
+        policy = load_policy_file(weights)
+        per_track = {}
+        for test in tqdm(L2D_TRACKS, desc=label, unit="track", disable=not progress,
+                         leave=False):
+            per_track[test] = evaluate_returns(policy, test, episodes=episodes)
+        write_json(path, {"bench": TASK, "agent": key.agent, "train_track": key.track,
+                          "seed": key.seed, "episodes": episodes, "weights": str(weights),
+                          "policy_version": policy.version, "extra_episodes": extra,
+                          "trained": extra is not None, "meta": run_meta(),
+                          "tracks": per_track})
+        log(f"{label}: " + ", ".join(f"T{t} {r['mean_pct']:.0f}%" for t, r in per_track.items()))
     return aggregate(out)
 
 

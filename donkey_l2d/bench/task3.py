@@ -29,7 +29,7 @@ from . import task1
 from .evaluate import expert, lap_times, load_policy_file
 from .learn import _seed_summary, _tick
 from .meta import run_meta, write_json
-from .suite import Claim, RunKey
+from .suite import RunKey, pending
 
 TASK = "task3"
 TRACK = "1"  #: the paper drove Task 3 on Track 1
@@ -50,28 +50,19 @@ def run_task3(agents: list[str], seeds: int = 1, first_seed: int = 0, max_steps:
                          ">= 1000 (one episode)")
     out, work = Path(out), Path(work)
     keys = [RunKey(a, TRACK, s) for a in agents for s in range(first_seed, first_seed + seeds)]
-    missing = [k.name for k in keys if not task1.run_path(out, k).exists()]
-    if missing:
-        raise ValueError(f"Task 3 starts from Task 1's Track 1 weights; not finished yet: "
-                         f"{', '.join(missing)} (run `donkey-l2d bench task1 --tracks 1` first)")
-    rows = [(k.name, functools.partial(_agent_row, k, work, max_steps, budget_min, converge,
-                                       laps, progress)) for k in keys]
-    rows += [("expert", lambda: _expert_row(laps)),
-             ("imitation", lambda: _imitation_row(work, laps, imitation_steps, progress))]
-    for i, (name, make) in enumerate(rows, 1):
-        path = _row_path(out, name)
-        if path.exists():
-            continue
-        with Claim(path) as claim:
-            if not claim.acquire():
-                log(f"[{i}/{len(rows)}] {name}: another process is running it, skipped")
-                continue
-            row = make()
-            write_json(path, {"bench": TASK, "name": name, "track": TRACK, "laps": laps,
-                              "meta": run_meta(), **row})
-            got = row["laps_result"]["mean_lap_s"]
-            log(f"[{i}/{len(rows)}] {name}: " + (f"mean flying lap {got:.2f} s" if got else
-                f"{row['laps_result']['flying_laps']} of {laps} flying laps (left the track)"))
+    task1.require(out, keys, "Task 3 starts from Task 1's Track 1 weights",
+                  "run `donkey-l2d bench task1 --tracks 1` first")
+    rows = {k.name: functools.partial(_agent_row, k, work, max_steps, budget_min, converge,
+                                      laps, progress) for k in keys}
+    rows["expert"] = lambda: _expert_row(laps)
+    rows["imitation"] = lambda: _imitation_row(work, laps, imitation_steps, progress, log)
+    for label, path in pending([(name, _row_path(out, name)) for name in rows], log):
+        row = rows[path.stem]()
+        write_json(path, {"bench": TASK, "name": path.stem, "track": TRACK, "laps": laps,
+                          "meta": run_meta(), **row})
+        got = row["laps_result"]["mean_lap_s"]
+        log(f"{label}: " + (f"mean flying lap {got:.2f} s" if got else
+            f"{row['laps_result']['flying_laps']} of {laps} flying laps (left the track)"))
     return aggregate(out)
 
 
@@ -79,13 +70,13 @@ def _expert_row(laps: int) -> dict:
     return {"driver": "expert", "laps_result": lap_times(expert("speed"), TRACK, laps=laps)}
 
 
-def _imitation_row(work: Path, laps: int, steps: int, progress: bool) -> dict:
+def _imitation_row(work: Path, laps: int, steps: int, progress: bool, log) -> dict:
     from ..agents.imitation.train import train_imitation
 
     folder = work / TASK / "imitation"
     shutil.rmtree(folder, ignore_errors=True)
     episodes = math.ceil(steps / 1000)
-    print(f"imitation: the expert drives {episodes} Task 3 episodes through the car's loop "
+    log(f"imitation: the expert drives {episodes} Task 3 episodes through the car's loop "
           "(recorded as tubs), then the CNN trains on them")
     tubs = record_expert_tubs(folder / "car", episodes=episodes)
     weights = folder / "imitation.l2dw"
