@@ -80,6 +80,11 @@ def _add_bench(sub) -> None:
                         "and figures (and the README's results block with --readme)")
     r.add_argument("--out", default="results", help="the results folder")
     r.add_argument("--readme", default=None, help="also fill this README's results block")
+    st = bsub.add_parser("startup", allow_abbrev=False,
+                         help="the car's start-up: seconds to built, peak memory, modules")
+    st.add_argument("--agent", default="dreamer", help="the agent the car drives")
+    st.add_argument("--runs", type=int, default=3, help="fresh car processes (median)")
+    st.add_argument("--json", action="store_true", help="print one JSON object")
     d = bsub.add_parser("detector", help="disengagement detector vs the sim's ground truth")
     d.add_argument("--tracks", default="1,2,3", help="comma-separated tracks")
     d.add_argument("--episodes", type=int, default=40, help="departure episodes per track")
@@ -317,6 +322,10 @@ def _cmd_bench(args) -> int:
         from .bench.transfer import bench_transfer
 
         return _print_result(bench_transfer(rounds=args.rounds, broker=args.broker), args.json)
+    if args.bench == "startup":
+        from .bench.startup import bench_startup
+
+        return _print_result(bench_startup(args.agent, args.runs), args.json)
     if args.bench == "detector":
         from .bench.detector import bench_detector
 

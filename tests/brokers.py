@@ -26,7 +26,7 @@ from pathlib import Path
 
 import paho.mqtt.client as mqtt
 
-from donkey_l2d.brokers import make_client, parse_broker_url
+from donkey_l2d.mqtt_client import make_client, parse_broker_url
 
 #: where Debian puts the broker; /usr/sbin is not on every user's PATH
 _SBIN_DIRS = ("/usr/sbin", "/usr/local/sbin", "/sbin")

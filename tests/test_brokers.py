@@ -11,10 +11,10 @@ import threading
 import pytest
 from brokers import Mosquitto, Peer, connack
 
-from donkey_l2d.brokers import (
+from donkey_l2d.brokers import EmbeddedBroker
+from donkey_l2d.mqtt_client import (
     CREDENTIALS_ERROR,
     BrokerURL,
-    EmbeddedBroker,
     make_client,
     parse_broker_url,
 )

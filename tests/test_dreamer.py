@@ -7,8 +7,8 @@ import pytest
 import torch
 
 from donkey_l2d.agents import PolicyContext, make_learner, make_policy
-from donkey_l2d.agents.dreamer import DreamerConfig, DreamerLearner, DreamerPolicy
-from donkey_l2d.agents.dreamer.learner import gaussian_kl, lambda_returns
+from donkey_l2d.agents.dreamer import DreamerConfig, DreamerPolicy
+from donkey_l2d.agents.dreamer.learner import DreamerLearner, gaussian_kl, lambda_returns
 from donkey_l2d.agents.dreamer.replay import SequenceReplay
 from donkey_l2d.bench.agents import synthetic_episode
 from donkey_l2d.tasks import get_task

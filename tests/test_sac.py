@@ -9,7 +9,8 @@ import torch
 from donkey_l2d import protocol
 from donkey_l2d.agents import PolicyContext, make_learner, make_policy
 from donkey_l2d.agents.base import Episode
-from donkey_l2d.agents.sac import SACConfig, SACLearner, SACPolicy, preset_names
+from donkey_l2d.agents.sac import SACConfig, SACPolicy, preset_names
+from donkey_l2d.agents.sac.learner import SACLearner
 from donkey_l2d.agents.sac.networks import Actor, Decoder, Encoder, Sizes, TwinCritic
 from donkey_l2d.agents.sac.policy import RANDOM_FLAG
 from donkey_l2d.agents.sac.replay import Replay, control_history

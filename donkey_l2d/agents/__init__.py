@@ -3,7 +3,9 @@
 
 An agent registers an :class:`~donkey_l2d.agents.base.AgentSpec`: a policy factory for the car
 (small, CPU-only, no training code) and, for agents that learn, a learner factory for the
-trainer. See ``agents/example.py`` for the template of a new agent.
+trainer, which imports its training code only when called: the car registers every agent
+(tests/test_car_imports.py checks what it imports). See ``agents/example.py`` for the
+template of a new agent.
 """
 
 from __future__ import annotations

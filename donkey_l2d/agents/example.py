@@ -11,7 +11,9 @@ return. It learns slowly and is here to exercise the whole car-trainer loop; SAC
 Dreamer are the agents that learn to drive.
 
 To add an agent: copy this file, keep the two halves apart (the policy must not import
-training code), and register an AgentSpec at the bottom.
+training code), and register an AgentSpec at the bottom. A learner that needs more than numpy
+(replay, optimisers, losses) goes in a module of its own that the learner factory imports
+when called, as ``dreamer/`` and ``sac/`` do: the car imports this module to register it.
 """
 
 from __future__ import annotations

@@ -19,7 +19,8 @@ from pathlib import Path
 import numpy as np
 
 from .. import protocol
-from ..brokers import EmbeddedBroker, make_client, parse_broker_url
+from ..brokers import EmbeddedBroker
+from ..mqtt_client import make_client, parse_broker_url
 from ..parts.link import CarLink
 
 #: the car-side half of a paper-size Dreamer (L2D_FACTS): conv encoder 32-64-128-256 to 1024,

@@ -16,7 +16,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 from .. import protocol
-from ..brokers import make_client, parse_broker_url
+from ..mqtt_client import make_client, parse_broker_url
 
 logger = logging.getLogger(__name__)
 

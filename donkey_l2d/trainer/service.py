@@ -18,7 +18,8 @@ import time
 from pathlib import Path
 
 from .. import protocol
-from ..brokers import EmbeddedBroker, make_client, parse_broker_url
+from ..brokers import EmbeddedBroker
+from ..mqtt_client import make_client, parse_broker_url
 from .core import TrainerCore
 
 logger = logging.getLogger("donkey_l2d.trainer")

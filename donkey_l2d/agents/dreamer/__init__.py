@@ -3,18 +3,18 @@
 - ``config.py``: :class:`DreamerConfig` and its presets (``cpu``, the default; ``paper``).
 - ``networks.py``: encoder/decoder, RSSM, actor (torch).
 - ``policy.py``: :class:`DreamerPolicy`, the car side (encoder + RSSM filter + actor).
-- ``replay.py``, ``learner.py``: the trainer side.
+- ``replay.py``, ``learner.py``: the trainer side, imported only when the trainer asks for a
+  learner: the car loads this package to register the agent and must not pay for training code.
 """
 
 from __future__ import annotations
 
 from .. import PolicyContext, register_agent
-from ..base import AgentSpec, action_dim_of
+from ..base import AgentSpec, Learner, action_dim_of
 from .config import DreamerConfig, preset_names
-from .learner import DreamerLearner
 from .policy import DreamerPolicy
 
-__all__ = ["DreamerConfig", "DreamerLearner", "DreamerPolicy", "preset_names"]
+__all__ = ["DreamerConfig", "DreamerPolicy", "preset_names"]
 
 
 def _policy(ctx: PolicyContext) -> DreamerPolicy:
@@ -23,7 +23,9 @@ def _policy(ctx: PolicyContext) -> DreamerPolicy:
                          deterministic=ctx.deterministic)
 
 
-def _learner(task=None, preset: str | None = None, seed: int = 0) -> DreamerLearner:
+def _learner(task=None, preset: str | None = None, seed: int = 0) -> Learner:
+    from .learner import DreamerLearner
+
     return DreamerLearner(DreamerConfig.preset(preset), task=task, seed=seed)
 
 

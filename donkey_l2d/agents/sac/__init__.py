@@ -3,7 +3,9 @@
 - ``config.py``: :class:`SACConfig`, every hyperparameter with its unit and source; presets.
 - ``networks.py``: VAE encoder/decoder, tanh-Gaussian actor, twin critic (torch, CPU).
 - ``policy.py``: :class:`SACPolicy`, the car side (inference only).
-- ``replay.py``, ``learner.py``: the trainer side (checkpoint helpers: ``agents/torch_utils.py``).
+- ``replay.py``, ``learner.py``: the trainer side (checkpoint helpers: ``agents/torch_utils.py``),
+  imported only when the trainer asks for a learner: the car loads this package to register
+  the agents and must not pay for training code.
 
 ``sac-pixels`` is the same SAC with the encoder trained by the critic loss only (no decoder),
 the baseline the paper reports as failing to learn. Both drive the same networks, so they
@@ -15,12 +17,11 @@ from __future__ import annotations
 from dataclasses import replace
 
 from .. import PolicyContext, register_agent
-from ..base import AgentSpec
+from ..base import AgentSpec, Learner
 from .config import SACConfig, preset_names
-from .learner import SACLearner
 from .policy import SACPolicy
 
-__all__ = ["SACConfig", "SACLearner", "SACPolicy", "preset_names"]
+__all__ = ["SACConfig", "SACPolicy", "preset_names"]
 
 
 def _policy(name: str):
@@ -30,7 +31,9 @@ def _policy(name: str):
 
 
 def _learner(name: str, encoder_loss: str):
-    def make(task=None, preset: str | None = None, seed: int = 0) -> SACLearner:
+    def make(task=None, preset: str | None = None, seed: int = 0) -> Learner:
+        from .learner import SACLearner
+
         config = replace(SACConfig.preset(preset), encoder_loss=encoder_loss)
         return SACLearner(config, task=task, seed=seed, name=name)
     return make
