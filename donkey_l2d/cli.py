@@ -170,10 +170,19 @@ def _cmd_suite(args) -> int:
 def _add_detector(sub) -> None:
     p = sub.add_parser("calibrate-detector",
                        help="dark fraction over a tub recorded on the track: pick a threshold")
-    p.add_argument("tub", help="a tub folder (drive a few clean laps first)")
+    p.add_argument("tub", help="a tub recorded on the track, e.g. data/manual-<time> from "
+                   "`python manage.py drive --manual` (drive a few clean laps)")
+    p.add_argument("--car", default=None,
+                   help="the car folder whose config.py + myconfig.py give the detector strip "
+                   "(DETECTOR_ROWS, DETECTOR_SIDE_MARGIN) and thresholds (default: the current "
+                   "folder if it holds a config.py, else the detector's defaults)")
     p.add_argument("--plot", default=None, help="PNG to write (default: <tub>/dark_fraction.png)")
-    p.add_argument("--dark-level", type=int, default=70)
-    p.add_argument("--min-dark-fraction", type=float, default=0.10)
+    p.add_argument("--dark-level", type=int, default=None,
+                   help="a pixel is dark when R, G and B are all below this (default: the "
+                   "car's DETECTOR_DARK_LEVEL)")
+    p.add_argument("--min-dark-fraction", type=float, default=None,
+                   help="the threshold to compare with (default: the car's "
+                   "DETECTOR_MIN_DARK_FRACTION)")
 
 
 def _add_car(sub) -> None:
@@ -182,6 +191,25 @@ def _add_car(sub) -> None:
     p = sub.add_parser("createcar", help="make an L2D car folder (no install-template needed)")
     p.add_argument("--path", required=True, help="the car folder to create, e.g. ~/mycar")
     p.add_argument("--overwrite", action="store_true", help="replace manage.py and config.py")
+
+
+def _add_check_hardware(sub) -> None:
+    p = sub.add_parser("check-hardware", allow_abbrev=False,
+                       help="try the real car's camera, detector strip, odometry, servo/ESC "
+                       "and buttons: one PASS/FAIL line each, exit 1 on any failure")
+    p.add_argument("--car", default=".", help="the car folder (config.py + myconfig.py)")
+    p.add_argument("--only", default=None,
+                   help="comma-separated checks: camera,detector,odometry,pwm,buttons (all)")
+    p.add_argument("--yes", action="store_true",
+                   help="answer yes to the questions (wheels off the ground, ready to push)")
+    p.add_argument("--seconds", type=float, default=5.0,
+                   help="how long to push the car and to wait for the button presses")
+
+
+def _cmd_check_hardware(args) -> int:
+    from .check_hardware import run
+
+    return run(args)
 
 
 def _cmd_install_template(args) -> int:
@@ -243,11 +271,39 @@ def _cmd_calibrate_detector(args) -> int:
     tub = Path(args.tub)
     if not (tub / "manifest.json").exists():
         raise ValueError(f"{tub} is not a donkeycar tub (no manifest.json)")
+    s, car = _detector_settings(args.car)
+    source = f"{car}/config.py + myconfig.py" if car else \
+        "the detector's defaults (no --car, no config.py here)"
+    level = s.DETECTOR_DARK_LEVEL if args.dark_level is None else args.dark_level
+    threshold = s.DETECTOR_MIN_DARK_FRACTION if args.min_dark_fraction is None \
+        else args.min_dark_fraction
+    print(f"detector from {source}: the bottom {s.DETECTOR_ROWS} rows minus "
+          f"{s.DETECTOR_SIDE_MARGIN} px each side, dark below {level}, threshold {threshold}")
     plot = args.plot or str(tub / "dark_fraction.png")
-    calibrate_detector(tub, out_png=plot, dark_level=args.dark_level,
-                       min_dark_fraction=args.min_dark_fraction)
+    result = calibrate_detector(tub, out_png=plot, roi=(s.DETECTOR_ROWS, s.DETECTOR_SIDE_MARGIN),
+                                dark_level=level, min_dark_fraction=threshold)
     print(f"plot: {plot}")
+    if car:
+        print(f"to use the suggestion: DETECTOR_MIN_DARK_FRACTION = "
+              f"{result['suggested_min_dark_fraction']} in {car}/myconfig.py")
     return 0
+
+
+def _detector_settings(car: str | None):
+    """(the car's L2DSettings, its folder), so the strip calibrated is the strip the car's
+    detector watches; (the defaults, None) outside a car folder."""
+    from pathlib import Path
+
+    from ._donkeycar import load_car_config
+    from .config import L2DSettings
+
+    if car is None:
+        if not Path("config.py").is_file():
+            return L2DSettings(), None
+        car = "."
+    if not (Path(car) / "config.py").is_file():
+        raise ValueError(f"--car {car}: no config.py there (a car folder holds one)")
+    return L2DSettings.from_cfg(load_car_config(car)), Path(car).resolve()
 
 
 def _cmd_loop(args) -> int:
@@ -357,6 +413,7 @@ def main(argv: list[str] | None = None) -> int:
     _add_bench(sub)
     _add_car(sub)
     _add_detector(sub)
+    _add_check_hardware(sub)
     imitation_cli.add_parser(sub)
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
@@ -364,6 +421,7 @@ def main(argv: list[str] | None = None) -> int:
         commands = {"demo": _cmd_demo, "bench": _cmd_bench, "createcar": _cmd_createcar,
                     "install-template": _cmd_install_template,
                     "calibrate-detector": _cmd_calibrate_detector,
+                    "check-hardware": _cmd_check_hardware,
                     "train-imitation": imitation_cli.run}
         return commands[args.command](args)
     except (TrackError, ValueError, PermissionError, RuntimeError) as e:

@@ -30,6 +30,8 @@ class L2DSettings:
     L2D_TASK: str = "steer"
     L2D_MAX_EPISODE_STEPS: int = 1000
     L2D_WARMUP_STEPS: int = 20
+    L2D_ODOMETRY_LOST_STEPS: int = 3
+    L2D_NOT_MOVING_STEPS: int = 60
     L2D_MODEL: str = "random"
     L2D_MODEL_PRESET: str | None = None
     L2D_CAR_ID: str = "car1"
@@ -51,6 +53,8 @@ class L2DSettings:
     # odometry on the real car: "t265" or "wheel"
     L2D_ODOMETRY: str = "t265"
     WHEELBASE_M: float = 0.175
+    T265_DISCOVER_S: float = 10.0
+    ENCODER_STALL_S: float = 0.5
     # buttons (web controller button names, joystick button names)
     L2D_START_BUTTON: str = "w1"
     L2D_STOP_BUTTON: str = "w2"
@@ -92,6 +96,8 @@ class L2DSettings:
         need(self.L2D_TASK in TASKS, "L2D_TASK", f"must be one of {', '.join(TASKS)}")
         need(self.L2D_MAX_EPISODE_STEPS >= 1, "L2D_MAX_EPISODE_STEPS", "must be >= 1")
         need(self.L2D_WARMUP_STEPS >= 0, "L2D_WARMUP_STEPS", "must be >= 0")
+        need(self.L2D_ODOMETRY_LOST_STEPS >= 1, "L2D_ODOMETRY_LOST_STEPS", "must be >= 1")
+        need(self.L2D_NOT_MOVING_STEPS >= 1, "L2D_NOT_MOVING_STEPS", "must be >= 1")
         need(0 < self.DRIVE_LOOP_HZ <= 200, "DRIVE_LOOP_HZ", "must be in (0, 200]")
         need(0 <= self.PD_MAX_THROTTLE <= 1, "PD_MAX_THROTTLE", "must be in [0, 1]")
         need(self.PD_MIN_THROTTLE < self.PD_MAX_THROTTLE, "PD_MIN_THROTTLE",
@@ -101,6 +107,8 @@ class L2DSettings:
              "must be in (0, 1)")
         need(self.L2D_MAX_MESSAGE_MB >= 1, "L2D_MAX_MESSAGE_MB", "must be >= 1")
         need(self.L2D_ODOMETRY in ("t265", "wheel"), "L2D_ODOMETRY", "must be 't265' or 'wheel'")
+        need(self.T265_DISCOVER_S >= 0, "T265_DISCOVER_S", "must be >= 0")
+        need(self.ENCODER_STALL_S > 0, "ENCODER_STALL_S", "must be > 0")
         need(bool(self.L2D_CAR_ID) and "/" not in self.L2D_CAR_ID and "+" not in self.L2D_CAR_ID
              and "#" not in self.L2D_CAR_ID, "L2D_CAR_ID",
              "must be a non-empty name without '/', '+' or '#'")

@@ -20,13 +20,13 @@ from pathlib import Path
 from typing import Any
 
 from . import channels as ch
-from ._donkeycar import new_vehicle
 from .agents import PolicyContext, load_policy
 from .config import ConfigError, L2DSettings
 from .hardware import HardwareError
 from .parts.episode import EpisodeManager
 from .parts.pilot import PilotPart
 from .parts.recorder import RECORDER_INPUTS, EpisodeRecorder
+from .safe_stop import new_safe_vehicle
 from .tasks import get_task
 
 logger = logging.getLogger(__name__)
@@ -99,26 +99,27 @@ def _one_torch_thread() -> None:
     """The policy runs one frame at a time: one intra-op thread is fastest, leaves the other
     cores to the camera and the loop, and (OpenMP's setting is per thread) keeps a car that
     runs as a thread of a trainer process (benchmarks) from slowing the trainer's training
-    1.5x, as an idle OpenMP team of a second thread did in our measurements."""
-    import torch
-
-    torch.set_num_threads(1)
+    1.5x, as an idle OpenMP team of a second thread did in our measurements. A policy without
+    torch (random, expert) leaves torch unimported: a second of start-up and ~30 MB on a Pi."""
+    torch = sys.modules.get("torch")
+    if torch is not None:
+        torch.set_num_threads(1)
 
 
 def _assemble(s, cfg, episodes, car_path, quiet, started, stop_event=None) -> _Built:
     task = get_task(s.L2D_TASK)
-    veh = new_vehicle()
+    veh = new_safe_vehicle()
     world = None
     if s.SIM:
         from .sim.parts import SimActuator, SimCamera, SimOdometry
         from .sim.world import SimConfig, SimWorld
 
         world = SimWorld(SimConfig(track=s.SIM_TRACK, seed=s.SIM_SEED))
-    _one_torch_thread()
     policy, agent = load_policy(s.L2D_MODEL, PolicyContext(task=task, seed=s.SIM_SEED,
                                                            world=world,
                                                            preset=s.L2D_MODEL_PRESET),
                                 models_dir=Path(car_path) / s.MODELS_PATH)
+    _one_torch_thread()
 
     if s.SIM:
         sensors = [(SimCamera(world), [], [ch.CAM_IMAGE], False),
@@ -128,16 +129,16 @@ def _assemble(s, cfg, episodes, car_path, quiet, started, stop_event=None) -> _B
 
         odometry_parts = make_real_odometry(cfg, s)  # first: an L2D car most often lacks a T265
         started.extend(p for p, *_ in odometry_parts)
-        camera = make_camera(cfg)
-        started.append(camera)
-        sensors = [(camera, [], [ch.CAM_IMAGE], True), *odometry_parts]
+        camera_parts = make_camera(cfg)
+        started.extend(p for p, *_ in camera_parts)
+        sensors = [*camera_parts, *odometry_parts]
     for part, inputs, outputs, threaded in sensors:
         veh.add(part, inputs=inputs, outputs=outputs, threaded=threaded)
     odometry = sensors[-1][0]
     if not s.SIM:
         from .hardware import add_buttons
 
-        add_buttons(veh, s, started)
+        add_buttons(veh, cfg, s, started)
 
     pd, gate, detector = s.control_parts()
     pilot = PilotPart(policy, task)
@@ -154,15 +155,20 @@ def _assemble(s, cfg, episodes, car_path, quiet, started, stop_event=None) -> _B
     manager = EpisodeManager(task, max_steps=s.L2D_MAX_EPISODE_STEPS,
                              warmup_steps=s.L2D_WARMUP_STEPS, auto_start=s.SIM,
                              max_episodes=episodes, on_reset=on_reset,
-                             ready_check=link.ready if link else None)
+                             ready_check=link.ready if link else None,
+                             min_dark_fraction=detector.min_dark_fraction,
+                             odometry_lost_steps=s.L2D_ODOMETRY_LOST_STEPS,
+                             not_moving_steps=s.L2D_NOT_MOVING_STEPS,
+                             on_refuse=None if quiet else lambda line: print(line, flush=True))
     recorder = EpisodeRecorder(
         s.data_path(car_path),
         metadata={"car_id": s.L2D_CAR_ID, "task": task.name, "model": agent,
                   "world": f"sim {world.track.name}" if world else "real"})
     veh.add(detector, inputs=[ch.CAM_IMAGE, ch.USER_STOP],
             outputs=[ch.DISENGAGED, ch.DARK_FRACTION])
-    veh.add(manager, inputs=[ch.DISENGAGED, ch.SPEED, ch.USER_START, ch.USER_STOP],
-            outputs=ch.EPISODE)
+    manager.on_end = recorder.episode_ended  # the tub says why its episode ended
+    veh.add(manager, inputs=[ch.DISENGAGED, ch.SPEED, ch.USER_START, ch.USER_STOP,
+                             ch.CONFIDENCE, ch.DARK_FRACTION], outputs=ch.EPISODE)
     veh.add(pilot, inputs=[ch.CAM_IMAGE, ch.SPEED, ch.EPISODE_DRIVING],
             outputs=[ch.PILOT_ANGLE, ch.PILOT_SPEED, ch.POLICY_VERSION])
     veh.add(pd, inputs=[ch.PILOT_SPEED, ch.SPEED], outputs=[ch.PILOT_THROTTLE])
@@ -174,9 +180,11 @@ def _assemble(s, cfg, episodes, car_path, quiet, started, stop_event=None) -> _B
         from .hardware import make_actuators
 
         actuators = make_actuators(cfg)
-    for part, inputs, threaded in actuators:
+    for part, inputs, _threaded in actuators:
+        # run in the loop, not threaded: donkeycar's PWM threads spin without sleeping, and a
+        # pulse written by the loop cannot race the neutral pulse of a stop
         started.append(part)
-        veh.add(part, inputs=inputs, threaded=threaded)
+        veh.add_motor(part, inputs=inputs)
     veh.add(recorder, inputs=RECORDER_INPUTS)
     _report_episodes(manager, recorder, veh, quiet, link)
     if s.SIM and not s.SIM_REALTIME:
@@ -275,8 +283,8 @@ def _add_link(veh, s: L2DSettings, agent: str, policy, pilot: PilotPart, car_pat
                    tls_ca=s.L2D_BROKER_TLS_CA or None, resend_after_s=s.L2D_RESEND_AFTER_S,
                    limits=_limits(s.L2D_MAX_MESSAGE_MB))
     started.append(link)
-    veh.add(link, outputs=[ch.LINK_CONNECTED, ch.LINK_WEIGHTS_VERSION, ch.LINK_PENDING],
-            threaded=True)
+    veh.add_last(link, outputs=[ch.LINK_CONNECTED, ch.LINK_WEIGHTS_VERSION, ch.LINK_PENDING],
+                 threaded=True)  # shut down last: its flush may take seconds
     return _LinkGate(link, pilot, s.TRAIN_WHILE_DRIVING, quiet)
 
 
@@ -288,7 +296,7 @@ def _report_episodes(manager: EpisodeManager, recorder: EpisodeRecorder, veh, qu
             link.episode_done(path)
         summary = manager.history[-1]
         if not quiet:
-            how = "disengaged" if summary["terminal"] else "time limit"
+            how = summary["end_reason"].replace("_", " ")
             print(f"episode {len(manager.history)}: {summary['steps']} steps, return "
                   f"{summary['return']:.1f} ({how}) -> {path}", flush=True)
         if manager.done:

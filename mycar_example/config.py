@@ -25,7 +25,13 @@ L2D_MODEL_PRESET = None        # the agent's preset, as the trainer's --preset (
 L2D_TASK = "steer"             # "steer" (Task 1: hold 0.5 m/s, learn steering) or
                                # "speed" (Task 3: the policy sets speed too, reward ~ speed)
 L2D_MAX_EPISODE_STEPS = 1000   # time limit per episode (a truncation, not a terminal state)
-L2D_WARMUP_STEPS = 20          # steps standing still before each episode (not recorded)
+L2D_WARMUP_STEPS = 20          # steps standing still before each episode (not recorded); at
+                               # its end the episode starts only if the odometry tracks and
+                               # the detector sees the track (else one line says what to fix)
+L2D_ODOMETRY_LOST_STEPS = 3    # odometry lost (speed NaN or confidence 0) this many steps in a
+                               # row ends the episode truncated; lost steps pay 0
+L2D_NOT_MOVING_STEPS = 60      # measured speed < 0.05 m/s this many steps in a row (3 s, the
+                               # launch included) ends the episode truncated: stuck, ESC off
 L2D_CAR_ID = "car1"            # names this car on the MQTT broker: l2d/<car id>/...
 DRIVE_LOOP_HZ = 20             # control rate of the real L2D car
 
@@ -51,29 +57,60 @@ DETECTOR_DEBOUNCE = 2
 
 # --- odometry: speed (and pose) for the PD controller ---------------------------------------------
 L2D_ODOMETRY = "t265"          # "t265" (Intel RealSense T265; needs librealsense 2.53.1) or
-                               # "wheel" (donkeycar's wheel-encoder odometry)
+                               # "wheel" (donkeycar's wheel-encoder odometry, settings below)
 WHEELBASE_M = 0.175            # HSP 94186
+T265_DISCOVER_S = 10.0         # wait this long for a T265 that is still booting (a freshly
+                               # powered T265 shows up as a Movidius device for a few seconds)
+# Wheel encoder (L2D_ODOMETRY = "wheel"): donkeycar's BicyclePose reads these names.
+ENCODER_TYPE = "GPIO"          # "GPIO" (a pin on the Pi), "arduino" (serial) or "MOCK" (tests)
+ODOM_PIN = 13                  # GPIO: board pin of the encoder, donkeycar pin id style
+ODOM_SERIAL = "/dev/ttyACM0"   # arduino: serial port of the microcontroller
+ODOM_SERIAL_BAUDRATE = 115200
+ENCODER_PPR = 20               # encoder ticks per revolution of the shaft it reads
+ENCODER_DEBOUNCE_NS = 0        # ignore ticks closer than this (noisy optical encoders)
+WHEEL_RADIUS = 0.0315          # m, of the wheel the encoder turns with: measure yours
+TACHOMETER_MODE = 2            # 1: ticks only count forward; 2: the throttle's sign gives it
+ODOM_SMOOTHING = 1             # readings averaged for the speed
+ODOM_DEBUG = False
+MOCK_TICKS_PER_SECOND = 100    # MOCK encoder: ticks per second at full throttle
+MAX_STEERING_ANGLE = 0.4       # rad, tyre angle at full lock (BicyclePose's pose only)
+ENCODER_STALL_S = 0.5          # no ticks this long while throttle >= PD_START_THROTTLE: the
+                               # encoder is taken as dead, speed unknown, throttle 0
 
 # --- buttons: start an episode / disengage by hand ------------------------------------------
 # Web controller (http://<car>.local:8887): buttons w1..w5.
 WEB_CONTROL_PORT = 8887
 L2D_START_BUTTON = "w1"
 L2D_STOP_BUTTON = "w2"
-L2D_USE_JOYSTICK = False       # a PS4-style joystick: start/stop buttons below
+L2D_USE_JOYSTICK = False       # a joystick too: start/stop buttons below
 L2D_JOYSTICK_START_BUTTON = "cross"
 L2D_JOYSTICK_STOP_BUTTON = "circle"
+# The joystick itself (donkeycar's names): in RL episodes it never drives the motor; in a
+# manual drive its throttle is scaled by JOYSTICK_MAX_THROTTLE.
+CONTROLLER_TYPE = "ps4"        # ps3, ps3sixad, ps4, nimbus, xbox, xboxswapped, wiiu, F710, rc3
+JOYSTICK_DEVICE_FILE = "/dev/input/js0"
+JOYSTICK_MAX_THROTTLE = 0.3
+JOYSTICK_STEERING_SCALE = 1.0
+JOYSTICK_THROTTLE_DIR = -1.0   # -1: pushing the stick forward is forward
+JOYSTICK_DEADZONE = 0.01
 
 # --- camera (real car) ----------------------------------------------------------------------
-CAMERA_TYPE = "PICAM"          # PICAM, WEBCAM, CVCAM or MOCK
-IMAGE_W = 160
+CAMERA_TYPE = "PICAM"          # PICAM (Pi camera, picamera2), CSIC (Jetson CSI), WEBCAM,
+                               # CVCAM (OpenCV; frames are converted from BGR) or MOCK
+IMAGE_W = 160                  # L2D's detector strip and policies need 160 x 120 x 3
 IMAGE_H = 120
 IMAGE_DEPTH = 3
+BGR2RGB = False                # True: convert another camera's BGR frames to RGB
+CSIC_CAM_GSTREAMER_FLIP_PARM = 0  # CSIC: 0 none, 2 flip vertically (donkeycar's values)
 CAMERA_FRAMERATE = 20
 CAMERA_VFLIP = False
 CAMERA_HFLIP = False
 CAMERA_INDEX = 0
 
 # --- actuators (real car): servo + ESC through a PCA9685 ---------------------------------------
+# A dict in myconfig.py replaces this whole dict: copy all of it. Older cars' I2C_SERVO
+# settings (STEERING_CHANNEL, THROTTLE_CHANNEL, PCA9685_I2C_ADDR/BUSNUM, *_PWM) still work.
+# Calibrate the pulses with `python calibrate.py drive` (donkeycar's web calibration page).
 DRIVE_TRAIN_TYPE = "PWM_STEERING_THROTTLE"
 PWM_STEERING_THROTTLE = {
     "PWM_STEERING_PIN": "PCA9685.1:40.1",
@@ -88,6 +125,8 @@ PWM_STEERING_THROTTLE = {
     "THROTTLE_STOPPED_PWM": 370,
     "THROTTLE_REVERSE_PWM": 220,
 }
+DONKEY_GYM = False             # read by donkeycar's calibrate.py (this car is not its gym)
+MAX_LOOPS = None               # read by donkeycar's calibrate.py: run until Ctrl-C
 
 # --- link to the trainer (donkey-l2d-trainer on your workstation) ----------------------------
 # With a broker the car ships each episode to the trainer and drives with the weights it sends

@@ -3,7 +3,7 @@
 An L2D car: learns to drive with reinforcement learning (donkey-l2d).
 
 Usage:
-    manage.py drive [--model=<name|file>] [--sim] [--track=<track>] [--episodes=<n>] [--broker=<url>] [--myconfig=<file>]
+    manage.py drive [--model=<name|file>] [--sim] [--track=<track>] [--episodes=<n>] [--broker=<url>] [--myconfig=<file>] [--manual]
     manage.py (-h | --help)
 
 Options:
@@ -16,9 +16,12 @@ Options:
     --broker=<url>         The trainer's MQTT broker, mqtt://host:port or mqtts://host:port.
                            Default: L2D_BROKER_URL. Credentials come from myconfig.py only.
     --myconfig=<file>      Settings that override config.py [default: myconfig.py].
+    --manual               Drive by hand from the web controller (or the joystick), throttle
+                           capped at PD_MAX_THROTTLE, recording a tub per session in
+                           data/manual-<time> (for calibrate-detector); with --sim, the sim.
 
-The wiring lives in the donkey-l2d package (donkey_l2d.vehicle), so upgrading the plugin
-upgrades this car; this file only parses the command line.
+The wiring lives in the donkey-l2d package (donkey_l2d.vehicle, .manual_drive), so upgrading
+the plugin upgrades this car; this file only parses the command line.
 """
 import os
 import sys
@@ -26,6 +29,7 @@ import sys
 from docopt import docopt
 
 from donkey_l2d._donkeycar import load_car_config
+from donkey_l2d.manual_drive import main_manual
 from donkey_l2d.vehicle import main_drive
 
 if __name__ == "__main__":
@@ -33,4 +37,4 @@ if __name__ == "__main__":
     car_dir = os.path.dirname(os.path.abspath(__file__))
     cfg = load_car_config(car_dir, args["--myconfig"])
     if args["drive"]:
-        sys.exit(main_drive(cfg, args))
+        sys.exit(main_manual(cfg, args) if args["--manual"] else main_drive(cfg, args))

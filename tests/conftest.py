@@ -52,3 +52,40 @@ def embedded_broker_auth():
 
     with EmbeddedBroker(users=MQTT_USERS) as broker:
         yield broker
+
+
+# -- fake hardware (tests/fakehw): vendor libraries faked, donkeycar's parts real -----------------
+FAKEHW = os.path.join(os.path.dirname(__file__), "fakehw")
+_FAKED = ("picamera2", "libcamera", "pyrealsense2", "Adafruit_PureIO", "fakehw_state")
+
+
+@pytest.fixture
+def fake_hw(tmp_path, monkeypatch):
+    """The fake camera, I2C bus and T265 first on sys.path (and on PYTHONPATH for car
+    subprocesses); yields the shared state module, its event log in ``tmp_path``."""
+    import sys
+
+    monkeypatch.syspath_prepend(FAKEHW)
+    monkeypatch.setenv("PYTHONPATH", os.pathsep.join(
+        [FAKEHW, *filter(None, [os.environ.get("PYTHONPATH")])]))
+    monkeypatch.setenv("FAKEHW_LOG", str(tmp_path / "fakehw.jsonl"))
+    for name in list(sys.modules):
+        if name.split(".")[0] in _FAKED:
+            monkeypatch.delitem(sys.modules, name)
+    import fakehw_state
+
+    yield fakehw_state
+    for name in list(sys.modules):
+        if name.split(".")[0] in _FAKED:
+            del sys.modules[name]
+
+
+@pytest.fixture
+def joystick_device(tmp_path, monkeypatch):
+    """A PS4 pad's js0 device file (tests/fakejs.py) with button 0 (cross) down queued in it;
+    write other events to it before the joystick opens."""
+    from fakejs import JS_BUTTON, fake_ps4, js_event
+
+    dev = tmp_path / "js0"
+    dev.write_bytes(js_event(1, JS_BUTTON, 0))
+    return fake_ps4(dev, monkeypatch)

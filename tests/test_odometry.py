@@ -408,7 +408,7 @@ def test_pyrealsense2_not_installed(monkeypatch):
     with pytest.raises(OdometryError, match="not installed") as err:
         T265Odometry()
     msg = str(err.value)
-    for words in ("pip install 'donkey-l2d[t265]'", "2.53.1", "-DBUILD_PYTHON_BINDINGS=ON",
+    for words in ("v2.53.1", "-DBUILD_PYTHON_BINDINGS=ON", "udev rules",
                   "2.54", "Python 3.11", "libusb-1.0"):
         assert words in msg
 

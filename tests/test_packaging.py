@@ -31,3 +31,15 @@ def test_wheel_installs_and_runs_outside_the_source_tree(tmp_path):
     out = subprocess.run([sys.executable, "-c", code, str(target)], cwd=tmp_path, env=env,
                          check=True, capture_output=True, text=True).stdout
     assert out.strip() == "Track 1 5.99"
+
+
+def test_no_extra_installs_a_pyrealsense2_without_t265_support():
+    """PyPI's pyrealsense2 starts at 2.54, which dropped the T265: an extra naming it would
+    install a binding that cannot open the car's odometry (the README says how to build)."""
+    import configparser
+
+    cfg = configparser.ConfigParser()
+    cfg.read(ROOT / "setup.cfg")
+    extras = cfg["options.extras_require"]
+    assert not [name for name in extras if "pyrealsense2" in extras[name]]
+    assert "Adafruit_PCA9685" in extras["pi"]

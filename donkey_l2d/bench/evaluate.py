@@ -20,7 +20,6 @@ import numpy as np
 from ..tasks import FULL_RETURN, MAX_EPISODE_STEPS, get_task
 
 WARMUP_STEPS = 20  #: the car's warm-up standing still (L2D_FACTS)
-RESTART_SEED_STRIDE = 100_003  #: seed step when a start is redrawn (far from other episodes)
 
 
 def load_policy_file(path: str | Path, task: str = "steer", deterministic: bool = True):
@@ -60,18 +59,15 @@ def run_episode(policy, env, seed: int, max_steps: int | None = None,
             "lap_times": [round(t, 3) for t in truth["lap_times"]]}
 
 
-def _clean_start(env, seed: int, tries: int = 5):
-    """Reset; if the detector already reads "off track" at the start pose (the sim's glare
-    lighting, ~3 % of draws, fools the fixed threshold), redraw the conditions, as an operator
-    would look and restart: the episode would end at its first step whatever the policy did."""
-    from ..envs.l2d_env import INFO_DARK_FRACTION
+def _clean_start(env, seed: int):
+    """Reset; the env redraws a start the detector reads as "off track" (the sim's glare
+    lighting, 3 % of draws, can fool the fixed threshold), as an operator would look and
+    restart. (observation, the world seed the episode ran on, redraws)."""
+    from ..envs.l2d_env import INFO_START_REDRAWS, RESTART_SEED_STRIDE
 
-    for k in range(tries):
-        obs, info = env.reset(seed=seed + k * RESTART_SEED_STRIDE)
-        if info[INFO_DARK_FRACTION] >= env.detector.min_dark_fraction:
-            return obs, seed + k * RESTART_SEED_STRIDE, k
-    raise RuntimeError(f"the detector reads off-track at the start for {tries} draws from seed "
-                       f"{seed}: check the detector settings")
+    obs, info = env.reset(seed=seed)
+    k = info[INFO_START_REDRAWS]
+    return obs, seed + k * RESTART_SEED_STRIDE, k
 
 
 def evaluate_returns(policy, track: str, episodes: int = 5, seed: int = 1000,

@@ -15,7 +15,18 @@ One ``step(action)`` is one 20 Hz control period of the car:
    (camera + T265-like odometry);
 5. ``DisengagementDetector.run(image)`` on the new frame (image only: no ground truth);
 6. ``reward = task.reward(measured_speed, disengaged)``; ``terminated = disengaged``;
-   ``truncated = steps >= max_episode_steps and not terminated``.
+   ``truncated = steps >= max_episode_steps and not terminated``; also truncated, with reward
+   0, when the car has stood (measured speed < 0.05 m/s) for ``L2D_NOT_MOVING_STEPS`` steps
+   in a row, as on the car (``parts/episode.py``, :class:`MotionGuard`; the sim's odometry
+   never loses track, so the car's other truncation, odometry lost, does not arise).
+
+Reset is the car's start: the world is reset, ``warmup_steps`` periods of standing still,
+then the start check of the car: a start pose the detector reads as off track (the sim's glare
+lighting, 3 % of draws, can fool the fixed threshold) would end the episode at its first step
+whatever the policy did, so its conditions are redrawn, as the car's sim does and as an
+operator would; the reset ``info`` counts the redraws (``start_redraws``). Redraw k of a
+``reset(seed=s)`` uses the world seed ``s + k * RESTART_SEED_STRIDE``, so a seed still gives
+one start.
 
 Step alignment is the car's (``parts/episode.py``): env step k applies the action chosen on
 observation o_k and returns o_{k+1} with the reward that action earned, i.e. the car's record
@@ -58,6 +69,7 @@ from gymnasium import spaces
 from .. import channels as ch
 from ..config import L2DSettings
 from ..parts.disengagement import dark_fraction
+from ..parts.episode import START_DRAWS, MotionGuard, camera_problem
 from ..sim.camera import CameraModel
 from ..sim.world import Observation, SimConfig, SimWorld, Truth
 from ..tasks import MAX_EPISODE_STEPS, Preprocess, Task, get_task
@@ -70,6 +82,10 @@ INFO_ANGLE = ch.ANGLE
 INFO_THROTTLE = ch.THROTTLE
 #: sim-only ground truth: for analysis and benchmarks, never for the policy
 INFO_TRUTH = "truth"
+#: reset info only: start conditions redrawn because the detector read the start as off track
+INFO_START_REDRAWS = "start_redraws"
+#: world seed step between a seeded reset's redrawn starts (far from other episodes' seeds)
+RESTART_SEED_STRIDE = 100_003
 
 FIXED_TRACKS = ("1", "2", "3")
 RANDOM_TRACK = "random"
@@ -154,6 +170,8 @@ class L2DEnv(gym.Env):
         self.settings.check()
         self._sim_config = sim_config if sim_config is not None else SimConfig()
         self.pd, self.gate, self.detector = self.settings.control_parts()
+        self.guard = MotionGuard(self.settings.L2D_ODOMETRY_LOST_STEPS,
+                                 self.settings.L2D_NOT_MOVING_STEPS)
         self.preprocess = Preprocess()
         self.action_space = spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)
         self.observation_space = self._make_observation_space()
@@ -193,16 +211,32 @@ class L2DEnv(gym.Env):
             world_seed = int(self.np_random.integers(2**63))
         self._started = True
         world = self._world_for_episode(new_run)
-        obs = world.reset(seed=world_seed)
-        if new_run:
-            world.car.replace_battery()
-        self.pd.reset()
-        self.detector.reset()
-        for _ in range(self.warmup_steps):
-            obs = self._stand_still(obs)
+        obs, frac, redraws = self._start(world, world_seed, new_run)
         self._obs, self._ended, self.steps = obs, False, 0
-        frac = dark_fraction(obs.image, self.detector.roi, self.detector.dark_level)
-        return self._observation(obs), self._info(-1, frac, 0.0, 0.0, 0.0)
+        info = self._info(-1, frac, 0.0, 0.0, 0.0)
+        info[INFO_START_REDRAWS] = redraws
+        return self._observation(obs), info
+
+    def _start(self, world: SimWorld, seed: int | None, new_run: bool
+               ) -> tuple[Observation, float, int]:
+        """(observation, dark fraction, redraws) of a start the detector reads as on track
+        (the module docstring says why and how it redraws)."""
+        for k in range(START_DRAWS):
+            obs = world.reset(seed=None if seed is None else seed + k * RESTART_SEED_STRIDE)
+            if new_run:
+                world.car.replace_battery()
+            self.pd.reset()
+            self.detector.reset()
+            self.guard.reset()
+            for _ in range(self.warmup_steps):
+                obs = self._stand_still(obs)
+            frac = dark_fraction(obs.image, self.detector.roi, self.detector.dark_level)
+            if camera_problem(self.detector.disengaged, frac,
+                              self.detector.min_dark_fraction) is None:
+                return obs, frac, k
+        raise RuntimeError(f"L2DEnv.reset: the detector reads off track at the start pose in "
+                           f"{START_DRAWS} lighting draws (seed {seed}): check the detector "
+                           "settings")
 
     def _world_for_episode(self, new_run: bool) -> SimWorld:
         if self.track == RANDOM_TRACK and self.track_seed is None:
@@ -236,10 +270,11 @@ class L2DEnv(gym.Env):
         self.world.step(angle, throttle)
         obs = self.world.observe()
         disengaged, frac = self.detector.run(obs.image)
-        reward = self.task.reward(obs.speed, disengaged)
         k, self.steps = self.steps, self.steps + 1
         terminated = bool(disengaged)
-        truncated = self.steps >= self.max_episode_steps and not terminated
+        standing = self.guard.update(obs.speed, None) is not None and not terminated
+        reward = 0.0 if standing else self.task.reward(obs.speed, disengaged)
+        truncated = not terminated and (standing or self.steps >= self.max_episode_steps)
         self._obs, self._ended = obs, terminated or truncated
         return (self._observation(obs), float(reward), terminated, truncated,
                 self._info(k, frac, setpoint, angle, throttle))

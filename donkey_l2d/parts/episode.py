@@ -8,7 +8,13 @@ while DRIVING.
 Step bookkeeping (one record per action): at driving step k the policy acts on observation
 o_k; at step k+1 the reward of that action is computed from o_{k+1} (did the car leave the
 track? how fast is it?). An episode of N actions therefore has N records; the last one is
-``terminal`` (disengaged) or ``truncated`` (time limit), never both.
+``terminal`` (disengaged, manual stop) or ``truncated`` (time limit, odometry lost, not
+moving), never both; ``history`` says which (``end_reason``).
+
+Episodes only count what happened: an episode starts only when the odometry tracks and the
+detector reads on-track at the start pose (:func:`odometry_problem`, :func:`camera_problem`,
+checked at the end of the warm-up), and ends truncated once the car can no longer be measured
+or has stopped moving (:class:`MotionGuard`), so standing still never earns a return.
 """
 
 from __future__ import annotations
@@ -22,8 +28,16 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 from ..tasks import MAX_EPISODE_STEPS, Task, get_task
+from .disengagement import DEFAULT_MIN_DARK_FRACTION
 
 logger = logging.getLogger(__name__)
+
+#: below this measured speed (m/s) the car stands: a sixth of Task 3's slowest set-point
+#: (0.3 m/s) and over 3 sigma of the sensor noise at rest (sim 0.015 m/s)
+NOT_MOVING_SPEED = 0.05
+#: lighting draws the sim tries for one start: glare (3 % of draws) only sometimes fools the
+#: detector at the start pose, so this many failures in a row mean its settings are wrong
+START_DRAWS = 5
 
 
 class State(enum.StrEnum):
@@ -33,6 +47,92 @@ class State(enum.StrEnum):
     DRIVING = "driving"
     ENDED = "ended"  #: one loop: the recorder closes the episode
     UPLOADING = "uploading"  #: the episode is handed to the link (non-blocking)
+
+
+class EndReason(enum.StrEnum):
+    DISENGAGED = "disengaged"  #: the detector saw the car leave the track (terminal)
+    MANUAL_STOP = "manual_stop"  #: the stop button (terminal)
+    TIME_LIMIT = "time_limit"  #: truncated
+    ODOMETRY_LOST = "odometry_lost"  #: truncated: the speed can no longer be measured
+    NOT_MOVING = "not_moving"  #: truncated: the car stands while it should drive
+
+    @property
+    def terminal(self) -> bool:
+        return self in (EndReason.DISENGAGED, EndReason.MANUAL_STOP)
+
+
+def odometry_lost(speed: float | None, confidence: float | None) -> bool:
+    """The odometry parts' "stale or lost" signal: speed NaN or confidence 0. A ``None``
+    confidence is a source that reports none: its speed alone decides."""
+    return speed is None or not math.isfinite(speed) or confidence == 0
+
+
+def odometry_problem(speed: float | None, confidence: float | None) -> str | None:
+    """What to fix before an episode may start, or None: without a measured speed the PD holds
+    throttle 0 and the episode would be one of standing still."""
+    if not odometry_lost(speed, confidence):
+        return None
+    return (f"the odometry is not tracking (confidence {confidence}, speed {speed}): check the "
+            "T265's USB cable and give it a lit, textured view (wheel odometry: check the "
+            "encoder), wait a few seconds, then press start again")
+
+
+def camera_problem(disengaged: bool, dark_fraction: float | None,
+                   min_dark_fraction: float) -> str | None:
+    """What to fix before an episode may start, or None: a detector that reads "off track" at
+    the start pose (or did during the warm-up: it latches) would end the episode at its first
+    step with the off-track penalty, whatever the policy did. ``dark_fraction`` None: no
+    detector frame to judge (only the latch counts)."""
+    if dark_fraction is not None and not math.isfinite(dark_fraction):
+        return "the camera sends no frames: check its cable and CAMERA_TYPE in myconfig.py"
+    low = dark_fraction is not None and dark_fraction < min_dark_fraction
+    if not (low or disengaged):
+        return None
+    seen = (f"dark fraction {dark_fraction:.2f} < {min_dark_fraction:.2f}" if low else
+            f"the dark fraction fell below {min_dark_fraction:.2f} during the warm-up")
+    return (f"the camera does not see the track at the start pose ({seen}): place the car on "
+            "the track, or tune the detector to the room with donkey-l2d calibrate-detector "
+            "<tub>")
+
+
+class MotionGuard:
+    """Ends an episode whose steps no longer show a car driving; both ends are truncations
+    (no terminal penalty: nothing says the policy failed) that pay 0 on the ending step.
+
+    * Odometry lost (:func:`odometry_lost`) for ``lost_steps`` steps in a row. The PD answers a
+      lost speed with throttle 0, so the car stands while Task 1 would go on paying +1 per
+      step. The grace (default 3 steps, 0.15 s at 20 Hz) rides out one dropped sample (a USB
+      hiccup, an encoder reading that missed a loop) while the car still rolls; the lost
+      steps pay 0 meanwhile, since nothing measured that the car drove them. Longer outages
+      are already filtered by the odometry part (the T265 calls a pose stale after 0.25 s).
+    * Measured speed below :data:`NOT_MOVING_SPEED` for ``still_steps`` steps in a row (default
+      60, 3 s): stuck against something, ESC off, battery flat. The count starts with the
+      first action: the launch from rest takes about a second (sim: 0.05 m/s after 5 steps;
+      real car: 90 % of 0.5 m/s after 1.5 s), so a car standing 3 s in is not going anywhere,
+      and an episode of standing still earns at most ``still_steps - 1``, never 1000. Lost
+      steps neither count nor break this streak.
+    """
+
+    def __init__(self, lost_steps: int = 3, still_steps: int = 60) -> None:
+        if lost_steps < 1 or still_steps < 1:
+            raise ValueError(f"MotionGuard: need lost_steps >= 1 and still_steps >= 1, got "
+                             f"{lost_steps}, {still_steps}")
+        self.lost_steps = lost_steps
+        self.still_steps = still_steps
+        self.reset()
+
+    def reset(self) -> None:
+        self.lost = 0  #: consecutive steps with the odometry lost, up to this one
+        self.still = 0  #: consecutive measured steps below NOT_MOVING_SPEED
+
+    def update(self, speed: float | None, confidence: float | None) -> EndReason | None:
+        """One driving step's odometry; the reason to end the episode here, or None."""
+        if odometry_lost(speed, confidence):
+            self.lost += 1
+            return EndReason.ODOMETRY_LOST if self.lost >= self.lost_steps else None
+        self.lost = 0
+        self.still = self.still + 1 if speed < NOT_MOVING_SPEED else 0
+        return EndReason.NOT_MOVING if self.still >= self.still_steps else None
 
 
 @dataclass(frozen=True)
@@ -49,17 +149,28 @@ class StepOutput:
 
 
 class EpisodeManager:
-    """Part: ``run(disengaged, speed, start, stop) -> (state, driving, step, reward, terminal,
-    truncated, episode_id)``.
+    """Part: ``run(disengaged, speed, start, stop, confidence, dark_fraction) -> (state,
+    driving, step, reward, terminal, truncated, episode_id)``.
 
     ``start``: a start request (web-controller or joystick button on a real car; the sim sets
     ``auto_start``). ``stop``: a manual disengagement, ends a driving episode at once (same
-    as a detector disengagement: terminal). ``upload_check``: returns True while the finished
+    as a detector disengagement: terminal); during the warm-up it cancels the start.
+    ``confidence`` (odometry, None: the source reports none) and ``dark_fraction`` (the
+    detector's, of this loop's frame; None: not wired) feed the start check at the end of the
+    warm-up, whose frames show the start pose: an episode starts only with the odometry
+    tracking and the detector on-track (:func:`odometry_problem`, :func:`camera_problem`).
+    A failed check on a real car goes back to READY and hands ``on_refuse`` one line saying
+    what to fix (default: a logged warning); with ``auto_start`` (the sim) it calls
+    ``on_reset`` again, which redraws the lighting, and warms up anew (``start_redraws`` in
+    the summary; :data:`START_DRAWS` draws at most). While driving, :class:`MotionGuard`
+    (``odometry_lost_steps``, ``not_moving_steps``) ends an episode the car no longer
+    drives. ``upload_check``: returns True while the finished
     episode is still being handed over (the state is UPLOADING meanwhile; the loop keeps
     running). ``ready_check``: returns False while the policy waits for weights.
     Each ``history`` entry also says how long the car stood waiting before the episode
     (``policy_wait_s``: weights, uploads, the start button) and how long it drove
-    (``driving_s``), in wall-clock seconds.
+    (``driving_s``), in wall-clock seconds, and why it ended (``end_reason``, an
+    :class:`EndReason` value).
     ``on_reset``: called when a new episode begins (sim: reset the world; car: re-zero
     odometry) and ``on_end(summary)`` when it ends. ``max_episodes`` stops starting new
     episodes (``done`` turns True once the last one has ended).
@@ -70,7 +181,10 @@ class EpisodeManager:
                  ready_check: Callable[[], bool] | None = None,
                  upload_check: Callable[[], bool] | None = None,
                  on_reset: Callable[[], None] | None = None,
-                 on_end: Callable[[dict], None] | None = None) -> None:
+                 on_end: Callable[[dict], None] | None = None,
+                 min_dark_fraction: float = DEFAULT_MIN_DARK_FRACTION,
+                 odometry_lost_steps: int = 3, not_moving_steps: int = 60,
+                 on_refuse: Callable[[str], None] | None = None) -> None:
         if max_steps < 1 or warmup_steps < 0:
             raise ValueError(f"EpisodeManager: need max_steps >= 1 and warmup_steps >= 0, got "
                              f"{max_steps}, {warmup_steps}")
@@ -85,6 +199,9 @@ class EpisodeManager:
         self.upload_check = upload_check
         self.on_reset = on_reset
         self.on_end = on_end
+        self.min_dark_fraction = min_dark_fraction
+        self.guard = MotionGuard(odometry_lost_steps, not_moving_steps)
+        self.on_refuse = on_refuse or logger.warning
         self.clock = time.monotonic
         self._t_idle = self._t_start = self._t_drive = self.clock()
         self.episodes_done = 0
@@ -97,6 +214,8 @@ class EpisodeManager:
         self.step = -1
         self.warmup_left = self.warmup_steps
         self.ret = 0.0
+        self.start_redraws = 0
+        self.guard.reset()
 
     @property
     def done(self) -> bool:
@@ -104,27 +223,36 @@ class EpisodeManager:
 
     # --- the loop ------------------------------------------------------------------------
     def run(self, disengaged: bool | None = False, speed: float | None = 0.0,
-            start: bool | None = False, stop: bool | None = False) -> tuple:
-        out = self._advance(bool(disengaged), speed, bool(start), bool(stop))
+            start: bool | None = False, stop: bool | None = False,
+            confidence: float | None = None, dark_fraction: float | None = None) -> tuple:
+        out = self._advance(bool(disengaged), speed, bool(start), bool(stop), confidence,
+                            dark_fraction)
         return (out.state, out.driving, out.step, out.reward, out.terminal, out.truncated,
                 out.episode_id)
 
-    def _advance(self, disengaged: bool, speed: float | None, start: bool, stop: bool
-                 ) -> StepOutput:
+    def _advance(self, disengaged: bool, speed: float | None, start: bool, stop: bool,
+                 confidence: float | None, dark_fraction: float | None) -> StepOutput:
         if self.state in (State.ENDED, State.UPLOADING):
             uploading = self.upload_check is not None and self.upload_check()
             self.state = State.UPLOADING if uploading else State.READY
         just_started = False
         if self.state in (State.READY, State.WAITING_WEIGHTS):
             just_started = self._maybe_start(start)
+        if self.state == State.WARMUP and stop:
+            self._cancel_start("not starting: the stop button was pressed during the warm-up")
+        # the start loop never drives: this loop's sensors were read before on_reset
+        if self.state == State.WARMUP and self.warmup_left == 0 and not just_started:
+            problem = (odometry_problem(speed, confidence)
+                       or camera_problem(disengaged, dark_fraction, self.min_dark_fraction))
+            if problem is None:
+                self.state = State.DRIVING
+            else:
+                self._refuse_start(problem)
         if self.state == State.WARMUP:
-            # the start loop never drives: this loop's sensors were read before on_reset
-            if self.warmup_left > 0 or just_started:
-                self.warmup_left = max(self.warmup_left - 1, 0)
-                return self._out(driving=False)
-            self.state = State.DRIVING
+            self.warmup_left = max(self.warmup_left - 1, 0)
+            return self._out(driving=False)
         if self.state == State.DRIVING:
-            return self._drive(disengaged or stop, speed)
+            return self._drive(disengaged, stop, speed, confidence)
         return self._out(driving=False)
 
     def _maybe_start(self, start: bool) -> bool:
@@ -146,32 +274,65 @@ class EpisodeManager:
             return True
         return False
 
-    def _drive(self, disengaged: bool, speed: float | None) -> StepOutput:
+    def _cancel_start(self, line: str) -> None:
+        """Back to READY before anything was recorded: the next start is a fresh episode."""
+        self.on_refuse(line)
+        self._new_episode_fields()
+        self.state = State.READY
+
+    def _refuse_start(self, problem: str) -> None:
+        """A real car waits for the operator; the sim redraws the lighting (``on_reset``) as
+        an operator would look and restart, and warms up again."""
+        if not self.auto_start:
+            self._cancel_start(f"not starting: {problem}")
+            return
+        if self.start_redraws + 1 >= START_DRAWS:
+            raise RuntimeError(f"not starting after {START_DRAWS} lighting draws: {problem}")
+        self.start_redraws += 1
+        logger.info("episode %s: %s: redrawing the lighting", self.episode_id[:8], problem)
+        if self.on_reset is not None:
+            self.on_reset()
+        self.warmup_left = self.warmup_steps
+
+    def _drive(self, disengaged: bool, stop: bool, speed: float | None,
+               confidence: float | None) -> StepOutput:
         self.step += 1
         if self.step == 0:  # first driving step: nothing to pay yet
             self._t_drive = self.clock()
             return self._out(driving=True)
-        v = speed if speed is not None and math.isfinite(speed) else 0.0
-        reward = self.task.reward(v, disengaged)
+        reason = self.guard.update(speed, confidence)
+        if disengaged or stop:
+            reason = EndReason.MANUAL_STOP if stop else EndReason.DISENGAGED
+            v = speed if speed is not None and math.isfinite(speed) else 0.0
+            reward = self.task.reward(v, True)
+        elif reason is not None or self.guard.lost:
+            reward = 0.0  # nothing measured that the car drove this step
+        else:
+            reward = self.task.reward(speed, False)
+        if reason is None and self.step >= self.max_steps:
+            reason = EndReason.TIME_LIMIT
         self.ret += reward
-        if disengaged or self.step >= self.max_steps:
-            return self._end(reward, terminal=disengaged)
+        if reason is not None:
+            return self._end(reward, reason)
         return self._out(driving=True, reward=reward)
 
-    def _end(self, reward: float, terminal: bool) -> StepOutput:
+    def _end(self, reward: float, reason: EndReason) -> StepOutput:
         now = self.clock()
         summary = {"episode_id": self.episode_id, "steps": self.step, "return": self.ret,
-                   "terminal": terminal, "policy_wait_s": self._t_start - self._t_idle,
+                   "terminal": reason.terminal, "end_reason": reason.value,
+                   "start_redraws": self.start_redraws,
+                   "policy_wait_s": self._t_start - self._t_idle,
                    "driving_s": now - self._t_drive}
         self._t_idle = now
         self.history.append(summary)
         self.episodes_done += 1
         self.state = State.ENDED
         logger.info("episode %s: %d steps, return %.1f (%s)", self.episode_id[:8], self.step,
-                    self.ret, "disengaged" if terminal else "time limit")
+                    self.ret, reason.value)
         if self.on_end is not None:
             self.on_end(summary)
-        return self._out(driving=False, reward=reward, terminal=terminal, truncated=not terminal)
+        return self._out(driving=False, reward=reward, terminal=reason.terminal,
+                         truncated=not reason.terminal)
 
     def _out(self, driving: bool, reward: float | None = None, terminal: bool = False,
              truncated: bool = False) -> StepOutput:

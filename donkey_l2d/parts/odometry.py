@@ -49,11 +49,11 @@ CAM_OFFSET_M = 0.15
 WHEELBASE_M = 0.175
 
 BUILD_HINT = (
-    "pip install 'donkey-l2d[t265]'; T265 support needs librealsense 2.53.1 built from source "
-    "with -DBUILD_PYTHON_BINDINGS=ON (git checkout v2.53.1; cmake .. -DBUILD_PYTHON_BINDINGS=ON "
-    "-DPYTHON_EXECUTABLE=$(which python); make install, then put the built pyrealsense2 on "
-    "PYTHONPATH), since 2.54 removed T265 support and PyPI has no 2.53.1 wheel for Python 3.11 "
-    "(a PyPI pyrealsense2 is therefore too new for the T265); it also needs the system library "
+    "T265 support needs librealsense 2.53.1 built from source with its Python binding (PyPI's "
+    "pyrealsense2 wheels start at 2.54, which removed the T265, and none is for Python 3.11): "
+    "check out IntelRealSense/librealsense at tag v2.53.1; cmake .. -DBUILD_PYTHON_BINDINGS=ON "
+    "-DPYTHON_EXECUTABLE=$(which python); make install; put the built pyrealsense2 on PYTHONPATH "
+    "and install its udev rules (README, 'Real car': install); it also needs the system library "
     "libusb-1.0 (sudo apt-get install libusb-1.0-0)"
 )
 
@@ -163,24 +163,42 @@ def _device_info(rs: Any, dev: Any, key: str) -> str:
         return "?"
 
 
-def _find_t265(rs: Any) -> str:
-    """Serial number of the first T265, so a D4xx camera on the same car is never opened."""
+def _list_devices(rs: Any) -> list:
     try:
-        devices = list(rs.context().query_devices())
+        return list(rs.context().query_devices())
     except Exception as exc:
         raise OdometryError(
             f"could not list RealSense devices ({exc}): check the USB cable, install "
             "librealsense's udev rules (scripts/setup_udev_rules.sh) and replug the T265") from exc
-    names = []
-    for dev in devices:
-        name = _device_info(rs, dev, "name")
-        if "T265" in name:
-            return _device_info(rs, dev, "serial_number")
-        names.append(name)
+
+
+def _find_t265(rs: Any, timeout_s: float = 0.0, clock: Callable[[], float] = time.monotonic,
+               sleep: Callable[[float], None] = time.sleep) -> str:
+    """Serial number of the first T265, so a D4xx camera on the same car is never opened.
+
+    A T265 that was just powered shows up as a Movidius boot device (or not at all) until
+    librealsense has loaded its firmware, a few seconds: keep looking for ``timeout_s``.
+    """
+    deadline = clock() + timeout_s
+    told = False
+    while True:
+        names = []
+        for dev in _list_devices(rs):
+            name = _device_info(rs, dev, "name")
+            if "T265" in name:
+                return _device_info(rs, dev, "serial_number")
+            names.append(name)
+        if clock() >= deadline:
+            break
+        if not told:
+            logger.warning("T265 not there yet (seen: %s): waiting up to %.0f s for it to boot",
+                           ", ".join(names) or "none", timeout_s)
+            told = True
+        sleep(0.5)
     raise OdometryError(
-        f"no T265 found (RealSense devices seen: {', '.join(names) or 'none'}): plug the T265 "
-        "into a USB 3 port, check it with rs-enumerate-devices, and close other programs using "
-        "it (realsense-viewer); a T265 just plugged in needs a few seconds to boot")
+        f"no T265 found after {timeout_s:.0f} s (RealSense devices seen: "
+        f"{', '.join(names) or 'none'}): plug the T265 into a USB 3 port, check it with "
+        "rs-enumerate-devices, and close other programs using it (realsense-viewer)")
 
 
 def _start_pipeline(rs: Any, serial: str) -> Any:
@@ -221,6 +239,7 @@ class T265Odometry:
         rs_module: the pyrealsense2 module, or a stand-in with the same subset (tests);
             ``None`` imports pyrealsense2 here.
         clock: monotonic seconds (tests pass a fake one).
+        discover_timeout_s: how long to wait for a T265 that is still booting.
 
     Raises:
         OdometryError: pyrealsense2 missing or too new for the T265, libusb missing, no T265
@@ -229,7 +248,8 @@ class T265Odometry:
 
     def __init__(self, stale_after_s: float = 0.25, timeout_ms: int = 200,
                  log_every_s: float = 5.0, rs_module: Any = None,
-                 clock: Callable[[], float] = time.monotonic) -> None:
+                 clock: Callable[[], float] = time.monotonic,
+                 discover_timeout_s: float = 0.0) -> None:
         if not (math.isfinite(stale_after_s) and stale_after_s > 0):
             raise ValueError(f"T265Odometry: stale_after_s must be > 0, got {stale_after_s!r}")
         if int(timeout_ms) <= 0:
@@ -242,7 +262,7 @@ class T265Odometry:
         self._clock = clock
         rs = _load_pyrealsense2() if rs_module is None else rs_module
         _check_t265_support(rs)
-        self.serial = _find_t265(rs)
+        self.serial = _find_t265(rs, discover_timeout_s)
         self._pipe = _start_pipeline(rs, self.serial)
 
         self._lock = threading.Lock()
@@ -393,11 +413,19 @@ class WheelOdometry:
             wheelbase, to get the rear axle's.
         max_step_m: a distance jump larger than this in one loop (encoder restart, glitch)
             is dropped from the pose rather than teleporting the car.
+        stall_throttle, stall_after_s: a dead or unplugged encoder reads "not moving" with
+            full confidence, and the PD would wind the throttle up to its cap. With the
+            throttle command (the ``throttle`` input) at or above ``stall_throttle`` and no
+            distance change for ``stall_after_s``, speed is NaN and confidence 0 (throttle 0)
+            until the encoder counts again or the next episode starts. ``None``: no watch.
+        clock: monotonic seconds (tests pass a fake one).
     """
 
     def __init__(self, steering_trim: float = STEER_TRIM, curvature_per_unit: float | None = None,
                  cam_offset_m: float = CAM_OFFSET_M, wheelbase: float = WHEELBASE_M,
-                 encoder_axle: str = "rear", max_step_m: float = 1.0) -> None:
+                 encoder_axle: str = "rear", max_step_m: float = 1.0,
+                 stall_throttle: float | None = None, stall_after_s: float = 0.5,
+                 clock: Callable[[], float] = time.monotonic) -> None:
         for name, value in (("steering_trim", steering_trim), ("cam_offset_m", cam_offset_m),
                             ("wheelbase", wheelbase), ("max_step_m", max_step_m)):
             if not math.isfinite(value):
@@ -417,6 +445,12 @@ class WheelOdometry:
         self.wheelbase = float(wheelbase)
         self.encoder_axle = encoder_axle
         self.max_step_m = float(max_step_m)
+        if stall_throttle is not None and not (0 < stall_throttle <= 1 and stall_after_s > 0):
+            raise ValueError(f"WheelOdometry: need 0 < stall_throttle <= 1 and stall_after_s > 0, "
+                             f"got {stall_throttle}, {stall_after_s}")
+        self.stall_throttle = stall_throttle
+        self.stall_after_s = float(stall_after_s)
+        self._clock = clock
         self._last_distance: float | None = None
         self._kappa = 0.0
         self.reset_origin()
@@ -430,8 +464,29 @@ class WheelOdometry:
             (u - self.steering_trim) / STEER_CURVATURE_W)
 
     def reset_origin(self) -> None:
-        """Make the current camera point the episode's origin, facing yaw = pi/2."""
+        """Make the current camera point the episode's origin, facing yaw = pi/2; a new
+        episode also gives a stalled encoder another chance."""
         self._rx, self._ry, self._heading = 0.0, -self.cam_offset_m, START_YAW
+        self._t_moved = self._clock()
+        self.stalled = False
+
+    def _watch_stall(self, moved: bool, throttle: float | None) -> bool:
+        """True while the encoder counts nothing under throttle (see ``stall_throttle``)."""
+        if self.stall_throttle is None:
+            return False
+        now = self._clock()
+        pushed = throttle is not None and math.isfinite(throttle) and \
+            throttle >= self.stall_throttle
+        if moved:
+            self.stalled = False
+        if moved or (not pushed and not self.stalled):
+            self._t_moved = now
+        elif pushed and not self.stalled and now - self._t_moved > self.stall_after_s:
+            self.stalled = True
+            logger.warning("WheelOdometry: no encoder ticks for %.1f s at throttle %.2f: speed "
+                           "unknown, throttle 0 (is the encoder plugged in? ODOM_PIN?)",
+                           now - self._t_moved, throttle)
+        return self.stalled
 
     def _advance(self, ds: float, kappa: float) -> None:
         th0 = self._heading
@@ -449,10 +504,11 @@ class WheelOdometry:
         return self._rx + a * math.cos(h), self._ry + a * math.sin(h), h
 
     def run(self, distance: float | None, speed: float | None,
-            steering: float | None) -> Odometry:
+            steering: float | None, throttle: float | None = None) -> Odometry:
         if distance is None or not math.isfinite(distance):
             x, y, yaw = self._pose()
             return NAN, float(x), float(y), float(yaw), 0
+        moved = self._last_distance is not None and distance != self._last_distance
         # None steering: the actuators then hold command 0, which is not straight (trim 0.114)
         u = steering if steering is not None and math.isfinite(steering) else 0.0
         self._kappa = self.curvature(u)
@@ -467,6 +523,8 @@ class WheelOdometry:
                 self._advance(ds, self._kappa)
         self._last_distance = float(distance)
         x, y, yaw = self._pose()
+        if self._watch_stall(moved, throttle):
+            return NAN, float(x), float(y), float(yaw), 0
         v = abs(speed) if speed is not None and math.isfinite(speed) else NAN
         # the camera point swings around the rear axle in a bend: it moves faster than the axle
         v *= math.hypot(1.0, self._kappa * self.cam_offset_m)

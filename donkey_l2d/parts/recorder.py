@@ -10,6 +10,7 @@ at start-up.
 from __future__ import annotations
 
 import logging
+import math
 import os
 import shutil
 import time
@@ -21,7 +22,9 @@ from .._donkeycar import import_donkeycar
 logger = logging.getLogger(__name__)
 
 #: Tub schema: (record key, donkeycar type). Record t holds observation t, the action taken
-#: on it, and the reward/terminal/truncated that action earned (see parts/episode.py).
+#: on it, and the reward/terminal/truncated that action earned (see parts/episode.py). The
+#: speed is the one the policy saw: a lost reading (NaN, see parts/odometry.py) is 0.0, as the
+#: pilot part feeds it (and donkeycar's catalog cannot hold a NaN).
 TUB_SCHEMA: list[tuple[str, str]] = [
     (ch.CAM_IMAGE, "image_array"),
     (ch.SPEED, "float"),
@@ -45,11 +48,19 @@ RECORDER_INPUTS = [ch.EPISODE_STATE, ch.EPISODE_STEP, ch.REWARD, ch.TERMINAL, ch
 PARTIAL_PREFIX = ".partial-"
 
 
+def _seen_speed(speed: float | None) -> float:
+    return speed if speed is not None and math.isfinite(speed) else 0.0
+
+
 class EpisodeRecorder:
     """Part: ``run(*RECORDER_INPUTS)``; finished tubs go to ``finished`` and ``on_episode``.
 
     ``metadata``: extra ``key: value`` strings stored in each tub's manifest (car id, task,
     track, agent). ``on_episode(path, summary)`` is called with every finished tub.
+    :meth:`episode_ended` (the episode manager's ``on_end``) adds the manifest's ``end_reason``
+    (``parts/episode.py`` ``EndReason``: a truncation is a time limit, lost odometry or a car
+    that stopped moving; the last record's flags cannot tell them apart). Tubs without it
+    (older ones, or a recorder not told) read the same; readers use ``metadata.get``.
     """
 
     def __init__(self, data_dir: str | os.PathLike, metadata: dict[str, str] | None = None,
@@ -66,6 +77,7 @@ class EpisodeRecorder:
         self._partial: Path | None = None
         self._pending: dict | None = None
         self._records = 0
+        self._end_reason: str | None = None
         self.finished: list[Path] = []
         for stale in self.data_dir.glob(PARTIAL_PREFIX + "*"):
             logger.warning("removing partial episode %s left by an earlier run", stale.name)
@@ -82,7 +94,8 @@ class EpisodeRecorder:
             if self.tub is None:
                 self._open(episode_id)
             self._pending = {
-                ch.CAM_IMAGE: image, ch.SPEED: speed, ch.POSE_X: x, ch.POSE_Y: y, ch.YAW: yaw,
+                ch.CAM_IMAGE: image, ch.SPEED: _seen_speed(speed), ch.POSE_X: x, ch.POSE_Y: y,
+                ch.YAW: yaw,
                 ch.PILOT_ANGLE: angle, ch.PILOT_SPEED: speed_setpoint, ch.PILOT_THROTTLE: throttle,
                 ch.EPISODE_STEP: step, ch.POLICY_VERSION: int(policy_version or 0),
                 ch.OBS_TIME_MS: int(time.time() * 1000),
@@ -96,6 +109,11 @@ class EpisodeRecorder:
                              metadata=meta, max_catalog_len=2000)
         self._records = 0
 
+    def episode_ended(self, summary: dict) -> None:
+        """The manager's ``on_end``: it runs before this part in the loop that ends the
+        episode, so the reason is at hand when the tub closes."""
+        self._end_reason = summary.get("end_reason")
+
     def _write(self, reward: float, terminal: bool, truncated: bool) -> None:
         record = dict(self._pending, **{ch.REWARD: float(reward), ch.TERMINAL: terminal,
                                          ch.TRUNCATED: truncated})
@@ -105,8 +123,11 @@ class EpisodeRecorder:
 
     def _finish(self, episode_id: str) -> None:
         self._pending = None
+        reason, self._end_reason = self._end_reason, None
         if self.tub is None:
             return
+        if reason is not None:  # donkeycar writes the manifest metadata when the tub closes
+            self.tub.manifest.metadata["end_reason"] = reason
         self.tub.close()
         self.tub = None
         final = self.data_dir / f"episode-{time.strftime('%Y%m%d-%H%M%S')}-{episode_id[:12]}"

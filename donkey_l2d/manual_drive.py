@@ -1,0 +1,350 @@
+"""Manual drive: a person steers and throttles the car and records donkeycar tubs.
+
+``manage.py drive --manual`` builds this vehicle instead of the RL one. Its tubs are what
+``donkey-l2d calibrate-detector`` needs (on-track frames in the room's lighting, with the
+dark fraction the car's detector saw) and what ``train-imitation`` reads as a person's driving.
+
+Loop order: camera -> odometry -> web controller -> joystick -> take-over -> disengagement
+detector -> throttle cap -> actuators -> tub writer. The web controller and the joystick are
+donkeycar's own parts and keep donkeycar's conventions: the web page's "Start Recording" or
+the joystick's recording button sets ``recording``, and donkeycar's ``TubWriter`` records
+while it is True, under donkeycar's keys (``cam/image_array``, ``user/angle``,
+``user/throttle``, ``user/mode``) plus ``l2d/speed`` and ``l2d/dark_fraction``.
+"""
+
+from __future__ import annotations
+
+import math
+import shutil
+import signal
+import socket
+import sys
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from . import channels as ch
+from ._donkeycar import import_donkeycar
+from .config import ConfigError, L2DSettings
+from .hardware import HardwareError
+from .safe_stop import new_safe_vehicle
+
+WEB_ANGLE, WEB_THROTTLE, WEB_MODE, WEB_BUTTONS = "web/angle", "web/throttle", "web/mode", \
+    "web/buttons"
+JS_ANGLE, JS_THROTTLE, JS_MODE = "js/angle", "js/throttle", "js/mode"
+MANUAL_ANGLE, MANUAL_THROTTLE = "manual/angle", "manual/throttle"
+USER_ANGLE, USER_THROTTLE, USER_MODE = "user/angle", "user/throttle", "user/mode"
+RECORDING, NUM_RECORDS = "recording", "tub/num_records"
+#: (key, donkeycar type) of each manual record
+TUB_SCHEMA = [(ch.CAM_IMAGE, "image_array"), (USER_ANGLE, "float"), (USER_THROTTLE, "float"),
+              (USER_MODE, "str"), (ch.SPEED, "float"), (ch.DARK_FRACTION, "float")]
+#: options of ``manage.py drive`` that only mean something to the RL car
+RL_ONLY_OPTIONS = ("--episodes", "--model", "--broker")
+
+
+class ManualDriveError(RuntimeError):
+    """The manual drive failed while driving; the message says why."""
+
+
+@dataclass
+class ManualResult:
+    tub: Path | None  #: the session's tub, None when nothing was recorded (it is removed)
+    records: int = 0
+    loops: int = 0
+
+
+@dataclass
+class _Built:
+    vehicle: Any
+    writer: Any
+    tub: Path
+    joystick: Any = None
+    world: Any = None
+
+
+# --- parts ----------------------------------------------------------------------------------
+class TakeOver:
+    """Part: ``run(web_angle, web_throttle, js_angle, js_throttle) -> (angle, throttle, mode)``.
+
+    Both controllers hold their last command; whichever moved last drives, so a person can
+    pick up the pad while the web page still holds its last throttle, and back. (donkeycar's
+    complete.py lets a joystick always win, which leaves the web page dead once a pad is
+    paired.) The mode is always "user": nothing else steers in manual mode, and the records
+    say so to donkeycar's tools and to train-imitation.
+    """
+
+    def __init__(self) -> None:
+        self.web: tuple = (None, None)
+        self.js: tuple = (None, None)
+        self.source = "web"
+
+    def run(self, web_angle=None, web_throttle=None, js_angle=None, js_throttle=None):
+        web, js = (web_angle, web_throttle), (js_angle, js_throttle)
+        if js != self.js:
+            self.source = "js"
+        elif web != self.web:
+            self.source = "web"
+        self.web, self.js = web, js
+        angle, throttle = js if self.source == "js" else web
+        return angle, throttle, "user"
+
+    def shutdown(self) -> None:
+        pass
+
+
+def _number(value: Any) -> float | None:
+    if value is None:
+        return None
+    try:
+        return float(value)
+    except (TypeError, ValueError):  # a web client may send anything
+        return math.nan
+
+
+class ThrottleCap:
+    """Part: ``run(angle, throttle) -> (angle, throttle, user/angle, user/throttle)``.
+
+    The RL car's :class:`~donkey_l2d.parts.safety.SafetyGate`, always driving: a person gets
+    the same PD_MAX_THROTTLE cap, and throttle 0 for anything that is not a finite number.
+    What reached the motor is also what the tub records as the person's command (donkeycar's
+    own user/throttle is the command after JOYSTICK_MAX_THROTTLE scaling, as here).
+    """
+
+    def __init__(self, gate) -> None:
+        self.gate = gate
+
+    def run(self, angle=None, throttle=None):
+        a, t = self.gate.run(_number(angle), _number(throttle), True)
+        return a, t, a, t
+
+    def shutdown(self) -> None:
+        pass
+
+
+def _recordable(value: Any) -> Any:
+    if isinstance(value, (float, np.floating)) and not math.isfinite(value):
+        return None
+    return value
+
+
+def _tub_writer(path: Path, metadata: list[str]):
+    """donkeycar's TubWriter, leaving out non-finite numbers (a lost T265 reading, the
+    dark fraction before the first frame): donkeycar's catalog refuses NaN, and a key left
+    out of a record reads as missing to donkeycar's tools."""
+    import_donkeycar()
+    from donkeycar.parts.tub_v2 import TubWriter
+
+    class ManualTubWriter(TubWriter):
+        def run(self, *args):
+            return super().run(*(_recordable(a) for a in args))
+
+    return ManualTubWriter(str(path), inputs=[k for k, _ in TUB_SCHEMA],
+                           types=[t for _, t in TUB_SCHEMA], metadata=metadata)
+
+
+class _StopWhenSet:
+    """Part: ends the loop when another thread sets the event."""
+
+    def __init__(self, event: threading.Event, vehicle) -> None:
+        self.event = event
+        self.vehicle = vehicle
+
+    def run(self) -> None:
+        if self.event.is_set():
+            self.vehicle.on = False
+
+
+# --- building -------------------------------------------------------------------------------
+def _check_port(port: int) -> None:
+    """donkeycar's web controller binds its port in its own thread, where a taken port only
+    kills that thread: the car would start with no way to drive it."""
+    with socket.socket() as sock:
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        try:
+            sock.bind(("", port))
+        except OSError as e:
+            raise HardwareError(f"web controller: port {port} is taken ({e.strerror}): is "
+                                "another manage.py drive running? Stop it, or set "
+                                "WEB_CONTROL_PORT in myconfig.py") from e
+
+
+def _new_tub_path(data_dir: str) -> Path:
+    base = Path(data_dir) / f"manual-{time.strftime('%Y%m%d-%H%M%S')}"
+    path, n = base, 2
+    while path.exists():
+        path, n = Path(f"{base}-{n}"), n + 1
+    return path
+
+
+def _sensors(s: L2DSettings, cfg: Any, started: list):
+    if s.SIM:
+        from .sim.parts import SimActuator, SimCamera, SimOdometry
+        from .sim.world import SimConfig, SimWorld
+
+        world = SimWorld(SimConfig(track=s.SIM_TRACK, seed=s.SIM_SEED))
+        return world, [(SimCamera(world), [], [ch.CAM_IMAGE], False),
+                       (SimOdometry(world), [], ch.ODOMETRY, False)], \
+            [(SimActuator(world), [ch.ANGLE, ch.THROTTLE], False)]
+    from .hardware import make_actuators, make_camera, make_real_odometry
+
+    sensors = make_real_odometry(cfg, s)  # first: an L2D car most often lacks a T265
+    started.extend(p for p, *_ in sensors)
+    camera = make_camera(cfg)
+    started.extend(p for p, *_ in camera)
+    actuators = make_actuators(cfg)
+    started.extend(p for p, *_ in actuators)
+    return None, [*camera, *sensors], actuators
+
+
+def _add_controllers(veh, s: L2DSettings, cfg: Any, started: list):
+    import_donkeycar()
+    from donkeycar.parts.web_controller.web import LocalWebController
+
+    veh.add(LocalWebController(port=s.WEB_CONTROL_PORT, mode="user"),
+            inputs=[ch.CAM_IMAGE, NUM_RECORDS, USER_MODE, RECORDING],
+            outputs=[WEB_ANGLE, WEB_THROTTLE, WEB_MODE, RECORDING, WEB_BUTTONS], threaded=True)
+    js = None
+    if s.L2D_USE_JOYSTICK:
+        from .hardware import make_joystick
+
+        js = make_joystick(cfg)  # its throttle scaled by JOYSTICK_MAX_THROTTLE
+        started.append(js)
+        veh.add(js, inputs=[ch.CAM_IMAGE, USER_MODE, RECORDING],
+                outputs=[JS_ANGLE, JS_THROTTLE, JS_MODE, RECORDING], threaded=True)
+    veh.add(TakeOver(), inputs=[WEB_ANGLE, WEB_THROTTLE, JS_ANGLE, JS_THROTTLE],
+            outputs=[MANUAL_ANGLE, MANUAL_THROTTLE, USER_MODE])
+    return js
+
+
+def _assemble(s: L2DSettings, cfg: Any, car_path: Path, started: list,
+              stop_event: threading.Event | None) -> _Built:
+    veh = new_safe_vehicle()
+    world, sensors, actuators = _sensors(s, cfg, started)
+    for part, inputs, outputs, threaded in sensors:
+        veh.add(part, inputs=inputs, outputs=outputs, threaded=threaded)
+    js = _add_controllers(veh, s, cfg, started)
+    _pd, gate, detector = s.control_parts()
+    veh.add(detector, inputs=[ch.CAM_IMAGE], outputs=[ch.DISENGAGED, ch.DARK_FRACTION])
+    veh.add(ThrottleCap(gate), inputs=[MANUAL_ANGLE, MANUAL_THROTTLE],
+            outputs=[ch.ANGLE, ch.THROTTLE, USER_ANGLE, USER_THROTTLE])
+    for part, inputs, _threaded in actuators:  # in the loop: see vehicle.py
+        veh.add_motor(part, inputs=inputs)
+    tub = _new_tub_path(s.data_path(car_path))
+    where = f"sim {world.track.name}" if world else "real"
+    writer = _tub_writer(tub, [f"car_id:{s.L2D_CAR_ID}", "model:manual", f"world:{where}"])
+    started.append(writer)
+    veh.add(writer, inputs=[k for k, _ in TUB_SCHEMA], outputs=[NUM_RECORDS],
+            run_condition=RECORDING)
+    if js is not None:
+        js.set_tub(writer.tub)  # its erase-records button
+    if stop_event is not None:
+        veh.add(_StopWhenSet(stop_event, veh))
+    return _Built(veh, writer, tub, js, world)
+
+
+def _record_button(js) -> str | None:
+    for button, action in js.button_down_trigger_map.items():
+        if getattr(action, "__name__", "") == "toggle_manual_recording":
+            return button
+    return None
+
+
+def _start_line(s: L2DSettings, built: _Built) -> str:
+    where = f"sim {built.world.track.name}" if built.world else "real car"
+    pad = button = ""
+    if built.joystick is not None:
+        pad = " or with the joystick"
+        name = _record_button(built.joystick)
+        button = f" (joystick: {name})" if name else ""
+    return (f"manual drive ({where}): steer and throttle at "
+            f"http://{socket.gethostname()}.local:{s.WEB_CONTROL_PORT}/drive{pad}, throttle "
+            f"capped at {s.PD_MAX_THROTTLE}; 'Start Recording'{button} records to {built.tub}; "
+            "Ctrl-C stops")
+
+
+# --- running --------------------------------------------------------------------------------
+def drive_manual(cfg: Any, sim: bool | None = None, track: str | None = None,
+                 car_path: str | Path = ".", max_loops: int | None = None, quiet: bool = False,
+                 stop_event: threading.Event | None = None) -> ManualResult:
+    """Build the manual vehicle from ``cfg`` and drive until Ctrl-C / SIGTERM, ``max_loops``
+    or ``stop_event``. Raises ConfigError or HardwareError (nothing left running) when the
+    car cannot start, ManualDriveError when the loop failed."""
+    s = L2DSettings.from_cfg(cfg, SIM=sim, SIM_TRACK=track)
+    _check_port(s.WEB_CONTROL_PORT)
+    started: list = []
+    try:
+        built = _assemble(s, cfg, Path(car_path), started, stop_event)
+    except Exception:
+        for part in reversed(started):
+            _shutdown(part)
+        raise
+    if not quiet:
+        print(_start_line(s, built), flush=True)
+    loops = _run(built.vehicle, s.DRIVE_LOOP_HZ, max_loops)
+    records = len(built.writer.tub)
+    if records == 0:  # the folder was made at start; an empty tub only clutters data/
+        shutil.rmtree(built.tub, ignore_errors=True)
+    return ManualResult(built.tub if records else None, records, loops)
+
+
+def _run(veh, rate_hz: float, max_loops: int | None) -> int:
+    """The loop, until the first Ctrl-C / SIGTERM ends it after the current loop (so no
+    record is cut in half); a second one interrupts at once. Either way the vehicle's stop
+    sends the ESC neutral first."""
+    signals: list[int] = []
+
+    def on_signal(signum, frame):
+        signals.append(signum)
+        if len(signals) > 1:
+            raise KeyboardInterrupt
+        veh.on = False
+
+    previous = {}
+    if threading.current_thread() is threading.main_thread():  # signals reach the main thread
+        previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGTERM, signal.SIGINT)}
+    try:
+        result = veh.start(rate_hz=rate_hz, max_loop_count=max_loops)
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+    if result is None and not signals:  # Vehicle.start() returns None after an exception
+        raise ManualDriveError("the vehicle loop stopped on an error (traceback above); all "
+                               "parts were shut down and the throttle set to 0")
+    return result[0] if result else 0
+
+
+def _shutdown(part) -> None:
+    try:
+        part.shutdown()
+    except Exception as e:  # shutting down must go on for the other parts
+        print(f"shutdown of {type(part).__name__} failed: {e}", file=sys.stderr)
+
+
+def main_manual(cfg: Any, args: dict) -> int:
+    """Entry for ``manage.py drive --manual`` (docopt ``args``): one clear line on error."""
+    clash = [opt for opt in RL_ONLY_OPTIONS if args.get(opt)]
+    if clash:
+        print(f"drive: error: --manual drives by hand: {' and '.join(clash)} "
+              f"{'has' if len(clash) == 1 else 'have'} no meaning there; drop "
+              f"{'it' if len(clash) == 1 else 'them'}", file=sys.stderr)
+        return 2
+    car = Path(getattr(cfg, "CAR_PATH", "."))
+    try:
+        result = drive_manual(cfg, sim=True if args.get("--sim") else None,
+                              track=args.get("--track"), car_path=car)
+    except ManualDriveError as e:
+        print(f"drive: error: {e}", file=sys.stderr)
+        return 1
+    except (ConfigError, HardwareError, ValueError) as e:
+        print(f"drive: error: {e}", file=sys.stderr)
+        return 2
+    if result.tub is None:
+        print("manual drive: nothing recorded ('Start Recording' on the web page records)")
+    else:
+        print(f"manual drive: {result.records} records in {result.tub}; calibrate the "
+              f"detector on them: donkey-l2d calibrate-detector {result.tub} --car {car}")
+    return 0
