@@ -29,6 +29,7 @@ def import_donkeycar():
     if "LOGLEVEL" not in os.environ:  # ours print their own progress lines
         logging.getLogger("donkeycar").setLevel(logging.WARNING)
         logging.getLogger("donkey_l2d").setLevel(logging.WARNING)
+        logging.getLogger("tornado").setLevel(logging.WARNING)  # web controller: a line a request
     return donkeycar
 
 

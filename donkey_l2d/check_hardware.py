@@ -22,6 +22,7 @@ import numpy as np
 from . import channels as ch
 from .config import ConfigError, L2DSettings
 from .hardware import IMAGE_DEPTH, IMAGE_H, IMAGE_W, HardwareError
+from .safe_stop import shutdown_all
 
 CHECKS = ("camera", "detector", "odometry", "pwm", "buttons")
 CAMERA_GRAB_S = 2.0  #: long enough for a frame rate, short enough to wait for
@@ -173,8 +174,7 @@ def sample_odometry(parts: list, seconds: float, hz: float) -> list[tuple]:
 
 
 def _shutdown(parts: list) -> None:
-    for part, *_ in parts:
-        getattr(part, "shutdown", lambda: None)()
+    shutdown_all(part for part, *_ in parts)
 
 
 LOST_HINTS = {"T265": "lost tracking or no fresh pose: give the T265 a lit, textured view and "

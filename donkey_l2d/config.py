@@ -103,6 +103,10 @@ class L2DSettings:
         need(self.PD_MIN_THROTTLE < self.PD_MAX_THROTTLE, "PD_MIN_THROTTLE",
              "must be below PD_MAX_THROTTLE")
         need(self.DETECTOR_DEBOUNCE >= 1, "DETECTOR_DEBOUNCE", "must be >= 1")
+        need(1 <= self.DETECTOR_ROWS <= 120, "DETECTOR_ROWS", "must be in [1, 120] (frame rows)")
+        need(0 <= self.DETECTOR_SIDE_MARGIN < 80, "DETECTOR_SIDE_MARGIN",
+             "must be in [0, 79] px (some of the 160 columns must remain)")
+        need(1 <= self.DETECTOR_DARK_LEVEL <= 256, "DETECTOR_DARK_LEVEL", "must be in [1, 256]")
         need(0 < self.DETECTOR_MIN_DARK_FRACTION < 1, "DETECTOR_MIN_DARK_FRACTION",
              "must be in (0, 1)")
         need(self.L2D_MAX_MESSAGE_MB >= 1, "L2D_MAX_MESSAGE_MB", "must be >= 1")

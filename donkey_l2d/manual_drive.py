@@ -31,7 +31,7 @@ from . import channels as ch
 from ._donkeycar import import_donkeycar
 from .config import ConfigError, L2DSettings
 from .hardware import HardwareError
-from .safe_stop import new_safe_vehicle
+from .safe_stop import StopOnEvent, new_safe_vehicle, shutdown_all
 
 WEB_ANGLE, WEB_THROTTLE, WEB_MODE, WEB_BUTTONS = "web/angle", "web/throttle", "web/mode", \
     "web/buttons"
@@ -146,18 +146,6 @@ def _tub_writer(path: Path, metadata: list[str]):
                            types=[t for _, t in TUB_SCHEMA], metadata=metadata)
 
 
-class _StopWhenSet:
-    """Part: ends the loop when another thread sets the event."""
-
-    def __init__(self, event: threading.Event, vehicle) -> None:
-        self.event = event
-        self.vehicle = vehicle
-
-    def run(self) -> None:
-        if self.event.is_set():
-            self.vehicle.on = False
-
-
 # --- building -------------------------------------------------------------------------------
 def _check_port(port: int) -> None:
     """donkeycar's web controller binds its port in its own thread, where a taken port only
@@ -242,7 +230,7 @@ def _assemble(s: L2DSettings, cfg: Any, car_path: Path, started: list,
     if js is not None:
         js.set_tub(writer.tub)  # its erase-records button
     if stop_event is not None:
-        veh.add(_StopWhenSet(stop_event, veh))
+        veh.add(StopOnEvent(stop_event, veh))
     return _Built(veh, writer, tub, js, world)
 
 
@@ -279,8 +267,7 @@ def drive_manual(cfg: Any, sim: bool | None = None, track: str | None = None,
     try:
         built = _assemble(s, cfg, Path(car_path), started, stop_event)
     except Exception:
-        for part in reversed(started):
-            _shutdown(part)
+        shutdown_all(reversed(started))
         raise
     if not quiet:
         print(_start_line(s, built), flush=True)
@@ -315,13 +302,6 @@ def _run(veh, rate_hz: float, max_loops: int | None) -> int:
         raise ManualDriveError("the vehicle loop stopped on an error (traceback above); all "
                                "parts were shut down and the throttle set to 0")
     return result[0] if result else 0
-
-
-def _shutdown(part) -> None:
-    try:
-        part.shutdown()
-    except Exception as e:  # shutting down must go on for the other parts
-        print(f"shutdown of {type(part).__name__} failed: {e}", file=sys.stderr)
 
 
 def main_manual(cfg: Any, args: dict) -> int:

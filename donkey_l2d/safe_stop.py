@@ -63,10 +63,28 @@ def new_safe_vehicle():
                         (time.monotonic() - self.stop_started) * 1000)
             parts = [e["part"] for e in self.parts]
             rest = [p for p in reversed(parts) if p not in self.motors and p not in self.last]
-            for part in [*self.motors, *rest, *self.last]:
-                _safely(_shutdown, part)
+            shutdown_all([*self.motors, *rest, *self.last])
 
     return SafeVehicle()
+
+
+def shutdown_all(parts) -> None:
+    """Shut each part down in the order given, whatever one of them raises (a builder that
+    failed half-way passes the parts it started, newest first)."""
+    for part in parts:
+        _safely(_shutdown, part)
+
+
+class StopOnEvent:
+    """Part: ends the loop when another thread sets the event (benchmarks, tests)."""
+
+    def __init__(self, event, vehicle) -> None:
+        self.event = event
+        self.vehicle = vehicle
+
+    def run(self) -> None:
+        if self.event.is_set():
+            self.vehicle.on = False
 
 
 def _shutdown(part) -> None:

@@ -26,7 +26,7 @@ from .hardware import HardwareError
 from .parts.episode import EpisodeManager
 from .parts.pilot import PilotPart
 from .parts.recorder import RECORDER_INPUTS, EpisodeRecorder
-from .safe_stop import new_safe_vehicle
+from .safe_stop import StopOnEvent, new_safe_vehicle, shutdown_all
 from .tasks import get_task
 
 logger = logging.getLogger(__name__)
@@ -90,8 +90,7 @@ def _build(s: L2DSettings, cfg: Any, episodes: int | None, car_path: Path, quiet
     try:
         return _assemble(s, cfg, episodes, car_path, quiet, started, stop_event)
     except Exception:
-        for part in reversed(started):
-            _shutdown(part)
+        shutdown_all(reversed(started))
         raise
 
 
@@ -190,7 +189,7 @@ def _assemble(s, cfg, episodes, car_path, quiet, started, stop_event=None) -> _B
     if s.SIM and not s.SIM_REALTIME:
         veh.add(_IdleWhileWaiting(), inputs=[ch.EPISODE_STATE])
     if stop_event is not None:
-        veh.add(_StopOnEvent(stop_event, veh))
+        veh.add(StopOnEvent(stop_event, veh))
     return _Built(veh, manager, recorder, pilot, started, world, link.link if link else None)
 
 
@@ -203,18 +202,6 @@ class _IdleWhileWaiting:
     def run(self, state) -> None:
         if state in self.WAITING:
             time.sleep(0.02)
-
-
-class _StopOnEvent:
-    """Part: ends the loop when another thread sets the event (the benchmark runner)."""
-
-    def __init__(self, event: threading.Event, vehicle) -> None:
-        self.event = event
-        self.vehicle = vehicle
-
-    def run(self) -> None:
-        if self.event.is_set():
-            self.vehicle.on = False
 
 
 class _LinkGate:
@@ -337,13 +324,6 @@ def _run(built: _Built, rate_hz: float) -> DriveResult:
     if built.link is not None:
         out.upload_s = dict(built.link.upload_s)
     return out
-
-
-def _shutdown(part) -> None:
-    try:
-        part.shutdown()
-    except Exception as e:  # shutting down must go on for the other parts
-        logger.warning("shutdown of %s failed: %s", type(part).__name__, e)
 
 
 def main_drive(cfg: Any, args: dict) -> int:

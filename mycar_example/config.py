@@ -48,7 +48,8 @@ PD_MAX_THROTTLE = 0.35         # safety cap; raise it for Task 3 once the car be
 # A pixel is dark when R, G and B are all below DETECTOR_DARK_LEVEL; the car is off the track
 # when less than DETECTOR_MIN_DARK_FRACTION of the region of interest (the bottom
 # DETECTOR_ROWS rows minus DETECTOR_SIDE_MARGIN px each side) is dark for DETECTOR_DEBOUNCE
-# frames in a row. Tune for your floor with `donkey-l2d calibrate-detector <tub>`.
+# frames in a row. Tune for your floor: record an on-track tub with `python manage.py drive
+# --manual`, then run `donkey-l2d calibrate-detector data/manual-<time>` in this folder.
 DETECTOR_ROWS = 20
 DETECTOR_SIDE_MARGIN = 20
 DETECTOR_DARK_LEVEL = 70

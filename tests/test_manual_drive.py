@@ -83,9 +83,9 @@ def test_whichever_controller_moved_last_drives():
 
 
 @pytest.mark.parametrize("throttle, out", [(0.9, (0.5, CAP)), (0.2, (0.5, 0.2)),
-                                           (-0.4, (0.5, -0.4)), (None, (0.5, 0.0)),
-                                           (math.nan, (0.0, 0.0)), (math.inf, (0.0, 0.0)),
-                                           ("fast", (0.0, 0.0))])
+                                           (-0.2, (0.5, -0.2)), (-0.9, (0.5, -CAP)),
+                                           (None, (0.5, 0.0)), (math.nan, (0.0, 0.0)),
+                                           (math.inf, (0.0, 0.0)), ("fast", (0.0, 0.0))])
 def test_a_person_gets_the_rl_cars_throttle_cap(throttle, out):
     assert ThrottleCap(SafetyGate(CAP)).run(0.5, throttle) == (*out, *out)
 

@@ -54,6 +54,7 @@ def test_safety_gate():
     assert gate.run(0.2, 0.3, False, 0.5) == (0.2, 0.0)  # not driving: no throttle
     assert gate.run(0.2, 0.9, True, 0.5) == (0.2, 0.4)
     assert gate.run(-3.0, 0.1, True, 0.5) == (-1.0, 0.1)
+    assert gate.run(0.0, -0.9, True, 0.5) == (0.0, -0.4)  # reverse: the same cap
     for bad in ((math.nan, 0.2, True, 0.5), (0.1, math.inf, True, 0.5), (0.1, 0.2, True, math.nan)):
         assert gate.run(*bad) == (0.0, 0.0)
     assert gate.blocked == 3

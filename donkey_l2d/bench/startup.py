@@ -29,6 +29,7 @@ from pathlib import Path
 
 from donkey_l2d import vehicle
 from donkey_l2d.config import L2DSettings
+from donkey_l2d.safe_stop import shutdown_all
 
 
 class Cfg:
@@ -42,8 +43,7 @@ with tempfile.TemporaryDirectory() as car:
         built = vehicle._build(settings, Cfg(), 1, Path(car), quiet=True)
         built_at = time.time()
         built.pilot.run(built.world.render(), 0.0, True)
-        for part in reversed(built.parts):
-            vehicle._shutdown(part)
+        shutdown_all(reversed(built.parts))
 maxrss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
 print(json.dumps({"built_at": built_at, "modules": sorted(sys.modules),
                   "maxrss_kb": maxrss // 1024 if sys.platform == "darwin" else maxrss}))

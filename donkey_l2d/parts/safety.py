@@ -1,7 +1,7 @@
 """The last part before the actuators: nothing unsafe reaches the motor.
 
-Throttle is zero unless the episode manager says DRIVING, and zero for any non-finite value in
-the control path (steering, throttle, or the measured speed the PD used). Part exceptions and
+Throttle is zero unless the episode manager says DRIVING, within +-max_throttle, and zero for
+any non-finite value in the control path (steering, throttle, or the measured speed the PD used). Part exceptions and
 SIGINT/SIGTERM are handled by the vehicle runner (``donkey_l2d.vehicle``), which shuts every
 part down, and actuators' ``shutdown()`` stops the motor.
 """
@@ -33,7 +33,8 @@ class SafetyGate:
         a = 0.0 if angle is None else min(max(float(angle), -1.0), 1.0)
         if not driving or throttle is None:
             return a, 0.0
-        return a, min(max(float(throttle), -1.0), self.max_throttle)
+        # reverse gets the same cap: a person's manual drive may brake or back up
+        return a, min(max(float(throttle), -self.max_throttle), self.max_throttle)
 
     def shutdown(self) -> None:
         pass

@@ -5,12 +5,12 @@ Two kinds of tub, told apart per record by its keys:
 - **the l2d template's** (``parts/recorder.py``: an episode driven by a policy, such as the
   sim expert): ``pilot/angle`` is the steering the car drove and ``pilot/speed`` the speed
   set-point in m/s, turned back into the task's speed action by ``Task.speed_action`` (the
-  inverse of what the car does with a policy's output). The l2d template records no user
-  channels: its web controller and joystick only start and stop episodes (the joystick's
-  throttle is capped at 0). A disengagement's record (``l2d/terminal``) is dropped: its
-  action is the one that took the car off the track.
-- **donkeycar's own templates'** (``complete.py``: a person drives with the web controller or
-  a joystick): ``user/angle`` and ``user/throttle``, where ``user/mode`` is "user"; records
+  inverse of what the car does with a policy's output). In these episodes the web controller
+  and joystick only start and stop episodes. A disengagement's record (``l2d/terminal``) is
+  dropped: its action is the one that took the car off the track.
+- **a person's** (the l2d car's ``manage.py drive --manual``, or donkeycar's own templates'
+  ``complete.py``: a person drives with the web controller or a joystick): ``user/angle`` and
+  ``user/throttle``, where ``user/mode`` is "user"; records
   in "local_angle" or "local" mode were steered by an autopilot and are dropped. A person's
   throttle is motor effort in [-1, 1], not a speed; it is read as the fraction of the task's
   set-point range: 0 (and braking or reverse, which an L2D policy never does) is the slowest
