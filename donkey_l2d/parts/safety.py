@@ -1,9 +1,9 @@
 """The last part before the actuators: nothing unsafe reaches the motor.
 
 Throttle is zero unless the episode manager says DRIVING, within +-max_throttle, and zero for
-any non-finite value in the control path (steering, throttle, or the measured speed the PD used). Part exceptions and
-SIGINT/SIGTERM are handled by the vehicle runner (``donkey_l2d.vehicle``), which shuts every
-part down, and actuators' ``shutdown()`` stops the motor.
+any non-finite value in the control path (steering, throttle, or the measured speed the PD
+used). Part exceptions and SIGINT/SIGTERM are handled by the vehicle (``donkey_l2d.safe_stop``),
+whose stop sends the ESC neutral before any other part shuts down.
 """
 
 from __future__ import annotations
