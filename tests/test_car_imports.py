@@ -59,3 +59,10 @@ def test_bench_startup_prints_one_json_line(capsys):
 def test_bench_startup_refuses_zero_runs(capsys):
     assert main(["bench", "startup", "--runs", "0"]) == 2
     assert "--runs must be >= 1" in capsys.readouterr().err
+
+
+def test_a_car_driving_a_policy_without_torch_never_imports_torch():
+    """Registering every agent must not load torch: a random or expert car on a Pi then
+    starts a second faster and ~30 MB smaller."""
+    car = car_process(["random", "expert"])
+    assert not [m for m in car["modules"] if m.split(".")[0] == "torch"]

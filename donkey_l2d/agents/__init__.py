@@ -114,7 +114,5 @@ def make_learner(name: str, task: Any, preset: str | None = None, seed: int = 0)
 
 
 def _load_builtins() -> None:
-    # importing registers them, once
-    from . import example, imitation, simple  # noqa: F401
-    from .dreamer import DreamerPolicy  # noqa: F401  (registers dreamer)
-    from .sac import SACPolicy  # noqa: F401  (registers sac, sac-pixels)
+    # importing registers them, once; none of them imports torch before a policy is made
+    from . import dreamer, example, imitation, sac, simple  # noqa: F401

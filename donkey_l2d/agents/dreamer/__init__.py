@@ -11,19 +11,35 @@ from __future__ import annotations
 
 from .. import PolicyContext, register_agent
 from ..base import AgentSpec, Learner, action_dim_of
-from .config import DreamerConfig, preset_names
-from .policy import DreamerPolicy
 
 __all__ = ["DreamerConfig", "DreamerPolicy", "preset_names"]
 
 
-def _policy(ctx: PolicyContext) -> DreamerPolicy:
+def __getattr__(name: str):
+    """Registering the agent imports nothing: torch loads when a Dreamer policy is made, so a
+    car driving another policy (random, expert) starts without it."""
+    if name in ("DreamerConfig", "preset_names"):
+        from . import config
+
+        return getattr(config, name)
+    if name == "DreamerPolicy":
+        from .policy import DreamerPolicy
+
+        return DreamerPolicy
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+def _policy(ctx: PolicyContext):
+    from .config import DreamerConfig
+    from .policy import DreamerPolicy
+
     sizes = DreamerConfig.preset(ctx.preset).sizes(action_dim_of(ctx.task))
     return DreamerPolicy(task=ctx.task, seed=ctx.seed, sizes=sizes,
                          deterministic=ctx.deterministic)
 
 
 def _learner(task=None, preset: str | None = None, seed: int = 0) -> Learner:
+    from .config import DreamerConfig
     from .learner import DreamerLearner
 
     return DreamerLearner(DreamerConfig.preset(preset), task=task, seed=seed)

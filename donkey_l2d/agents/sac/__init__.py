@@ -18,20 +18,35 @@ from dataclasses import replace
 
 from .. import PolicyContext, register_agent
 from ..base import AgentSpec, Learner
-from .config import SACConfig, preset_names
-from .policy import SACPolicy
 
 __all__ = ["SACConfig", "SACPolicy", "preset_names"]
 
 
+def __getattr__(name: str):
+    """Registering the agent imports nothing: torch loads when a SAC policy is made, so a car
+    driving another policy (random, expert) starts without it."""
+    if name in ("SACConfig", "preset_names"):
+        from . import config
+
+        return getattr(config, name)
+    if name == "SACPolicy":
+        from .policy import SACPolicy
+
+        return SACPolicy
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
 def _policy(name: str):
-    def make(ctx: PolicyContext) -> SACPolicy:
+    def make(ctx: PolicyContext):
+        from .policy import SACPolicy
+
         return SACPolicy(task=ctx.task, seed=ctx.seed, name=name, deterministic=ctx.deterministic)
     return make
 
 
 def _learner(name: str, encoder_loss: str):
     def make(task=None, preset: str | None = None, seed: int = 0) -> Learner:
+        from .config import SACConfig
         from .learner import SACLearner
 
         config = replace(SACConfig.preset(preset), encoder_loss=encoder_loss)
