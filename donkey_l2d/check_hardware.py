@@ -333,7 +333,7 @@ def _guarded(name: str, check: Callable[[], Result]) -> Result:
         return _failure(name, e)
 
 
-def _confirm(yes: bool) -> Callable[[str], bool]:
+def confirmer(yes: bool) -> Callable[[str], bool]:
     def confirm(question: str) -> bool:
         print(f"{question} [y/N] ", end="", file=sys.stderr, flush=True)
         if yes:
@@ -384,7 +384,7 @@ def run(args) -> int:
         print(f"donkey-l2d check-hardware: {e}", file=sys.stderr)
         return 2
     results = []
-    for r in run_checks(cfg, s, chosen, args.seconds, _confirm(args.yes)):
+    for r in run_checks(cfg, s, chosen, args.seconds, confirmer(args.yes)):
         print(r.line(), flush=True)
         results.append(r)
     if any(r.config_error for r in results):

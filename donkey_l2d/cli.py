@@ -212,6 +212,34 @@ def _cmd_check_hardware(args) -> int:
     return run(args)
 
 
+def _add_step_test(sub) -> None:
+    from .step_test import DEFAULT_SECONDS, DEFAULT_THROTTLES
+
+    p = sub.add_parser("step-test", allow_abbrev=False,
+                       help="drive the real car (wheels on the floor) through throttle steps: "
+                       "steady speed per throttle, suggested PD_START_THROTTLE, and whether "
+                       "PD_MAX_THROTTLE reaches Task 1's and Task 3's speeds")
+    p.add_argument("--car", default=".", metavar="DIR",
+                   help="the car folder (config.py + myconfig.py)")
+    p.add_argument("--throttles", default=DEFAULT_THROTTLES, metavar="LIST",
+                   help="comma-separated throttles in (0, 1], driven in increasing order "
+                   f"(default {DEFAULT_THROTTLES}); above PD_MAX_THROTTLE is allowed, with a "
+                   "warning")
+    p.add_argument("--seconds", type=float, default=DEFAULT_SECONDS, metavar="S",
+                   help=f"how long each throttle is held (default {DEFAULT_SECONDS:g})")
+    p.add_argument("--yes", action="store_true",
+                   help="answer yes to the question (wheels on the floor, clear run ahead)")
+    p.add_argument("--plot", default=None, metavar="PNG",
+                   help="PNG of speed vs time per step (default: step_test.png in the car "
+                   "folder)")
+
+
+def _cmd_step_test(args) -> int:
+    from .step_test import run
+
+    return run(args)
+
+
 def _cmd_install_template(args) -> int:
     from .carfolder import donkeycar_templates_dir, install_template
 
@@ -414,6 +442,7 @@ def main(argv: list[str] | None = None) -> int:
     _add_car(sub)
     _add_detector(sub)
     _add_check_hardware(sub)
+    _add_step_test(sub)
     imitation_cli.add_parser(sub)
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
@@ -422,6 +451,7 @@ def main(argv: list[str] | None = None) -> int:
                     "install-template": _cmd_install_template,
                     "calibrate-detector": _cmd_calibrate_detector,
                     "check-hardware": _cmd_check_hardware,
+                    "step-test": _cmd_step_test,
                     "train-imitation": imitation_cli.run}
         return commands[args.command](args)
     except (TrackError, ValueError, PermissionError, RuntimeError) as e:

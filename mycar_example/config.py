@@ -43,6 +43,7 @@ PD_KD = 0.05
 PD_START_THROTTLE = 0.15
 PD_MIN_THROTTLE = 0.0
 PD_MAX_THROTTLE = 0.35         # safety cap; raise it for Task 3 once the car behaves
+# `donkey-l2d step-test` measures the speed at a few throttles and suggests both values.
 
 # --- disengagement detector: off-track from the camera frame -------------------------------------
 # A pixel is dark when R, G and B are all below DETECTOR_DARK_LEVEL; the car is off the track

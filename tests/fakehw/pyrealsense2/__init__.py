@@ -2,6 +2,8 @@
 
 The car drives straight ahead: speed follows the throttle pulse (first order, 0.3 s) up to
 3 m/s at full forward, so the PD controller closes its loop on the fake like on a real car.
+With ``FAKEHW_ESC_DEADBAND`` (a throttle fraction) the car stands still below it, as a real
+car does until its motor overcomes friction, and its speed scales from 0 above it.
 """
 
 import math
@@ -82,6 +84,15 @@ class _Frames:
         return self.pose
 
 
+def _moving_fraction() -> float:
+    """The throttle fraction that moves the car: 0 up to ``FAKEHW_ESC_DEADBAND``, then
+    rising to 1 at full forward."""
+    deadband = state.seconds("FAKEHW_ESC_DEADBAND") or 0.0
+    if deadband >= 1.0:
+        return 0.0
+    return max(state.throttle_fraction() - deadband, 0.0) / (1.0 - deadband)
+
+
 class pipeline:  # noqa: N801
     def __init__(self) -> None:
         self.started = False
@@ -100,7 +111,7 @@ class pipeline:  # noqa: N801
             now = time.monotonic()
             dt, self.t_last = now - self.t_last, now
             push = state.seconds("FAKEHW_T265_PUSH_SPEED")  # m/s, the car pushed by hand
-            target = MAX_SPEED * state.throttle_fraction() if push is None else push
+            target = MAX_SPEED * _moving_fraction() if push is None else push
             self.speed += (target - self.speed) * (1.0 - math.exp(-dt / TAU_S))
             self.distance += self.speed * dt
             return _Pose(self.distance, self.speed)
