@@ -38,6 +38,20 @@ def register_agent(spec: AgentSpec) -> None:
     _REGISTRY[spec.name] = spec
 
 
+def lazy_attributes(package: str, where: dict[str, str]) -> Callable[[str], Any]:
+    """A package's module ``__getattr__`` importing each of ``where``'s names from its
+    submodule on first use: an agent registers without importing torch, which loads only
+    when one of its policies is made (a random or expert car starts without it)."""
+    import importlib
+
+    def __getattr__(name: str) -> Any:
+        if name not in where:
+            raise AttributeError(f"module {package!r} has no attribute {name!r}")
+        return getattr(importlib.import_module(f"{package}.{where[name]}"), name)
+
+    return __getattr__
+
+
 def register_policy(name: str, factory: Callable[[PolicyContext], Policy]) -> None:
     """A policy that does not learn (random, expert, test doubles)."""
     register_agent(AgentSpec(name=name, make_policy=factory))

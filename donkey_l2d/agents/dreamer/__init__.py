@@ -9,24 +9,14 @@
 
 from __future__ import annotations
 
-from .. import PolicyContext, register_agent
+from .. import PolicyContext, lazy_attributes, register_agent
 from ..base import AgentSpec, Learner, action_dim_of
 
 __all__ = ["DreamerConfig", "DreamerPolicy", "preset_names"]
 
 
-def __getattr__(name: str):
-    """Registering the agent imports nothing: torch loads when a Dreamer policy is made, so a
-    car driving another policy (random, expert) starts without it."""
-    if name in ("DreamerConfig", "preset_names"):
-        from . import config
-
-        return getattr(config, name)
-    if name == "DreamerPolicy":
-        from .policy import DreamerPolicy
-
-        return DreamerPolicy
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+__getattr__ = lazy_attributes(__name__, {"DreamerConfig": "config", "preset_names": "config",
+                                         "DreamerPolicy": "policy"})
 
 
 def _policy(ctx: PolicyContext):

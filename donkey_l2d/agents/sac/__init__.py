@@ -16,24 +16,14 @@ from __future__ import annotations
 
 from dataclasses import replace
 
-from .. import PolicyContext, register_agent
+from .. import PolicyContext, lazy_attributes, register_agent
 from ..base import AgentSpec, Learner
 
 __all__ = ["SACConfig", "SACPolicy", "preset_names"]
 
 
-def __getattr__(name: str):
-    """Registering the agent imports nothing: torch loads when a SAC policy is made, so a car
-    driving another policy (random, expert) starts without it."""
-    if name in ("SACConfig", "preset_names"):
-        from . import config
-
-        return getattr(config, name)
-    if name == "SACPolicy":
-        from .policy import SACPolicy
-
-        return SACPolicy
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+__getattr__ = lazy_attributes(__name__, {"SACConfig": "config", "preset_names": "config",
+                                         "SACPolicy": "policy"})
 
 
 def _policy(name: str):
