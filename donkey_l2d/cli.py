@@ -294,7 +294,7 @@ def _learning_demo(args) -> int:
 def _cmd_calibrate_detector(args) -> int:
     from pathlib import Path
 
-    from .parts.disengagement import calibrate_detector
+    from .parts.disengagement import MIN_USEFUL_THRESHOLD, calibrate_detector
 
     tub = Path(args.tub)
     if not (tub / "manifest.json").exists():
@@ -311,9 +311,14 @@ def _cmd_calibrate_detector(args) -> int:
     result = calibrate_detector(tub, out_png=plot, roi=(s.DETECTOR_ROWS, s.DETECTOR_SIDE_MARGIN),
                                 dark_level=level, min_dark_fraction=threshold)
     print(f"plot: {plot}")
+    suggestion = result["suggested_min_dark_fraction"]
+    if suggestion < MIN_USEFUL_THRESHOLD:  # the warnings above say why; 0 cannot be configured
+        print("no threshold to suggest: record a tub of clean laps on the track (the plot shows "
+              "where the car was off it), or fix DETECTOR_DARK_LEVEL first")
+        return 1
     if car:
-        print(f"to use the suggestion: DETECTOR_MIN_DARK_FRACTION = "
-              f"{result['suggested_min_dark_fraction']} in {car}/myconfig.py")
+        print(f"to use the suggestion: DETECTOR_MIN_DARK_FRACTION = {suggestion} in "
+              f"{car}/myconfig.py")
     return 0
 
 

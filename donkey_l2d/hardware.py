@@ -10,6 +10,7 @@ with the arguments that class takes (tests build them on fake vendor libraries).
 
 from __future__ import annotations
 
+import socket
 from typing import Any
 
 import numpy as np
@@ -222,8 +223,22 @@ class ButtonMap:
         pass
 
 
+def check_web_port(port: int) -> None:
+    """donkeycar's web controller binds its port in its own thread, where a taken port only
+    kills that thread: the car would start with no way to start, stop or drive it."""
+    with socket.socket() as sock:
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        try:
+            sock.bind(("", port))
+        except OSError as e:
+            raise HardwareError(f"web controller: port {port} is taken ({e.strerror}): is "
+                                "another manage.py drive running? Stop it, or set "
+                                "WEB_CONTROL_PORT in myconfig.py") from e
+
+
 def add_buttons(veh, cfg: Any, s: L2DSettings, started: list) -> ButtonMap:
     """The web controller (donkeycar's own, with its w1..w5 buttons) and optionally a joystick."""
+    check_web_port(s.WEB_CONTROL_PORT)
     import_donkeycar()
     from donkeycar.parts.explode import ExplodeDict
     from donkeycar.parts.web_controller.web import LocalWebController

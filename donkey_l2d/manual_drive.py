@@ -30,7 +30,7 @@ import numpy as np
 from . import channels as ch
 from ._donkeycar import import_donkeycar
 from .config import ConfigError, L2DSettings
-from .hardware import HardwareError
+from .hardware import HardwareError, check_web_port
 from .safe_stop import StopOnEvent, new_safe_vehicle, shutdown_all
 
 WEB_ANGLE, WEB_THROTTLE, WEB_MODE, WEB_BUTTONS = "web/angle", "web/throttle", "web/mode", \
@@ -147,19 +147,6 @@ def _tub_writer(path: Path, metadata: list[str]):
 
 
 # --- building -------------------------------------------------------------------------------
-def _check_port(port: int) -> None:
-    """donkeycar's web controller binds its port in its own thread, where a taken port only
-    kills that thread: the car would start with no way to drive it."""
-    with socket.socket() as sock:
-        sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-        try:
-            sock.bind(("", port))
-        except OSError as e:
-            raise HardwareError(f"web controller: port {port} is taken ({e.strerror}): is "
-                                "another manage.py drive running? Stop it, or set "
-                                "WEB_CONTROL_PORT in myconfig.py") from e
-
-
 def _new_tub_path(data_dir: str) -> Path:
     base = Path(data_dir) / f"manual-{time.strftime('%Y%m%d-%H%M%S')}"
     path, n = base, 2
@@ -262,7 +249,7 @@ def drive_manual(cfg: Any, sim: bool | None = None, track: str | None = None,
     or ``stop_event``. Raises ConfigError or HardwareError (nothing left running) when the
     car cannot start, ManualDriveError when the loop failed."""
     s = L2DSettings.from_cfg(cfg, SIM=sim, SIM_TRACK=track)
-    _check_port(s.WEB_CONTROL_PORT)
+    check_web_port(s.WEB_CONTROL_PORT)
     started: list = []
     try:
         built = _assemble(s, cfg, Path(car_path), started, stop_event)

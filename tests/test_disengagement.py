@@ -366,3 +366,29 @@ def test_calibration_errors(tmp_path):
         calibrate_detector(tmp_path)
     with pytest.raises(ValueError, match="no frames"):
         suggest_min_dark_fraction(np.array([np.nan]))
+
+
+def test_calibrate_detector_on_a_tub_off_the_track_suggests_nothing(tmp_path, capsys):
+    """A threshold of 0 cannot be configured (and would never disengage): say what to record."""
+    from donkey_l2d.cli import main
+
+    floor = np.full((120, 160, 3), 150, np.uint8)
+    _write_tub(tmp_path / "tub", [floor] * 5)
+    assert main(["calibrate-detector", str(tmp_path / "tub")]) == 1
+    out = capsys.readouterr().out
+    assert "no threshold to suggest: record a tub of clean laps" in out
+    assert "to use the suggestion" not in out
+
+
+def test_calibrate_detector_in_a_car_folder_prints_the_line_for_myconfig(tmp_path, capsys,
+                                                                         monkeypatch):
+    from donkey_l2d.carfolder import create_car
+    from donkey_l2d.cli import main
+
+    car = create_car(tmp_path / "car", quiet=True)
+    _write_tub(car / "data" / "manual-1", _sim_frames(60)[::3])  # expert laps: on the track
+    monkeypatch.chdir(car)
+    assert main(["calibrate-detector", "data/manual-1"]) == 0
+    out = capsys.readouterr().out
+    assert f"detector from {car}/config.py + myconfig.py" in out
+    assert f"to use the suggestion: DETECTOR_MIN_DARK_FRACTION = 0.1 in {car}/myconfig.py" in out

@@ -125,15 +125,17 @@ def test_manual_drive_in_the_sim_records_a_tub_for_calibrate_detector(tmp_path, 
     real = disengagement.calibrate_detector
     monkeypatch.setattr(disengagement, "calibrate_detector",
                         lambda *a, **kw: (strips.append(kw), real(*a, **kw))[1])
+    # this drive leaves the track (full cap, no steering): calibration sees the off-track
+    # frames and suggests no threshold (test_disengagement has the on-track case)
     monkeypatch.chdir(tmp_path)  # not a car folder: the detector's defaults
-    assert main(["calibrate-detector", str(result.tub)]) == 0
+    assert main(["calibrate-detector", str(result.tub)]) == 1
     assert "the detector's defaults" in capsys.readouterr().out
-    assert main(["calibrate-detector", str(result.tub), "--car", str(car)]) == 0
+    assert main(["calibrate-detector", str(result.tub), "--car", str(car)]) == 1
     out = capsys.readouterr().out
     assert f"{len(records)} frames" in out and "the bottom 10 rows" in out
-    assert "DETECTOR_MIN_DARK_FRACTION = " in out
+    assert "no threshold to suggest" in out
     monkeypatch.chdir(car)  # a car folder: its settings without --car
-    assert main(["calibrate-detector", str(result.tub), "--dark-level", "80"]) == 0
+    assert main(["calibrate-detector", str(result.tub), "--dark-level", "80"]) == 1
     assert [(s["roi"], s["dark_level"]) for s in strips] == [((20, 20), 70), ((10, 20), 60),
                                                               ((10, 20), 80)]
 

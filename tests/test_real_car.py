@@ -186,3 +186,14 @@ def test_the_car_without_i2c_stops_before_driving(real_car, monkeypatch):
     ours = [line for line in err.splitlines() if not line.startswith("WARNING:donkeycar")]
     assert "Traceback" not in err and len(ours) == 1, err  # donkeycar warns of no RPi.GPIO
     assert os.path.isdir(car / "data")
+
+
+def test_a_taken_web_port_stops_the_car_before_driving(real_car):
+    car, port = real_car
+    with socket.socket() as taken:
+        taken.bind(("", port))
+        taken.listen()
+        proc = manage(car, "--episodes=1")
+        _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 2 and f"web controller: port {port} is taken" in err, err
+    assert "Traceback" not in err
