@@ -3,8 +3,9 @@ installed: `EmbeddedBroker(port=0, users=None)`, amqtt on its own asyncio loop i
 thread. Clients (URL parsing, the paho client factory) are in `mqtt_client.py`, which the car
 imports without this module's amqtt.
 
-For production links use mosquitto (persistence across broker restarts, TLS, ACLs); the
-embedded broker is for the demo, single-machine runs and tests. What amqtt 0.12 does and does
+For production links use mosquitto (persistence across broker restarts, TLS; its config,
+logins and per-car ACL from `donkey-l2d broker-config`); the embedded broker is for the demo,
+single-machine runs and tests. What amqtt 0.12 does and does
 not do for our use is listed in `EmbeddedBroker`'s docstring.
 """
 
@@ -20,7 +21,12 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from amqtt.plugins.base import BaseAuthPlugin
+from amqtt.broker import Broker
+from amqtt.contexts import Action
+from amqtt.plugins.base import BaseAuthPlugin, BaseTopicPlugin
+
+from .broker_config import allowed
+from .protocol import check_car_id
 
 #: loggers amqtt (and its state machine library) write to; INFO/DEBUG is one line per packet
 _AMQTT_LOGGERS = ("amqtt", "transitions")
@@ -45,6 +51,34 @@ class _AcceptAllAuthPlugin(BaseAuthPlugin):
         return True
 
 
+class _CarTopicsPlugin(BaseTopicPlugin):
+    """amqtt topic plugin for `broker_config.allowed`: mosquitto's pattern ACL from
+    `donkey-l2d broker-config`, checked on publish, subscribe and delivery."""
+
+    @dataclass
+    class Config:
+        trainer_user: str = "trainer"
+
+    async def topic_filtering(self, *, session: Any = None, topic: str | None = None,
+                              action: Action | None = None) -> bool:
+        user = session.username if session else None
+        return bool(topic) and allowed(user, topic, action == Action.PUBLISH,
+                                       self.config.trainer_user)
+
+
+class _Broker(Broker):
+    """amqtt's Broker, but a connecting client gets only the retained messages it may read.
+
+    amqtt 0.12 sends every connecting client the retained messages of every filter any
+    client subscribed to, unchecked by the topic plugins (`_handle_client_session`): car2
+    would get car1's weights. Here a filter the client may not subscribe to sends nothing.
+    """
+
+    async def _publish_retained_messages_for_subscription(self, subscription, session) -> None:
+        if await self._topic_filtering(session, subscription[0], Action.SUBSCRIBE):
+            await super()._publish_retained_messages_for_subscription(subscription, session)
+
+
 def _write_password_file(path: Path, users: dict[str, str]) -> None:
     """`user:argon2-hash` lines, the format amqtt's FileAuthPlugin reads (it verifies Argon2,
     and legacy sha512-crypt only on Python < 3.13)."""
@@ -56,7 +90,7 @@ def _write_password_file(path: Path, users: dict[str, str]) -> None:
     path.write_text("".join(f"{name}:{hasher.hash(pw)}\n" for name, pw in users.items()))
 
 
-def _check_users(users: dict[str, str]) -> None:
+def _check_users(users: dict[str, str], trainer_user: str) -> None:
     if not users:
         raise ValueError("users must be None (open broker) or a non-empty {name: password}")
     for name, pw in users.items():
@@ -64,6 +98,8 @@ def _check_users(users: dict[str, str]) -> None:
             raise ValueError(f"user name {name!r} must be a non-empty string without ':' or spaces")
         if not isinstance(pw, str) or not pw or "\n" in pw:
             raise ValueError(f"user {name!r} needs a non-empty one-line password string")
+        if name != trainer_user:  # a car: its name is the topic level its ACL allows
+            check_car_id(name)
 
 
 class EmbeddedBroker:
@@ -74,7 +110,14 @@ class EmbeddedBroker:
         port: TCP port; 0 picks a free one (read it from `port` / `url` after `start`).
         users: {username: password}. With it, only those credentials are accepted (anonymous
             and wrong passwords get CONNACK 5 "not authorized"); a temporary Argon2 password
-            file is written for amqtt and removed on `stop`. Without it, anyone may connect.
+            file is written for amqtt and removed on `stop`. Without it, anyone may connect
+            anywhere. With it, the ACL of `donkey-l2d broker-config` holds too: every user
+            but `trainer_user` is a car whose name is its car id and which may publish only
+            to l2d/<name>/episodes and l2d/<name>/status and subscribe only to
+            l2d/<name>/episodes/ack and l2d/<name>/weights; `trainer_user` may publish and
+            subscribe anywhere under l2d/. A publish that is not allowed is acknowledged and
+            dropped; a subscription that is not allowed gets SUBACK 0x80.
+        trainer_user: the user name that reads and writes all of l2d/# (with `users`).
         log_level: level for amqtt's loggers (they log every packet at INFO/DEBUG).
 
     Checked against amqtt 0.12.1 (tests/test_brokers.py):
@@ -92,13 +135,14 @@ class EmbeddedBroker:
       messages of every topic filter that *any* client has subscribed to, whether or not this
       client subscribed to it; so a client may also get one retained message twice (on
       CONNECT and on its SUBSCRIBE). Check the topic in `on_message` (or route with
-      `message_callback_add`) and tolerate duplicates, as QoS 1 requires anyway.
+      `message_callback_add`) and tolerate duplicates, as QoS 1 requires anyway. With
+      `users`, only of the filters this client may subscribe to (`_Broker`).
     - Occasionally (a client disconnecting while the broker still drains bytes to it) amqtt
       leaves the server-side socket unclosed until garbage collection.
     - A TCP connection that closes without sending CONNECT (a port probe) is logged at ERROR
       and amqtt never closes its transport (it leaks until garbage collection); probe with an
       MQTT CONNECT instead.
-    - No TLS here (amqtt can, but we do not configure certificates), no ACLs, no MQTT 5.
+    - No TLS here (amqtt can, but we do not configure certificates), no MQTT 5.
     """
 
     def __init__(
@@ -107,11 +151,13 @@ class EmbeddedBroker:
         port: int = 0,
         users: dict[str, str] | None = None,
         log_level: int = logging.WARNING,
+        trainer_user: str = "trainer",
     ) -> None:
         if not isinstance(port, int) or not 0 <= port <= 65535:
             raise ValueError(f"port must be 0 (pick a free one) or 1..65535, got {port!r}")
         if users is not None:
-            _check_users(users)
+            _check_users(users, trainer_user)
+        self.trainer_user = trainer_user
         self.host = host
         self._requested_port = port
         self._port: int | None = None
@@ -202,11 +248,12 @@ class EmbeddedBroker:
             self._tmpdir = Path(tempfile.mkdtemp(prefix="l2d-amqtt-"))
             pwfile = self._tmpdir / "passwd"
             _write_password_file(pwfile, self._users)
-            auth = {"amqtt.plugins.authentication.FileAuthPlugin": {"password_file": str(pwfile)}}
+            auth = {"amqtt.plugins.authentication.FileAuthPlugin": {"password_file": str(pwfile)},
+                    f"{__name__}._CarTopicsPlugin": {"trainer_user": self.trainer_user}}
         host = f"[{self.host}]" if ":" in self.host else self.host
         return {
             "listeners": {"default": {"type": "tcp", "bind": f"{host}:{self._requested_port}"}},
-            # only the auth plugin: no $SYS plugin (needs psutil), no per-packet logger plugins
+            # only auth (and ACL) plugins: no $SYS plugin (needs psutil), no per-packet loggers
             "plugins": auth,
         }
 
@@ -225,9 +272,7 @@ class EmbeddedBroker:
             loop.close()
 
     async def _astart(self, config: dict[str, Any]) -> tuple[Any, int]:
-        from amqtt.broker import Broker
-
-        broker = Broker(config, loop=asyncio.get_running_loop())
+        broker = _Broker(config, loop=asyncio.get_running_loop())
         await broker.start()
         # amqtt has no public accessor for the bound address; its listeners are asyncio.Server
         # objects in Broker._servers (amqtt 0.12). A serving server's socket is listening, so

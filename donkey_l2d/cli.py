@@ -7,12 +7,14 @@ import json
 import logging
 import sys
 
+from . import broker_config
 from .agents.imitation import cli as imitation_cli
 from .sim.tracks import TRACK_NAMES, TrackError
 
 
 def _add_demo(sub) -> None:
-    p = sub.add_parser("demo", help="the main job: Dreamer learns to drive the sim car "
+    p = sub.add_parser("demo", allow_abbrev=False,
+                       help="the main job: Dreamer learns to drive the sim car "
                        "(embedded broker + trainer + a car from the l2d template); writes a report")
     p.add_argument("--track", default="1", help=f"one of {', '.join(TRACK_NAMES)} or random:<seed>")
     p.add_argument("--agent", default="dreamer", help="the learning agent (dreamer, sac, ...)")
@@ -31,29 +33,34 @@ def _add_demo(sub) -> None:
 
 
 def _add_bench(sub) -> None:
-    p = sub.add_parser("bench", help="benchmarks (speed and learning targets)")
+    p = sub.add_parser("bench", allow_abbrev=False, help="benchmarks (speed and learning targets)")
     bsub = p.add_subparsers(dest="bench", required=True)
-    s = bsub.add_parser("sim", help="simulator steps/s on one thread, physics + render")
+    s = bsub.add_parser("sim", allow_abbrev=False,
+                        help="simulator steps/s on one thread, physics + render")
     s.add_argument("--steps", type=int, default=5000)
     s.add_argument("--track", default="1")
     s.add_argument("--json", action="store_true", help="print one JSON object")
-    t = bsub.add_parser("transfer", help="trainer -> car weights round trip (~5 MB, loopback)")
+    t = bsub.add_parser("transfer", allow_abbrev=False,
+                        help="trainer -> car weights round trip (~5 MB, loopback)")
     t.add_argument("--rounds", type=int, default=30)
     t.add_argument("--broker", default=None, help="use this broker instead of a private one")
     t.add_argument("--json", action="store_true", help="print one JSON object")
-    la = bsub.add_parser("latency", help="car-side step (preprocess + policy), one thread")
+    la = bsub.add_parser("latency", allow_abbrev=False,
+                         help="car-side step (preprocess + policy), one thread")
     la.add_argument("--agent", required=True)
     la.add_argument("--steps", type=int, default=1000)
     la.add_argument("--preset", default=None)
     la.add_argument("--json", action="store_true", help="print one JSON object")
-    up = bsub.add_parser("updates", help="seconds per learner update and per full episode")
+    up = bsub.add_parser("updates", allow_abbrev=False,
+                         help="seconds per learner update and per full episode")
     up.add_argument("--agent", required=True)
     up.add_argument("--preset", default=None,
                     help="preset, or several to compare in one run: cpu,paper")
     up.add_argument("--updates", type=int, default=50, help="updates to time (per preset)")
     up.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's)")
     up.add_argument("--json", action="store_true", help="print one JSON object")
-    ln = bsub.add_parser("learn", help="driving steps to the first full episode, per seed")
+    ln = bsub.add_parser("learn", allow_abbrev=False,
+                         help="driving steps to the first full episode, per seed")
     ln.add_argument("--agent", required=True)
     ln.add_argument("--track", default="1")
     ln.add_argument("--seeds", type=int, default=3)
@@ -64,7 +71,8 @@ def _add_bench(sub) -> None:
     ln.add_argument("--preset", default=None)
     ln.add_argument("--out", default=None, help="run folder (default: runs/learn-...)")
     ln.add_argument("--json", action="store_true", help="print the summary JSON")
-    lp = bsub.add_parser("loop", help="broker + trainer + sim cars to a stop; per-episode timing")
+    lp = bsub.add_parser("loop", allow_abbrev=False,
+                         help="broker + trainer + sim cars to a stop; per-episode timing")
     lp.add_argument("--agent", default="example")
     lp.add_argument("--tracks", default="1", help="one sim car per track, e.g. 1,2,3")
     lp.add_argument("--episodes", type=int, default=5, help="per car")
@@ -76,7 +84,8 @@ def _add_bench(sub) -> None:
     lp.add_argument("--out", default=None, help="run folder (default: runs/loop-<time>)")
     lp.add_argument("--json", action="store_true", help="print the summary JSON")
     _add_suites(bsub)
-    r = bsub.add_parser("report", help="a results folder -> REPORT.md with the L2D tables "
+    r = bsub.add_parser("report", allow_abbrev=False,
+                        help="a results folder -> REPORT.md with the L2D tables "
                         "and figures (and the README's results block with --readme)")
     r.add_argument("--out", default="results", help="the results folder")
     r.add_argument("--readme", default=None, help="also fill this README's results block")
@@ -85,12 +94,52 @@ def _add_bench(sub) -> None:
     st.add_argument("--agent", default="dreamer", help="the agent the car drives")
     st.add_argument("--runs", type=int, default=3, help="fresh car processes (median)")
     st.add_argument("--json", action="store_true", help="print one JSON object")
-    d = bsub.add_parser("detector", help="disengagement detector vs the sim's ground truth")
+    d = bsub.add_parser("detector", allow_abbrev=False,
+                        help="disengagement detector vs the sim's ground truth")
     d.add_argument("--tracks", default="1,2,3", help="comma-separated tracks")
     d.add_argument("--episodes", type=int, default=40, help="departure episodes per track")
     d.add_argument("--clean-episodes", type=int, default=5, help="clean expert episodes per track")
     d.add_argument("--seed", type=int, default=0)
     d.add_argument("--json", action="store_true", help="print one JSON object")
+    _add_fuzz_soak(bsub)
+
+
+def _add_fuzz_soak(bsub) -> None:
+    fz = bsub.add_parser("fuzz", allow_abbrev=False,
+                         help="every wire decoder fed hostile input (hypothesis) for N minutes: "
+                         "only ProtocolError may come out; exit 1 on a failure")
+    fz.add_argument("--minutes", type=float, default=1.0,
+                    help="how long to fuzz, all decoders in turn")
+    fz.add_argument("--only", default=None,
+                    help="comma-separated decoders (default: all; an unknown name lists them)")
+    fz.add_argument("--out", default=None,
+                    help="folder for failing examples (default: runs/fuzz-<time>)")
+    fz.add_argument("--json", action="store_true", help="print one JSON object")
+    so = bsub.add_parser("soak", allow_abbrev=False,
+                         help="trainer and sim car as two processes for many episodes: memory "
+                         "growth of each, episodes lost; exit 1 on growth >= 10%% or a loss")
+    so.add_argument("--episodes", type=int, default=200, help="episodes the car drives")
+    so.add_argument("--steps", type=int, default=50, help="steps per episode")
+    so.add_argument("--out", default=None,
+                    help="work folder: car, trainer data, logs (default: runs/soak-<time>)")
+    so.add_argument("--json", action="store_true", help="print one JSON object")
+
+
+def _cmd_fuzz(args) -> int:
+    from .bench.fuzz import bench_fuzz, describe
+
+    only = [n.strip() for n in args.only.split(",") if n.strip()] if args.only else None
+    result = bench_fuzz(args.minutes, out=args.out, only=only)
+    print(json.dumps(result) if args.json else describe(result))
+    return 1 if result["failures"] else 0
+
+
+def _cmd_soak(args) -> int:
+    from .bench.soak import bench_soak, describe
+
+    result = bench_soak(episodes=args.episodes, steps=args.steps, out=args.out)
+    print(json.dumps(result) if args.json else describe(result))
+    return 0 if result["ok"] else 1
 
 
 def _suite_args(p, agents: str) -> None:
@@ -104,7 +153,8 @@ def _suite_args(p, agents: str) -> None:
 
 
 def _add_suites(bsub) -> None:
-    t1 = bsub.add_parser("task1", help="L2D Task 1: steps to the first full episode and return "
+    t1 = bsub.add_parser("task1", allow_abbrev=False,
+                         help="L2D Task 1: steps to the first full episode and return "
                          "vs driving time, agents x tracks x seeds (resumable)")
     _suite_args(t1, "dreamer,sac,sac-pixels")
     t1.add_argument("--tracks", default="1,2,3")
@@ -112,7 +162,8 @@ def _add_suites(bsub) -> None:
     t1.add_argument("--budget-min", type=float, default=None,
                     help="wall-clock budget per run, minutes (default: none)")
     t1.add_argument("--preset", default=None, help="the agents' preset (default: their own)")
-    t2 = bsub.add_parser("task2", help="L2D Task 2: each Task 1 policy, fixed, on all three "
+    t2 = bsub.add_parser("task2", allow_abbrev=False,
+                         help="L2D Task 2: each Task 1 policy, fixed, on all three "
                          "tracks; %% of the max return (Table I)")
     _suite_args(t2, "dreamer,sac,sac-pixels")
     t2.add_argument("--tracks", default="1,2,3", help="the Task 1 tracks trained on")
@@ -120,7 +171,8 @@ def _add_suites(bsub) -> None:
     t2.add_argument("--max-extra", type=int, default=10,
                     help="most extra training episodes until the fixed policy drives a full "
                     "episode on its training track")
-    t3 = bsub.add_parser("task3", help="L2D Task 3: speed + steering from the Task 1 Track 1 "
+    t3 = bsub.add_parser("task3", allow_abbrev=False,
+                         help="L2D Task 3: speed + steering from the Task 1 Track 1 "
                          "weights; mean flying lap time (Table II)")
     _suite_args(t3, "sac,dreamer")
     t3.set_defaults(seeds=1)
@@ -168,7 +220,7 @@ def _cmd_suite(args) -> int:
 
 
 def _add_detector(sub) -> None:
-    p = sub.add_parser("calibrate-detector",
+    p = sub.add_parser("calibrate-detector", allow_abbrev=False,
                        help="dark fraction over a tub recorded on the track: pick a threshold")
     p.add_argument("tub", help="a tub recorded on the track, e.g. data/manual-<time> from "
                    "`python manage.py drive --manual` (drive a few clean laps)")
@@ -186,9 +238,10 @@ def _add_detector(sub) -> None:
 
 
 def _add_car(sub) -> None:
-    sub.add_parser("install-template",
+    sub.add_parser("install-template", allow_abbrev=False,
                    help="make `donkey createcar --template l2d` work (idempotent)")
-    p = sub.add_parser("createcar", help="make an L2D car folder (no install-template needed)")
+    p = sub.add_parser("createcar", allow_abbrev=False,
+                       help="make an L2D car folder (no install-template needed)")
     p.add_argument("--path", required=True, help="the car folder to create, e.g. ~/mycar")
     p.add_argument("--overwrite", action="store_true", help="replace manage.py and config.py")
 
@@ -415,6 +468,8 @@ def _cmd_bench(args) -> int:
         from .bench.startup import bench_startup
 
         return _print_result(bench_startup(args.agent, args.runs), args.json)
+    if args.bench in ("fuzz", "soak"):
+        return {"fuzz": _cmd_fuzz, "soak": _cmd_soak}[args.bench](args)
     if args.bench == "detector":
         from .bench.detector import bench_detector
 
@@ -439,8 +494,8 @@ def _print_result(result: dict, as_json: bool) -> int:
     return 0
 
 
-def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="donkey-l2d", description=__doc__)
+def _parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="donkey-l2d", description=__doc__, allow_abbrev=False)
     sub = parser.add_subparsers(dest="command", required=True)
     _add_demo(sub)
     _add_bench(sub)
@@ -449,7 +504,12 @@ def main(argv: list[str] | None = None) -> int:
     _add_check_hardware(sub)
     _add_step_test(sub)
     imitation_cli.add_parser(sub)
-    args = parser.parse_args(argv)
+    broker_config.add_parser(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
     try:
         commands = {"demo": _cmd_demo, "bench": _cmd_bench, "createcar": _cmd_createcar,
@@ -457,7 +517,8 @@ def main(argv: list[str] | None = None) -> int:
                     "calibrate-detector": _cmd_calibrate_detector,
                     "check-hardware": _cmd_check_hardware,
                     "step-test": _cmd_step_test,
-                    "train-imitation": imitation_cli.run}
+                    "train-imitation": imitation_cli.run,
+                    "broker-config": broker_config.run}
         return commands[args.command](args)
     except (TrackError, ValueError, PermissionError, RuntimeError) as e:
         print(f"donkey-l2d: error: {e}", file=sys.stderr)

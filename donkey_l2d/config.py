@@ -12,7 +12,7 @@ import os
 from dataclasses import dataclass, fields
 from typing import Any
 
-from .tasks import TASKS
+from .tasks import MAX_EPISODE_STEPS, TASKS
 
 
 class ConfigError(ValueError):
@@ -70,6 +70,7 @@ class L2DSettings:
     TRAIN_WHILE_DRIVING: bool = False
     L2D_RESEND_AFTER_S: float = 30.0
     L2D_MAX_MESSAGE_MB: int = 64
+    L2D_WEIGHTS_WAIT_S: float = 600.0
 
     @classmethod
     def from_cfg(cls, cfg: Any, **overrides: Any) -> L2DSettings:
@@ -94,7 +95,9 @@ class L2DSettings:
                 raise ConfigError(f"config: {name} = {getattr(self, name)!r}: {why}")
 
         need(self.L2D_TASK in TASKS, "L2D_TASK", f"must be one of {', '.join(TASKS)}")
-        need(self.L2D_MAX_EPISODE_STEPS >= 1, "L2D_MAX_EPISODE_STEPS", "must be >= 1")
+        need(1 <= self.L2D_MAX_EPISODE_STEPS <= MAX_EPISODE_STEPS, "L2D_MAX_EPISODE_STEPS",
+             f"must be in [1, {MAX_EPISODE_STEPS}] (L2D's limit; the trainer refuses longer "
+             "episodes)")
         need(self.L2D_WARMUP_STEPS >= 0, "L2D_WARMUP_STEPS", "must be >= 0")
         need(self.L2D_ODOMETRY_LOST_STEPS >= 1, "L2D_ODOMETRY_LOST_STEPS", "must be >= 1")
         need(self.L2D_NOT_MOVING_STEPS >= 1, "L2D_NOT_MOVING_STEPS", "must be >= 1")
@@ -110,6 +113,7 @@ class L2DSettings:
         need(0 < self.DETECTOR_MIN_DARK_FRACTION < 1, "DETECTOR_MIN_DARK_FRACTION",
              "must be in (0, 1)")
         need(self.L2D_MAX_MESSAGE_MB >= 1, "L2D_MAX_MESSAGE_MB", "must be >= 1")
+        need(self.L2D_WEIGHTS_WAIT_S > 0, "L2D_WEIGHTS_WAIT_S", "must be > 0 (seconds)")
         need(self.L2D_ODOMETRY in ("t265", "wheel"), "L2D_ODOMETRY", "must be 't265' or 'wheel'")
         need(self.T265_DISCOVER_S >= 0, "T265_DISCOVER_S", "must be >= 0")
         need(self.ENCODER_STALL_S > 0, "ENCODER_STALL_S", "must be > 0")

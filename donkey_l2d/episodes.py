@@ -11,6 +11,7 @@ from PIL import Image
 from . import channels as ch
 from ._donkeycar import import_donkeycar
 from .agents.base import Episode
+from .episode_checks import check_episode, frame_path
 from .tasks import Task
 
 
@@ -28,16 +29,20 @@ def read_tub(tub_dir: str | os.PathLike) -> tuple[list[dict], dict]:
 
 
 def read_image(tub_dir: str | os.PathLike, record: dict) -> np.ndarray:
-    """The record's camera frame as an HxWx3 uint8 RGB array."""
-    return np.asarray(Image.open(Path(tub_dir) / "images" / record[ch.CAM_IMAGE]).convert("RGB"))
+    """The record's camera frame as an HxWx3 uint8 RGB array. Only a regular file of the
+    tub's own ``images/`` is read (:func:`~donkey_l2d.episode_checks.frame_path`): a tub may
+    come from the network, and its records name the files."""
+    with Image.open(frame_path(tub_dir, record.get(ch.CAM_IMAGE))) as image:
+        return np.asarray(image.convert("RGB"))
 
 
-def load_episode(tub_dir: str | os.PathLike, task: Task) -> Episode:
-    """Read a finished episode tub (see parts/recorder.py for its schema)."""
+def load_episode(tub_dir: str | os.PathLike, task: Task, agent: str | None = None) -> Episode:
+    """Read a finished episode tub (see parts/recorder.py for its schema); raises
+    :class:`~donkey_l2d.episode_checks.BadEpisode` for one a learner must not see. ``agent``:
+    the agent the tub must have been driven by (its manifest's ``model``)."""
     tub_dir = Path(tub_dir)
     records, meta = read_tub(tub_dir)
-    if not records:
-        raise ValueError(f"{tub_dir}: the tub holds no records")
+    check_episode(tub_dir, records, meta, task, agent)
     images = np.stack([read_image(tub_dir, r) for r in records])
 
     def col(key, dtype):

@@ -12,6 +12,7 @@ runs one, so it must not import a broker server.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from pathlib import Path
 from urllib.parse import urlsplit
 
 import paho.mqtt.client as mqtt
@@ -21,6 +22,9 @@ CREDENTIALS_ERROR = (
     "never from the command line or URL"
 )
 _DEFAULT_PORTS = {"mqtt": 1883, "mqtts": 8883}
+
+#: CONNACK answers (paho's names) that retrying with the same credentials cannot change
+LOGIN_REFUSALS = ("Bad user name or password", "Not authorized")
 
 #: paho reconnect backoff, seconds: first retry after MIN, doubling up to MAX
 RECONNECT_MIN_DELAY_S = 0.5
@@ -121,3 +125,26 @@ def make_client(
     if username is not None:
         client.username_pw_set(username, password)
     return client
+
+
+def login_refusal(reason_code: mqtt.ReasonCode) -> str | None:
+    """Why the broker refused these credentials ("not authorized", "bad user name or
+    password"), or None: accepted, or refused for a reason a retry may get past. paho 2 maps
+    MQTT 3.1.1 CONNACK codes to MQTT 5 reason codes: compare names, not numbers."""
+    name = str(reason_code)
+    return name.lower() if name in LOGIN_REFUSALS else None
+
+
+def read_password_file(path: str | Path, setting: str) -> str:
+    """The password: the first line of ``path``. A missing, unreadable or empty file is a
+    ValueError that names ``setting`` and the file, never what is in it."""
+    where = f"{setting} {path}"
+    try:
+        lines = Path(path).expanduser().read_text().splitlines()
+    except OSError as e:
+        raise ValueError(f"{where}: cannot read it ({e.strerror or type(e).__name__})") from None
+    except UnicodeDecodeError:
+        raise ValueError(f"{where}: not a text file") from None
+    if not lines or not lines[0].strip():
+        raise ValueError(f"{where}: its first line is empty; it must be the broker password")
+    return lines[0]

@@ -209,7 +209,37 @@ def _build(cls, obj: dict):
     return cls(**obj)
 
 
+#: deepest nesting of JSON arrays and objects accepted anywhere: headers, Acks, Statuses and the
+#: files of a tub (ours nest 3 deep at most)
+MAX_JSON_DEPTH = 32
+#: the files of a tub that donkeycar's Tub reader parses as JSON (manifest.json, the catalogs,
+#: their .catalog_manifest)
+_JSON_SUFFIXES = (".json", ".catalog", ".catalog_manifest")
+
+
+def _check_depth(data: bytes | memoryview, what: str) -> None:
+    """Count the nesting before any parser sees it. json's C parser recurses once per level,
+    and importing donkeycar raises the recursion limit to 100000 (donkeycar/__init__.py), more
+    than the C stack holds: 200000 ``[`` in a tub's manifest killed the trainer with a
+    segfault, not a RecursionError. Brackets inside strings do not count: escaped backslashes,
+    then escaped quotes are dropped, and every quote left opens or closes a string until the
+    end of its line (donkeycar reads catalogs line by line and skips a broken one, so a quote
+    left open must not hide the next line's brackets). Never fewer levels than a parser meets."""
+    codes = np.frombuffer(bytes(data).replace(b"\\\\", b"").replace(b'\\"', b""), np.uint8)
+    quoted = np.logical_xor.accumulate(codes == ord('"'))
+    ends = np.flatnonzero(codes == ord("\n"))
+    lines = np.diff(np.concatenate([[0], ends, [len(codes)]]))  # from each newline on
+    quoted ^= np.repeat(np.concatenate([[False], quoted[ends]]), lines)  # each line afresh
+    outside = codes[~quoted]
+    opens = (outside == ord("[")) | (outside == ord("{"))
+    brackets = opens | (outside == ord("]")) | (outside == ord("}"))
+    if np.where(opens[brackets], 1, -1).cumsum().max(initial=0) > MAX_JSON_DEPTH:
+        raise ProtocolError(f"{what} nests deeper than {MAX_JSON_DEPTH} levels")
+
+
 def _json_loads(data: bytes | memoryview, what: str) -> Any:
+    _check_depth(data, what)
+
     def no_duplicates(pairs):
         keys = [k for k, _ in pairs]
         if len(keys) != len(set(keys)):
@@ -222,9 +252,11 @@ def _json_loads(data: bytes | memoryview, what: str) -> Any:
     try:
         return json.loads(bytes(data).decode("utf-8"), object_pairs_hook=no_duplicates,
                           parse_constant=no_constants)
+    except ProtocolError:  # a duplicate key or a constant: a ValueError with its own reason
+        raise
     except UnicodeDecodeError:
         raise ProtocolError(f"{what} is not UTF-8") from None
-    except (json.JSONDecodeError, RecursionError):
+    except (ValueError, RecursionError):  # also an integer past Python's 4300-digit limit
         raise ProtocolError(f"{what} is not JSON") from None
 
 
@@ -274,6 +306,7 @@ def _read_header(msg: Any, cls: type, limits: Limits, expected_car_id: str | Non
         obj, payload = _unframe(msg, EPISODE_MAGIC, limits.max_episode_bytes, limits)
     else:
         obj, payload = _unframe(msg, WEIGHTS_MAGIC, limits.max_weights_bytes, limits)
+        obj.setdefault("run_id", "")  # weights from before run ids (WeightsHeader.run_id)
     header = _build(cls, obj)
     if len(payload) != header.payload_bytes:
         raise ProtocolError(f"payload length mismatch: header says {header.payload_bytes}, "
@@ -502,6 +535,7 @@ def _manifest(data: bytes | None) -> tuple[str, dict, list, int]:
     whose lines are: inputs, types, metadata, manifest metadata, catalog metadata."""
     if data is None:
         raise ProtocolError("the tub has no manifest.json")
+    _check_depth(data, "the tub's manifest.json")
     try:
         lines = [json.loads(line) for line in data.decode().splitlines() if line.strip()]
         metadata, catalogs = lines[2], lines[4]
@@ -528,13 +562,22 @@ def episode_id_of(tub_dir: str | os.PathLike) -> str:
     return _read_manifest(Path(tub_dir))[0]
 
 
+def model_of(tub_dir: str | os.PathLike) -> str | None:
+    """The model (agent) a local tub's manifest says drove it (parts/recorder.py metadata;
+    None: it says none): the car sends a trainer only its own agent's episodes."""
+    model = _read_manifest(Path(tub_dir))[1].get("model")
+    return model if model is None else str(model)
+
+
 def policy_version_of(tub_dir: str | os.PathLike) -> int:
     """The policy version of a local tub's first record: the policy that drove it."""
     tub_dir = Path(tub_dir)
     _, _, paths, _ = _read_manifest(tub_dir)
     try:
         with open(tub_dir / str(paths[0]), "rb") as f:
-            version = json.loads(f.readline())[POLICY_VERSION_KEY]
+            line = f.readline()
+        _check_depth(line, "the first record")  # a ProtocolError: a ValueError, caught below
+        version = json.loads(line)[POLICY_VERSION_KEY]
     except (OSError, ValueError, IndexError, KeyError, TypeError):
         raise ProtocolError(f"no policy version in the first record of {tub_dir}") from None
     _check_int(POLICY_VERSION_KEY, version, 0)
@@ -543,6 +586,9 @@ def policy_version_of(tub_dir: str | os.PathLike) -> int:
 
 def _tub_facts(tub: _Tub) -> tuple[str, int, str | None]:
     """(episode_id, records, car_id or None) of a tub in memory."""
+    for path, data in tub.files.items():  # before donkeycar's reader parses them (trainer)
+        if path.endswith(_JSON_SUFFIXES):
+            _check_depth(data, f"tub file {_show(path)}")
     episode_id, metadata, paths, index = _manifest(tub.files.get(f"{tub.name}/manifest.json"))
     records = 0
     for path in paths:
@@ -638,6 +684,10 @@ class WeightsHeader:
     tensors: TensorSpec
     sha256: str
     payload_bytes: int
+    #: the trainer run (a random token per trainer data dir): versions count within a run, and
+    #: a car takes a new run's weights whatever their version. Optional on the wire: weights
+    #: from before run ids (a kept ``models/*.l2dw``) read as run "", same protocol version
+    run_id: str = ""
     protocol: int = PROTOCOL_VERSION
     kind: str = WEIGHTS_KIND
 
@@ -649,6 +699,8 @@ class WeightsHeader:
         object.__setattr__(self, "tensors", _normalize_spec(self.tensors))
         _check_str("sha256", self.sha256, _HEX64)
         _check_int("payload_bytes", self.payload_bytes, 0)
+        if self.run_id != "":
+            _check_str("run_id", self.run_id, _TOKEN)
 
 
 def _to_numpy(name: str, value: Any) -> np.ndarray:
@@ -695,8 +747,9 @@ def _compare_spec(actual: TensorSpec, wanted: TensorSpec, label: str) -> None:
 
 
 def pack_weights(tensors: Mapping[str, Any], agent: str, policy_version: int, config_hash: str,
-                 limits: Limits = DEFAULT_LIMITS) -> bytes:
-    """A weights message of named torch tensors / numpy arrays (a policy's state dict)."""
+                 limits: Limits = DEFAULT_LIMITS, run_id: str = "") -> bytes:
+    """A weights message of named torch tensors / numpy arrays (a policy's state dict);
+    ``run_id``: the trainer run they belong to ("" for weights of no run: trained offline)."""
     import safetensors.numpy
 
     arrays = {name: _to_numpy(name, t) for name, t in tensors.items()}
@@ -705,7 +758,7 @@ def pack_weights(tensors: Mapping[str, Any], agent: str, policy_version: int, co
     payload = safetensors.numpy.save(arrays)
     header = WeightsHeader(agent=agent, policy_version=policy_version, config_hash=config_hash,
                            tensors=spec, sha256=hashlib.sha256(payload).hexdigest(),
-                           payload_bytes=len(payload))
+                           payload_bytes=len(payload), run_id=run_id)
     msg = _frame(WEIGHTS_MAGIC, header, payload, limits)
     if len(msg) > limits.max_weights_bytes:
         raise ProtocolError(f"message too large ({len(msg)} > {limits.max_weights_bytes} bytes)")

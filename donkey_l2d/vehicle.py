@@ -64,6 +64,7 @@ class _Built:
     parts: list = field(default_factory=list)
     world: Any = None
     link: Any = None
+    gate: Any = None  #: the _LinkGate, whose ``gave_up`` says why it stopped the car
 
 
 def drive(cfg: Any, model: str | None = None, sim: bool | None = None, track: str | None = None,
@@ -190,7 +191,8 @@ def _assemble(s, cfg, episodes, car_path, quiet, started, stop_event=None) -> _B
         veh.add(_IdleWhileWaiting(), inputs=[ch.EPISODE_STATE])
     if stop_event is not None:
         veh.add(StopOnEvent(stop_event, veh))
-    return _Built(veh, manager, recorder, pilot, started, world, link.link if link else None)
+    return _Built(veh, manager, recorder, pilot, started, world, link.link if link else None,
+                  link)
 
 
 class _IdleWhileWaiting:
@@ -206,41 +208,85 @@ class _IdleWhileWaiting:
 
 class _LinkGate:
     """When may the next episode start? Only with weights from the trainer, and (unless
-    TRAIN_WHILE_DRIVING) only with weights newer than the last episode drove with."""
+    TRAIN_WHILE_DRIVING) only with weights other than the last episode drove with, by (run
+    id, version): the link passes on only newer weights of a run, or another run's at any
+    version (a trainer restarted on a new data dir counts from v0 again).
 
-    def __init__(self, link, pilot: PilotPart, train_while_driving: bool, quiet: bool) -> None:
+    A car never waits without a word: a line every 10 s, and after ``wait_s`` it stops the
+    loop (``vehicle.on``) with ``gave_up``, the one line ``_run`` raises."""
+
+    def __init__(self, link, pilot: PilotPart, train_while_driving: bool, quiet: bool,
+                 vehicle, wait_s: float) -> None:
         self.link = link
         self.pilot = pilot
         self.train_while_driving = train_while_driving
         self.quiet = quiet
-        self.driven = -1
+        self.vehicle = vehicle
+        self.wait_s = wait_s
+        self.driven: tuple[str, int] | None = None  #: (run id, version) of the last episode
+        self.gave_up: str | None = None
         self._waiting_since: float | None = None
         self._told = 0.0
 
     def ready(self) -> bool:
         ok = self.link.weights_version >= 0 and (
-            self.train_while_driving or self.pilot.newest_version > self.driven)
+            self.train_while_driving or self.pilot.newest_weights_id != self.driven)
         self._tell_while_waiting(ok)
         return ok
 
     def _tell_while_waiting(self, ok: bool) -> None:
-        """A car standing still with no word is a car people unplug: say why, now and then."""
         now = time.monotonic()
         if ok:
             self._waiting_since = None
             return
         if self._waiting_since is None:
             self._waiting_since = self._told = now
+        elif now - self._waiting_since > self.wait_s:
+            self._give_up()
         elif not self.quiet and now - self._told > 10.0:
             self._told = now
-            where = f"{self.link.url.host}:{self.link.url.port}"
-            state = "connected" if self.link.connected.is_set() else "NOT connected"
-            print(f"waiting {now - self._waiting_since:.0f} s for weights newer than "
-                  f"v{self.driven} from the trainer ({state} to {where})", flush=True)
+            print(f"waiting {now - self._waiting_since:.0f} s for {self._awaited()}",
+                  flush=True)
+
+    def _awaited(self) -> str:
+        """What the car waits for, and whether it can hear the trainer at all."""
+        what = "the first weights"
+        if self.driven is not None:
+            run, version = self.driven
+            what = f"weights newer than v{version}" + (f" of run {run}" if run else "")
+        where = f"{self.link.url.host}:{self.link.url.port}"
+        state = "connected" if self.link.connected.is_set() else "NOT connected"
+        return f"{what} from the trainer ({state} to {where})"
+
+    def _give_up(self) -> None:
+        if self.link.connected.is_set():
+            check = (f"is donkey-l2d-trainer running on that broker for car "
+                     f"{self.link.car_id!r} and agent {self.link.agent!r}?")
+        else:
+            check = "is the broker up, and L2D_BROKER_URL right?"
+        refused = self.link.rejected_weights
+        self.gave_up = (f"waited {self.wait_s:g} s for {self._awaited()}: {check}"
+                        + (f" ({refused} weights message(s) refused: see the log above)"
+                           if refused else "")
+                        + "; L2D_WEIGHTS_WAIT_S sets how long to wait")
+        self.vehicle.on = False
 
     def episode_done(self, path: Path) -> None:
-        self.driven = self.pilot.policy.version
-        self.link.submit(path, self.driven)
+        self.driven = self.pilot.weights_id
+        self.link.submit(path, self.driven[1])
+
+
+class _StopWhenRefused:
+    """Part: a car whose login the broker refused would wait for weights forever; once it
+    waits, end the loop (``_run`` then raises the link's one-line reason)."""
+
+    def __init__(self, link, vehicle) -> None:
+        self.link = link
+        self.vehicle = vehicle
+
+    def run(self, state) -> None:
+        if self.link.refused and state == "waiting_weights":
+            self.vehicle.on = False
 
 
 def _limits(mib: int):
@@ -262,9 +308,21 @@ def _add_link(veh, s: L2DSettings, agent: str, policy, pilot: PilotPart, car_pat
 
     password = None
     if s.L2D_BROKER_PASSWORD_FILE:
-        password = Path(s.L2D_BROKER_PASSWORD_FILE).expanduser().read_text().splitlines()[0]
+        from .mqtt_client import read_password_file
+
+        try:
+            password = read_password_file(s.L2D_BROKER_PASSWORD_FILE, "L2D_BROKER_PASSWORD_FILE")
+        except ValueError as e:
+            raise ConfigError(str(e)) from None
+    from functools import partial
+
+    from .agents import PolicyContext
+    from .agents.canary import check_weights
+
+    context = PolicyContext(task=pilot.task, seed=s.SIM_SEED, preset=s.L2D_MODEL_PRESET)
     link = CarLink(s.L2D_BROKER_URL, s.L2D_CAR_ID, s.data_path(car_path), agent=agent,
                    spec=policy.spec(), on_weights=pilot.offer_weights,
+                   canary=partial(check_weights, agent, context),
                    models_dir=Path(car_path) / s.MODELS_PATH,
                    username=s.L2D_BROKER_USERNAME or None, password=password,
                    tls_ca=s.L2D_BROKER_TLS_CA or None, resend_after_s=s.L2D_RESEND_AFTER_S,
@@ -272,7 +330,8 @@ def _add_link(veh, s: L2DSettings, agent: str, policy, pilot: PilotPart, car_pat
     started.append(link)
     veh.add_last(link, outputs=[ch.LINK_CONNECTED, ch.LINK_WEIGHTS_VERSION, ch.LINK_PENDING],
                  threaded=True)  # shut down last: its flush may take seconds
-    return _LinkGate(link, pilot, s.TRAIN_WHILE_DRIVING, quiet)
+    veh.add(_StopWhenRefused(link, veh), inputs=[ch.EPISODE_STATE])
+    return _LinkGate(link, pilot, s.TRAIN_WHILE_DRIVING, quiet, veh, s.L2D_WEIGHTS_WAIT_S)
 
 
 def _report_episodes(manager: EpisodeManager, recorder: EpisodeRecorder, veh, quiet: bool,
@@ -309,6 +368,10 @@ def _run(built: _Built, rate_hz: float) -> DriveResult:
     finally:
         for sig, handler in previous.items():
             signal.signal(sig, handler)
+    if built.link is not None and built.link.refused:
+        raise VehicleError(f"{built.link.refused} (the car stopped, throttle 0)")
+    if built.gate is not None and built.gate.gave_up:
+        raise VehicleError(f"{built.gate.gave_up} (the car stopped, throttle 0)")
     out = DriveResult(list(built.manager.history), list(built.recorder.finished),
                       wall_s=time.perf_counter() - t0)
     if result is None:

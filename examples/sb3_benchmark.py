@@ -94,7 +94,7 @@ def train(env: SteerOnly, steps: int, seed: int, learning_starts: int):
 
 
 def main(argv: list[str] | None = None) -> dict:
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], allow_abbrev=False)
     p.add_argument("--track", default="1", help="the track to train on (1, 2, 3)")
     p.add_argument("--steps", type=int, default=20_000, help="training env steps")
     p.add_argument("--learning-starts", type=int, default=1000)

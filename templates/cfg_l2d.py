@@ -141,3 +141,5 @@ TRAIN_WHILE_DRIVING = False    # True: drive the next episode with the weights a
                                # trainer trains (swap at the next episode); False: wait for them
 L2D_RESEND_AFTER_S = 30.0      # re-send an episode the trainer has not acked after this long
 L2D_MAX_MESSAGE_MB = 64        # largest episode or weights message sent or accepted (MiB)
+L2D_WEIGHTS_WAIT_S = 600.0     # stop the car, saying why, after waiting this long for weights
+                               # (raise it if the trainer needs longer to train an episode)

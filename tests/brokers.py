@@ -7,10 +7,13 @@
   (so it re-subscribes after every reconnect) and records what it receives, with waits that
   all take a timeout.
 - `connack`: the broker's answer to one CONNECT, without a loop thread or reconnect backoff.
+- `mosquitto_with_config`: mosquitto run on a config file of its own (e.g. one that
+  `donkey-l2d broker-config` wrote).
 """
 
 from __future__ import annotations
 
+import contextlib
 import os
 import pwd
 import queue
@@ -236,6 +239,28 @@ class Mosquitto:
                 check=True, capture_output=True, timeout=10,
             )
         return path
+
+
+@contextlib.contextmanager
+def mosquitto_with_config(conf: Path, host: str, port: int, timeout: float = 10.0):
+    """mosquitto on `conf` (which must listen on `host:port`) until the block ends; its output
+    goes to mosquitto.log beside `conf` and is in the error if it does not start."""
+    binary = find_binary("mosquitto")
+    if binary is None:
+        raise FileNotFoundError("mosquitto not found: apt-get install -y mosquitto")
+    log_path = Path(conf).parent / "mosquitto.log"
+    with log_path.open("ab") as log:
+        proc = subprocess.Popen([binary, "-c", str(conf)], stdin=subprocess.DEVNULL,
+                                stdout=log, stderr=subprocess.STDOUT)
+    try:
+        deadline = time.monotonic() + timeout
+        while not wait_for_port(host, port, timeout=0.05):
+            if proc.poll() is not None or time.monotonic() > deadline:
+                raise RuntimeError(f"mosquitto -c {conf} did not start:\n{log_path.read_text()}")
+        yield log_path
+    finally:
+        proc.terminate()
+        proc.wait(timeout)
 
 
 @dataclass(frozen=True)

@@ -3,14 +3,18 @@
 Every wait has a timeout; each test gets fresh brokers on free loopback ports.
 """
 
+import secrets
 import shutil
 import socket
 import subprocess
 import threading
+import time
 
 import pytest
-from brokers import Mosquitto, Peer, connack
+from brokers import Mosquitto, Peer, connack, find_binary, free_port, mosquitto_with_config
 
+from donkey_l2d import protocol
+from donkey_l2d.broker_config import write_broker_config
 from donkey_l2d.brokers import EmbeddedBroker
 from donkey_l2d.mqtt_client import (
     CREDENTIALS_ERROR,
@@ -21,6 +25,7 @@ from donkey_l2d.mqtt_client import (
 
 WEIGHTS = "l2d/car1/weights"
 OBS = "l2d/car1/obs"
+STATUS = "l2d/car1/status"  #: a topic car1 may publish to under the embedded broker's ACL
 USERS = {"car1": "pw-car1", "trainer": "pw-trainer"}
 
 
@@ -176,10 +181,105 @@ def test_auth(auth_broker, peers):
     assert connack(url, "c2", "ghost", "pw-car1").is_failure, "unknown user must be refused"
     assert connack(url, "c3", "car1", None).is_failure, "missing password must be refused"
     assert not connack(url, "c4", "car1", "pw-car1").is_failure
-    sub = peers(url, "trainer", [OBS], username="trainer", password="pw-trainer")
+    sub = peers(url, "trainer", [STATUS], username="trainer", password="pw-trainer")
     pub = peers(url, "car1", username="car1", password="pw-car1")
-    pub.publish(OBS, b"hello")
+    pub.publish(STATUS, b"hello")
     assert sub.get().payload == b"hello"
+
+
+# -- ACLs: mosquitto on the files of `donkey-l2d broker-config`, the embedded broker with users --
+class AclBroker:
+    def __init__(self, url: str, passwords: dict[str, str]) -> None:
+        self.url = url
+        self.passwords = passwords
+
+    def peer(self, peers, user: str, subscriptions=(), client_id: str | None = None) -> Peer:
+        return peers(self.url, client_id or f"l2d-{user}", list(subscriptions), username=user,
+                     password=self.passwords[user])
+
+
+@pytest.fixture(params=["mosquitto", "embedded"])
+def acl_broker(request, tmp_path):
+    """car1, car2 and trainer, each with the ACL of `donkey-l2d broker-config`."""
+    if request.param == "embedded":
+        users = {u: secrets.token_urlsafe(8) for u in ("car1", "car2", "trainer")}
+        with EmbeddedBroker(users=users, trainer_user="trainer") as broker:
+            yield AclBroker(broker.url, users)
+        return
+    if find_binary("mosquitto") is None:
+        pytest.skip("mosquitto binary not found: apt-get install -y mosquitto")
+    port = free_port()
+    files = write_broker_config(tmp_path / "broker", ["car1", "car2"], port=port,
+                                bind="127.0.0.1")
+    passwords = {user: path.read_text().splitlines()[0] for user, path in files.items()}
+    with mosquitto_with_config(tmp_path / "broker" / "mosquitto.conf", "127.0.0.1", port):
+        yield AclBroker(f"mqtt://127.0.0.1:{port}", passwords)
+
+
+def _subscribe(peer: Peer, topics: list[str], timeout: float = 5.0) -> list:
+    """Subscribe a started peer to more topics; the SUBACK's reason codes."""
+    answers: list = []
+    done = threading.Event()
+    peer.client.on_subscribe = lambda c, u, mid, codes, props: (answers.extend(codes),
+                                                                done.set())
+    peer.client.subscribe([(topic, 1) for topic in topics])
+    assert done.wait(timeout), f"{peer.client_id}: no SUBACK within {timeout} s"
+    return answers
+
+
+def test_acl_logins_and_each_cars_own_topics(acl_broker, peers):
+    url, pw = acl_broker.url, acl_broker.passwords
+    assert not connack(url, "ok", "car1", pw["car1"]).is_failure
+    assert str(connack(url, "anon")) == "Not authorized"
+    assert connack(url, "wrong", "car1", pw["car2"]).is_failure
+    car1 = acl_broker.peer(peers, "car1", [protocol.weights_topic("car1"),
+                                           protocol.ack_topic("car1")])
+    car2 = acl_broker.peer(peers, "car2", [protocol.weights_topic("car2")])
+    trainer = acl_broker.peer(peers, "trainer", [protocol.EPISODES_WILDCARD,
+                                                 protocol.STATUS_WILDCARD])
+    trainer.publish(protocol.weights_topic("car1"), b"w-car1", retain=True)
+    trainer.publish(protocol.ack_topic("car1"), b"ack-car1")
+    trainer.publish(protocol.weights_topic("car2"), b"w-car2", retain=True)
+    assert {(m.topic, m.payload) for m in car1.get_n(2)} == {
+        (protocol.weights_topic("car1"), b"w-car1"), (protocol.ack_topic("car1"), b"ack-car1")}
+    assert car2.get().payload == b"w-car2"
+    car1.publish(protocol.episodes_topic("car1"), b"episode-car1")
+    car1.publish(protocol.status_topic("car1"), b"online", retain=True)
+    assert {(m.topic, m.payload) for m in trainer.get_n(2)} == {
+        (protocol.episodes_topic("car1"), b"episode-car1"),
+        (protocol.status_topic("car1"), b"online")}
+    car1.assert_quiet()
+    car2.assert_quiet()
+
+
+def test_acl_car2_cannot_write_car1s_weights_acks_or_episodes(acl_broker, peers):
+    car1 = acl_broker.peer(peers, "car1", [protocol.weights_topic("car1"),
+                                           protocol.ack_topic("car1")])
+    trainer = acl_broker.peer(peers, "trainer", [protocol.EPISODES_WILDCARD])
+    car2 = acl_broker.peer(peers, "car2")
+    stored = protocol.Ack(episode_id="0" * 32, status="stored").encode()
+    for topic, payload in [(protocol.weights_topic("car1"), b"forged weights"),
+                           (protocol.ack_topic("car1"), stored),
+                           (protocol.episodes_topic("car1"), b"forged episode")]:
+        car2.publish(topic, payload)  # acknowledged, and dropped by the broker
+    car2.publish(protocol.episodes_topic("car2"), b"own episode")
+    got = trainer.get()  # in order after the forged one: had that passed, it would come first
+    assert (got.topic, got.payload) == (protocol.episodes_topic("car2"), b"own episode")
+    trainer.assert_quiet()
+    car1.assert_quiet(wait=0.5)
+
+
+def test_acl_car2_cannot_read_car1s_weights(acl_broker, peers):
+    car1 = acl_broker.peer(peers, "car1", [protocol.weights_topic("car1")])
+    trainer = acl_broker.peer(peers, "trainer")
+    trainer.publish(protocol.weights_topic("car1"), b"w1", retain=True)
+    assert car1.get().payload == b"w1"
+    car2 = acl_broker.peer(peers, "car2")  # amqtt alone would hand it car1's retained weights
+    _subscribe(car2, [protocol.weights_topic("car1"), protocol.WEIGHTS_WILDCARD, "#"])
+    trainer.publish(protocol.weights_topic("car1"), b"w2", retain=True)
+    assert car1.get().payload == b"w2"
+    time.sleep(0.3)
+    assert car2.messages.empty() and car2.unexpected.empty(), list(car2.unexpected.queue)
 
 
 # -- mosquitto restarts --------------------------------------------------------------------------

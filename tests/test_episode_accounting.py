@@ -219,3 +219,14 @@ def test_env_redraws_a_glare_start_like_the_car():
     assert not env.detector.disengaged
     _, info = env.reset(seed=0)
     assert info["start_redraws"] == 0
+
+
+def test_episodes_longer_than_l2ds_limit_are_a_config_error():
+    """The trainer refuses episodes over 1000 steps: a car configured for more would drive
+    episodes nobody can learn from."""
+    import types
+
+    from donkey_l2d.config import ConfigError, L2DSettings
+
+    with pytest.raises(ConfigError, match="L2D_MAX_EPISODE_STEPS = 2000: must be in"):
+        L2DSettings.from_cfg(types.SimpleNamespace(L2D_MAX_EPISODE_STEPS=2000))

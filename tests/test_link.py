@@ -126,7 +126,7 @@ def test_malformed_weights_are_refused_and_the_old_policy_keeps_driving(mosquitt
     got = []
     spec = {"W": ("float32", (2, 102)), "log_std": ("float32", (2,))}
     link = CarLink(mosquitto.url, "car1", tmp_path, agent="example", spec=spec,
-                   on_weights=lambda t, v: got.append(v))
+                   on_weights=lambda t, v, run: got.append(v))
     assert link.connected.wait(10)
     bad_nan = np.zeros((2, 102), np.float32)
     bad_nan[0, 3] = np.nan
@@ -187,7 +187,8 @@ def test_auth_keeps_strangers_out(mosquitto_auth, tmp_path):
                             "--data-dir", str(tmp_path / "t1"), "--username", "trainer",
                             "--password-file", str(tmp_path / "bad")], capture_output=True,
                            text=True, timeout=60)
-    assert wrong.returncode == 2 and "cannot reach the broker" in wrong.stderr
+    assert wrong.returncode == 2 and "refused the login of user trainer: not authorized" \
+        in wrong.stderr
     trainer = _trainer(url, tmp_path / "trainer", "--max-episodes", "1", "--username",
                        "trainer", "--password-file", str(tmp_path / "pw"))
     (tmp_path / "carpw").write_text("pw-car1\n")
@@ -255,10 +256,11 @@ def test_embedded_broker_with_users(tmp_path):
         pass
     anonymous = _car(tmp_path / "a")
     run = _drive(anonymous, f"mqtt://127.0.0.1:{port}", 1)
-    time.sleep(3)
-    assert run.poll() is None  # refused by the broker: it waits for weights, drives nothing
-    run.kill()
-    run.communicate()
+    _, err = run.communicate(timeout=60)  # refused by the broker: it stops, drives nothing
+    assert run.returncode == 1 and err.strip().splitlines()[-1].startswith(
+        "drive: error: the broker at 127.0.0.1:"), err
+    assert "refused the login of user (none: L2D_BROKER_USERNAME is empty): not authorized" \
+        in err and "Traceback" not in err
     assert not list((anonymous / "data").glob("episode-*"))
     (tmp_path / "carpw").write_text("pw-car1\n")
     car = _car(tmp_path / "b", FAST + "L2D_BROKER_USERNAME = 'car1'\n"

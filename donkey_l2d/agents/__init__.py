@@ -82,13 +82,16 @@ def load_policy(model: str, context: PolicyContext,
     """``model`` is an agent name, or a weights file (``*.l2dw``, the wire format the trainer
     publishes and the car keeps in ``models_dir``); returns the policy and its agent's name.
     The name of an agent trained offline (``AgentSpec.weights_file``) means its file in
-    ``models_dir``."""
+    ``models_dir``. A file that is malformed or fails the canary (``agents/canary.py``) is a
+    ValueError naming it: a car refuses to start on it, rather than stopping on the first
+    NaN action at every restart."""
     from pathlib import Path
 
     model = _offline_weights(model, Path(models_dir))
     if not model.endswith(WEIGHTS_SUFFIX) and not Path(model).is_file():
         return make_policy(model, context), model
     from .. import protocol
+    from .canary import WeightsCanaryError, check_weights
 
     path = Path(model).expanduser()
     try:
@@ -100,7 +103,8 @@ def load_policy(model: str, context: PolicyContext,
         policy = make_policy(agent, context)
         header, tensors = protocol.unpack_weights(message, expected_agent=agent,
                                                   expected_spec=policy.spec())
-    except protocol.ProtocolError as e:
+        check_weights(agent, context, tensors, header.policy_version)
+    except (protocol.ProtocolError, WeightsCanaryError) as e:
         raise ValueError(f"weights file {path}: {e.reason}") from e
     policy.load_weights(tensors, header.policy_version)
     return policy, agent

@@ -4,7 +4,8 @@ Fixes what the original L2D link got wrong: QoS 1 and a persistent session inste
 subscriptions made in ``on_connect`` so a reconnect re-subscribes; episodes stay on the car's
 disk until the trainer acks them (a ``.l2d_acked`` marker), so after a crash or a broker outage
 they are sent again, and the trainer drops duplicates by episode id; weights are validated
-against the policy's own tensor spec before the pilot may use them; nothing is pickled.
+against the policy's own tensor spec and driven on a probe frame (``agents/canary.py``) before
+the pilot may use them; nothing is pickled.
 """
 
 from __future__ import annotations
@@ -16,7 +17,8 @@ from collections.abc import Callable
 from pathlib import Path
 
 from .. import protocol
-from ..mqtt_client import make_client, parse_broker_url
+from ..agents.canary import WeightsCanaryError
+from ..mqtt_client import login_refusal, make_client, parse_broker_url
 
 logger = logging.getLogger(__name__)
 
@@ -27,16 +29,24 @@ REJECTED = ".l2d_rejected"
 class CarLink:
     """Threaded part: ``run_threaded() -> (connected, weights_version, pending_episodes)``.
 
-    ``on_weights(tensors, version)`` is called (from the network thread) with every valid new
-    weights message; invalid ones are logged and counted in ``rejected_weights``.
+    ``on_weights(tensors, version, run_id)`` is called (from the network thread) with every
+    valid new weights message: newer within the trainer run the car holds, or of another run
+    (a trainer restarted on a new data dir counts from v0 again) whatever its version, and
+    passing ``canary(tensors, version)`` (``agents.canary``: raises WeightsCanaryError).
+    Invalid ones are logged and counted in ``rejected_weights``.
+    Only tubs the link's ``agent`` drove are sent (their manifest's ``model``): a car folder
+    also holds expert and random drives, which would train the wrong agent.
+    ``refused`` is one line saying the broker refused the car's login (None otherwise): the
+    car would wait for weights forever, so the vehicle stops with it.
     """
 
     def __init__(self, broker_url: str, car_id: str, data_dir: str | Path, agent: str,
-                 spec: dict, on_weights: Callable[[dict, int], None] | None = None,
+                 spec: dict, on_weights: Callable[[dict, int, str], None] | None = None,
                  username: str | None = None, password: str | None = None,
                  tls_ca: str | None = None, limits: protocol.Limits | None = None,
                  resend_after_s: float = 30.0, flush_timeout_s: float = 10.0,
-                 models_dir: str | Path | None = None) -> None:
+                 models_dir: str | Path | None = None,
+                 canary: Callable[[dict, int], None] | None = None) -> None:
         self.url = parse_broker_url(broker_url)
         self.car_id = car_id
         self.data_dir = Path(data_dir)
@@ -47,8 +57,12 @@ class CarLink:
         self.resend_after_s = resend_after_s
         self.flush_timeout_s = flush_timeout_s
         self.models_dir = Path(models_dir) if models_dir else None
+        self.canary = canary
         self.connected = threading.Event()
+        self.username = username
+        self.refused: str | None = None
         self.weights_version = -1
+        self.weights_run: str | None = None  #: run id of the weights held (None: none yet)
         self.rejected_weights = 0
         self._lock = threading.Lock()
         self._pending: dict[str, tuple[Path, int]] = {}  #: episode id -> (tub, policy version)
@@ -71,13 +85,24 @@ class CarLink:
 
     # --- episodes ------------------------------------------------------------------------------
     def _recover(self) -> None:
-        """Episodes on disk without an ack (a crash, an outage) are sent again."""
+        """Episodes on disk without an ack (a crash, an outage) are sent again, if this
+        link's agent drove them; others stay on disk, named in one line."""
+        foreign: dict[str, int] = {}
         for tub in sorted(self.data_dir.glob("episode-*")):
             if not (tub / ACKED).exists() and not (tub / REJECTED).exists():
                 try:
+                    model = protocol.model_of(tub)
+                    if model != self.agent:
+                        foreign[str(model)] = foreign.get(str(model), 0) + 1
+                        continue
                     self.submit(tub)
                 except protocol.ProtocolError as e:
                     logger.warning("cannot send %s: %s", tub.name, e.reason)
+        if foreign:
+            counts = ", ".join(f"{n} by {model}" for model, n in sorted(foreign.items()))
+            logger.warning("not sending %d tub(s) in %s that %s did not drive (%s): they "
+                           "stay on disk", sum(foreign.values()), self.data_dir, self.agent,
+                           counts)
 
     def submit(self, tub: Path, policy_version: int | None = None) -> None:
         """Queue a finished episode tub for upload (returns at once)."""
@@ -123,8 +148,9 @@ class CarLink:
     # --- network thread ------------------------------------------------------------------------
     def _on_connect(self, client, userdata, flags, reason_code, properties=None) -> None:
         if reason_code.is_failure:
-            logger.error("broker refused the car: %s", reason_code)
+            self._on_refused(reason_code)
             return
+        self.refused = None
         client.subscribe([(protocol.weights_topic(self.car_id), 1),
                           (protocol.ack_topic(self.car_id), 1)])
         online = protocol.Status(role="car", state="online", car_id=self.car_id).encode()
@@ -132,6 +158,18 @@ class CarLink:
         with self._lock:  # whatever was in flight may be lost with the old connection
             self._sent_at.clear()
         self.connected.set()
+
+    def _on_refused(self, reason_code) -> None:
+        """paho retries every few seconds; a login refusal is kept for the vehicle to say and
+        stop on (once), anything else is logged."""
+        refusal = login_refusal(reason_code)
+        if refusal is None:
+            logger.error("broker refused the car: %s", reason_code)
+        elif self.refused is None:
+            user = self.username or "(none: L2D_BROKER_USERNAME is empty)"
+            self.refused = (f"the broker at {self.url.host}:{self.url.port} refused the login "
+                            f"of user {user}: {refusal}: check L2D_BROKER_USERNAME and "
+                            "L2D_BROKER_PASSWORD_FILE")
 
     def _on_message(self, client, userdata, msg) -> None:
         if msg.topic == protocol.ack_topic(self.car_id):
@@ -157,15 +195,37 @@ class CarLink:
                                                       expected_spec=self.spec,
                                                       limits=self.limits)
         except protocol.ProtocolError as e:
-            self.rejected_weights += 1
-            logger.error("refused weights: %s (the current policy keeps driving)", e.reason)
+            self._reject_weights(e.reason)
             return
-        if header.policy_version <= self.weights_version:
+        if not self._is_news(header):
             return
-        self.weights_version = header.policy_version
+        if self.canary is not None:
+            try:
+                self.canary(tensors, header.policy_version)
+            except WeightsCanaryError as e:
+                self._reject_weights(f"v{header.policy_version} failed the canary: "
+                                     f"{e.reason}")
+                return
         self._keep(payload)
         if self.on_weights is not None:
-            self.on_weights(tensors, header.policy_version)
+            self.on_weights(tensors, header.policy_version, header.run_id)
+        # last: the gate (vehicle.py) reads these, and the pilot has the weights by now
+        self.weights_run, self.weights_version = header.run_id, header.policy_version
+
+    def _reject_weights(self, reason: str) -> None:
+        self.rejected_weights += 1
+        logger.error("refused weights: %s (the current policy keeps driving)", reason)
+
+    def _is_news(self, header: protocol.WeightsHeader) -> bool:
+        """Newer within the run held, or of another run whatever its version: a trainer
+        restarted on a new data dir is taken at its v0, and one message with a huge version
+        pins the car only until weights of another run come."""
+        if header.run_id != self.weights_run or header.policy_version > self.weights_version:
+            return True
+        if header.policy_version < self.weights_version:
+            logger.warning("ignored weights v%d of run %s: the car holds v%d of that run",
+                           header.policy_version, header.run_id or "-", self.weights_version)
+        return False
 
     def _keep(self, payload: bytes) -> None:
         """The newest valid weights, as received, in ``models/<agent>-latest.l2dw``: drive

@@ -24,6 +24,7 @@ class PilotPart:
     def __init__(self, policy, task: Task) -> None:
         self.policy = policy
         self.task = task
+        self.run_id = ""  #: the trainer run of the weights it drives ("": none known)
         self._next = None
         self._next_weights = None
         self._lock = threading.Lock()
@@ -34,25 +35,35 @@ class PilotPart:
         with self._lock:
             self._next = policy
 
-    def offer_weights(self, tensors: dict, version: int) -> None:
-        """Queue validated weights for the current policy (from the link's thread)."""
+    def offer_weights(self, tensors: dict, version: int, run_id: str = "") -> None:
+        """Queue validated weights for the current policy (from the link's thread); versions
+        count within their trainer run, ``run_id``."""
         with self._lock:
-            self._next_weights = (tensors, version)
+            self._next_weights = (tensors, version, run_id)
 
     @property
-    def newest_version(self) -> int:
-        """The weights version the next episode will drive with."""
+    def weights_id(self) -> tuple[str, int]:
+        """(run id, version) of the weights driving now: a version alone says nothing once a
+        trainer restarted on a new data dir counts from v0 again."""
+        return self.run_id, self.policy.version
+
+    @property
+    def newest_weights_id(self) -> tuple[str, int]:
+        """(run id, version) of the weights the next episode will drive with."""
         with self._lock:
             if self._next_weights is not None:
-                return self._next_weights[1]
-            return (self._next or self.policy).version
+                return self._next_weights[2], self._next_weights[1]
+            if self._next is not None:
+                return "", self._next.version
+            return self.weights_id
 
     def _begin_episode(self) -> None:
         with self._lock:
             if self._next is not None:
-                self.policy, self._next = self._next, None
+                self.policy, self._next, self.run_id = self._next, None, ""
             if self._next_weights is not None:
-                self.policy.load_weights(*self._next_weights)
+                tensors, version, self.run_id = self._next_weights
+                self.policy.load_weights(tensors, version)
                 self._next_weights = None
         logger.info("pilot: driving %s v%d", self.policy.name, self.policy.version)
         self.policy.reset()

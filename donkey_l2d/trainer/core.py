@@ -7,6 +7,8 @@ fully stored, trained on and checkpointed, or it changed nothing.
 Data dir layout::
 
     <data>/episodes/<tub>/        every accepted episode, as the car recorded it
+    <data>/quarantine/<tub>/      kept out of training, with quarantine-reason.txt: its training
+                                  made NaN/inf, or an older trainer stored it unchecked
     <data>/checkpoint/            the learner's checkpoint + state.json (replay index, counters)
     <data>/runs/<agent>-<time>/   TensorBoard logs
 """
@@ -15,14 +17,19 @@ from __future__ import annotations
 
 import json
 import logging
+import math
 import os
 import shutil
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import numpy as np
+
 from .. import protocol
 from ..agents import make_learner
+from ..agents.canary import WeightsCanaryError
+from ..episode_checks import BadEpisode
 from ..episodes import load_episode
 from ..tasks import Task, get_task
 
@@ -52,14 +59,13 @@ class TrainerCore:
         self.data_dir = Path(data_dir)
         self.episodes_dir = self.data_dir / "episodes"
         self.checkpoint_dir = self.data_dir / "checkpoint"
+        self.quarantine_dir = self.data_dir / "quarantine"
         self.episodes_dir.mkdir(parents=True, exist_ok=True)
         self.updates = updates
         self.limits = limits or protocol.Limits()
-        self.learner = make_learner(agent, self.task, preset=preset, seed=seed)
-        self.index: list[str] = []  #: accepted episode ids, in arrival order (the replay index)
-        self.tubs: dict[str, str] = {}  #: episode id -> tub folder name
-        self.total_steps = 0
+        self.preset, self.seed = preset, seed
         self.history: list[dict] = []  #: one row per episode trained on in this process
+        self._new_learner()
         self._resume()
 
     # --- state -------------------------------------------------------------------------------
@@ -67,30 +73,107 @@ class TrainerCore:
     def policy_version(self) -> int:
         return self.learner.policy_version
 
+    def _new_learner(self) -> None:
+        """An untrained learner, nothing in its replay and nothing indexed."""
+        self.learner = None  # freed first: two learners may not fit in the GPU's memory
+        self.learner = make_learner(self.agent, self.task, preset=self.preset, seed=self.seed)
+        self.index: list[str] = []  #: accepted episode ids, in arrival order (the replay index)
+        self.tubs: dict[str, str] = {}  #: episode id -> tub folder name
+        self.total_steps = 0
+
     def _resume(self) -> None:
-        state_file = self.checkpoint_dir / "state.json"
-        for stale in self.data_dir.glob("checkpoint.*"):  # an interrupted checkpoint write
-            shutil.rmtree(stale, ignore_errors=True)
-        protocol.remove_stale_incoming(self.episodes_dir)
-        state = json.loads(state_file.read_text()) if state_file.exists() else {"tubs": {}}
-        known = set(state["tubs"].values())
-        for orphan in self.episodes_dir.iterdir():  # stored but never checkpointed (a crash):
-            if orphan.name not in known:  # the car did not get its ack and will send it again
-                shutil.rmtree(orphan, ignore_errors=True)
-        if not state_file.exists():
+        """Load the checkpoint and re-add its episodes (into a fresh :meth:`_new_learner`).
+        A data dir an older trainer left unusable still starts: a checkpoint whose policy
+        holds NaN or inf gives way to an untrained learner (the episodes kept), and a stored
+        episode that fails the content checks is quarantined; either is checkpointed at once,
+        so the warning comes once."""
+        state = self._read_state()
+        if state is None:
             return
-        if state.get("agent") != self.agent:
-            raise ValueError(f"{self.data_dir} holds a run of agent {state.get('agent')!r}, not "
-                             f"{self.agent!r}: use another --data-dir")
         self.learner.load(self.checkpoint_dir / "learner")
-        for eid in state["index"]:
-            tub = self.episodes_dir / state["tubs"][eid]
-            self._add(eid, tub)
+        _, broken = self._publishable({})
+        if broken is not None:
+            logger.warning("%s: checkpoint of policy v%d is unusable (%s): starting from an "
+                           "untrained learner on its %d episodes", self.data_dir,
+                           self.policy_version, broken, len(state["index"]))
+            self._new_learner()
+            # a new run for the cars (weights_message): they would wait for a version above
+            # the broken one, and the untrained learner counts from v0 again
+            (self.data_dir / "run_id").unlink(missing_ok=True)
+        dropped = [eid for eid in state["index"] if not self._readd(eid, state["tubs"][eid])]
+        if broken is not None or dropped:
+            self.checkpoint()
         logger.info("resumed %s: policy v%d, %d episodes, %d steps", self.agent,
                     self.policy_version, len(self.index), self.total_steps)
 
+    def _read_state(self) -> dict | None:
+        """The checkpoint's state (None: no checkpoint yet), once what a crash left is gone:
+        a half-written checkpoint, half-extracted tubs, and tubs stored but never
+        checkpointed (their car got no ack and sends them again)."""
+        state_file = self.checkpoint_dir / "state.json"
+        for stale in self.data_dir.glob("checkpoint.*"):
+            shutil.rmtree(stale, ignore_errors=True)
+        protocol.remove_stale_incoming(self.episodes_dir)
+        state = json.loads(state_file.read_text()) if state_file.exists() else None
+        known = set(state["tubs"].values()) if state else set()
+        for orphan in self.episodes_dir.iterdir():
+            if orphan.name not in known:
+                shutil.rmtree(orphan, ignore_errors=True)
+        if state is not None and state.get("agent") != self.agent:
+            raise ValueError(f"{self.data_dir} holds a run of agent {state.get('agent')!r}, not "
+                             f"{self.agent!r}: use another --data-dir")
+        return state
+
+    def _readd(self, episode_id: str, tub_name: str) -> bool:
+        """Put a stored episode back in the replay; False when it fails the content checks
+        (stored by an older trainer) and went to quarantine instead."""
+        tub = self.episodes_dir / tub_name
+        try:
+            self._add(episode_id, tub)
+        except BadEpisode as e:
+            self._quarantine(tub, str(e))
+            return False
+        return True
+
+    def _quarantine(self, tub: Path, reason: str) -> None:
+        """Move a tub out of the replay's reach, with the reason beside it, for a person to
+        look at (a tub name already there gets a suffix: nothing is overwritten)."""
+        self.quarantine_dir.mkdir(parents=True, exist_ok=True)
+        dest, n = self.quarantine_dir / tub.name, 1
+        while dest.exists():
+            n += 1
+            dest = self.quarantine_dir / f"{tub.name}-{n}"
+        os.rename(tub, dest)
+        (dest / "quarantine-reason.txt").write_text(reason + "\n")
+        logger.warning("episode tub %s quarantined in %s: %s", tub.name, dest, reason)
+
+    def _train(self) -> tuple[dict, bytes | None, str | None]:
+        """(metrics, weights message, None), or (metrics, None, what broke the learner): an
+        update that raised, or what :meth:`_publishable` finds."""
+        try:
+            metrics = self.learner.train(self.updates)
+        except Exception as e:  # a learner bug must not kill the trainer at every resend
+            logger.exception("training failed")
+            return {}, None, f"training raised {type(e).__name__}: {e}"
+        return (metrics, *self._publishable(metrics))
+
+    def _publishable(self, metrics: dict) -> tuple[bytes | None, str | None]:
+        """(weights message, None), or (None, what makes the learner unusable): NaN or inf in
+        a training metric (a loss) or in the policy's weights (which no car would take), or
+        weights whose policy drives NaN actions (the canary of :meth:`weights_message`)."""
+        for key in sorted(metrics):
+            if not math.isfinite(metrics[key]):
+                return None, f"{key} is {metrics[key]}"
+        for name, tensor in sorted(self.learner.policy_weights().items()):
+            if not np.isfinite(tensor).all():
+                return None, f"policy tensor {name} holds NaN or inf"
+        try:
+            return self.weights_message(), None
+        except WeightsCanaryError as e:
+            return None, e.reason
+
     def _add(self, episode_id: str, tub: Path) -> float:
-        episode = load_episode(tub, self.task)
+        episode = load_episode(tub, self.task, self.agent)
         self.learner.add_episode(episode)
         self.index.append(episode_id)
         self.tubs[episode_id] = tub.name
@@ -115,9 +198,32 @@ class TrainerCore:
 
     # --- messages ----------------------------------------------------------------------------
     def weights_message(self) -> bytes:
-        return protocol.pack_weights(self.learner.policy_weights(), agent=self.agent,
+        """The learner's policy weights as a message, once a car policy of this agent and
+        preset drove them on the probe frame (finite weights can still overflow into NaN
+        actions); raises ``agents.canary.WeightsCanaryError`` instead, publishing nothing."""
+        from ..agents import PolicyContext
+        from ..agents.canary import check_weights
+
+        weights = self.learner.policy_weights()
+        check_weights(self.agent, PolicyContext(task=self.task, preset=self.preset), weights,
+                      self.policy_version)
+        return protocol.pack_weights(weights, agent=self.agent,
                                      policy_version=self.policy_version,
-                                     config_hash=self.learner.config_hash())
+                                     config_hash=self.learner.config_hash(),
+                                     run_id=self._run_id())
+
+    def _run_id(self) -> str:
+        """This data dir's run id, made at its first weights: a car orders versions within a
+        run and takes a new run's weights whatever their version (a trainer restarted on a new
+        data dir starts at v0 again); a resumed run keeps its id."""
+        import secrets
+
+        path = self.data_dir / "run_id"
+        if not path.exists():
+            tmp = self.data_dir / f"run_id.tmp-{os.getpid()}"
+            tmp.write_text(secrets.token_hex(8) + "\n")
+            os.replace(tmp, path)
+        return path.read_text().strip()
 
     def handle_episode(self, message: bytes, car_id: str | None = None) -> Outcome:
         """Verify, store, train, checkpoint; or reject/ignore with a reason, changing nothing.
@@ -125,35 +231,50 @@ class TrainerCore:
         try:
             header = protocol.read_episode_header(message, self.limits, expected_car_id=car_id)
         except protocol.ProtocolError as e:
-            logger.warning("episode rejected: %s", e.reason)
-            return Outcome(protocol.Ack(episode_id="", status="rejected", reason=e.reason))
+            return _rejected("", e.reason)
         if header.episode_id in self.tubs:
             return Outcome(protocol.Ack(header.episode_id, "duplicate"))
         if header.agent != self.agent:
-            reason = f"driven by agent {header.agent!r}, this trainer trains {self.agent!r}"
-            logger.warning("episode %s rejected: %s", header.episode_id[:8], reason)
-            return Outcome(protocol.Ack(header.episode_id, "rejected", reason))
+            return _rejected(header.episode_id, f"driven by agent {header.agent!r}, this "
+                             f"trainer trains {self.agent!r}")
         try:
             header, tub = protocol.unpack_episode(message, self.episodes_dir, self.limits,
                                                   expected_car_id=car_id)
         except protocol.DuplicateEpisode:
             return Outcome(protocol.Ack(header.episode_id, "duplicate"))
         except protocol.ProtocolError as e:
-            logger.warning("episode %s rejected: %s", header.episode_id[:8], e.reason)
-            return Outcome(protocol.Ack(header.episode_id, "rejected", e.reason))
-        try:
+            return _rejected(header.episode_id, e.reason)
+        try:  # the content checks (episode_checks) run before the learner sees anything
             ret = self._add(header.episode_id, tub)
-        except Exception as e:  # an unreadable tub must not stay half-added
+        except Exception as e:  # a refused or unreadable tub must not stay stored
             shutil.rmtree(tub, ignore_errors=True)
-            logger.warning("episode %s rejected: unreadable tub (%s)", header.episode_id[:8], e)
-            return Outcome(protocol.Ack(header.episode_id, "rejected", f"unreadable tub: {e}"))
+            return _rejected(header.episode_id,
+                             str(e) if isinstance(e, BadEpisode) else f"unreadable tub: {e}")
         t0 = time.perf_counter()
-        metrics = self.learner.train(self.updates)
+        metrics, weights, broken = self._train()
         train_s = time.perf_counter() - t0
+        if broken is not None:
+            return self._roll_back(header.episode_id, tub, f"training diverged: {broken}")
         self.checkpoint()
         self.history.append({"episode_id": header.episode_id, "car_id": header.car_id,
                              "return": ret, "steps": header.steps, "train_s": train_s,
                              "drove_with": header.policy_version,
                              "policy_version": self.policy_version})
-        return Outcome(protocol.Ack(header.episode_id, "stored"), weights=self.weights_message(),
+        return Outcome(protocol.Ack(header.episode_id, "stored"), weights=weights,
                        episode_return=ret, steps=header.steps, train_s=train_s, metrics=metrics)
+
+    def _roll_back(self, episode_id: str, tub: Path, reason: str) -> Outcome:
+        """Training on this episode broke the learner: quarantine the episode and go back to
+        the last checkpoint, as a restart would; the published weights stay the last good
+        ones, and the next episode trains as if this one never came."""
+        self._quarantine(tub, reason)
+        self._new_learner()
+        self._resume()
+        return _rejected(episode_id, reason)
+
+
+def _rejected(episode_id: str, reason: str) -> Outcome:
+    """One log line and a "rejected" ack (an Ack's reason has a length limit)."""
+    reason = reason if len(reason) <= 300 else reason[:297] + "..."
+    logger.warning("episode %s rejected: %s", episode_id[:8] or "(unnamed)", reason)
+    return Outcome(protocol.Ack(episode_id, "rejected", reason))

@@ -19,10 +19,14 @@ from pathlib import Path
 
 from .. import protocol
 from ..brokers import EmbeddedBroker
-from ..mqtt_client import make_client, parse_broker_url
+from ..mqtt_client import login_refusal, make_client, parse_broker_url, read_password_file
 from .core import TrainerCore
 
 logger = logging.getLogger("donkey_l2d.trainer")
+
+#: bytes of messages waiting for the worker: a few of the largest episodes, so that a burst
+#: of re-sends cannot grow the trainer's memory (an empty inbox takes any one message)
+INBOX_BYTES = 256 * 2**20
 
 
 class TrainerService:
@@ -37,8 +41,15 @@ class TrainerService:
         self.max_episodes = max_episodes
         self.quiet = quiet
         self.inbox: queue.Queue = queue.Queue(maxsize=32)
+        self.inbox_bytes_limit = INBOX_BYTES
+        self._inbox_lock = threading.Lock()
+        self._inbox_bytes = 0  #: payload bytes in the inbox
+        self._inbox_ids: set[str] = set()  #: episode ids in the inbox
         self.stopped = threading.Event()
         self.connected = threading.Event()
+        self.username = username
+        self.refused: str | None = None  #: the broker's refusal of our login, one line
+        self._answered = threading.Event()  #: connected, or the login refused
         self.episodes_trained = 0
         self.tb = None
         url = parse_broker_url(broker_url)
@@ -55,13 +66,25 @@ class TrainerService:
 
     def _on_connect(self, client, userdata, flags, reason_code, properties=None) -> None:
         if reason_code.is_failure:
-            logger.error("broker refused the trainer: %s", reason_code)
+            self._on_refused(reason_code)
             return
         client.subscribe(self._episodes_filter(), qos=1)
         client.subscribe(self._status_filter(), qos=1)
         self.connected.set()
+        self._answered.set()
         if self.car_id:
             self.inbox.put(("hello", self.car_id, b""))
+
+    def _on_refused(self, reason_code) -> None:
+        """A refused login at start ends ``run`` at once: retrying the same credentials
+        cannot change the answer. Anything else (or later) is logged, and paho retries."""
+        refusal = login_refusal(reason_code)
+        if refusal is None or self._answered.is_set():
+            logger.error("broker refused the trainer: %s", reason_code)
+            return
+        self.refused = (f"the broker refused the login of user {self.username or '(none)'}: "
+                        f"{refusal}: check --username/--password-file")
+        self._answered.set()
 
     def _status_filter(self) -> str:
         return protocol.status_topic(self.car_id) if self.car_id else "l2d/+/status"
@@ -78,10 +101,46 @@ class TrainerService:
             kind = "status"
         else:  # e.g. amqtt hands every client the retained weights of others' subscriptions
             return
+        self._enqueue(kind, car_id, bytes(msg.payload))
+
+    def _enqueue(self, kind: str, car_id: str, payload: bytes) -> None:
+        """Hand a message to the worker, within ``inbox_bytes_limit``. No episode is lost: a
+        re-send of one already waiting is not queued twice, and one that does not fit gets no
+        ack, so its car keeps it on disk and sends it again (``L2D_RESEND_AFTER_S``)."""
+        eid = self._episode_id(kind, payload)
+        with self._inbox_lock:
+            if eid is not None and eid in self._inbox_ids:
+                logger.info("episode %s from %s is waiting already: re-send not queued",
+                            eid[:8], car_id)
+                return
+            room = (self._inbox_bytes == 0
+                    or self._inbox_bytes + len(payload) <= self.inbox_bytes_limit)
+            if room and not self.inbox.full():  # only this (paho's) thread puts
+                self.inbox.put_nowait((kind, car_id, payload))
+                self._inbox_bytes += len(payload)
+                if eid is not None:
+                    self._inbox_ids.add(eid)
+                return
+            waiting = self._inbox_bytes
+        logger.warning("inbox full (%d messages, %.0f MiB): %s %s from %s left unacked; the car "
+                       "sends it again", self.inbox.qsize(), waiting / 2**20, kind,
+                       (eid or "")[:8], car_id)
+
+    def _dequeued(self, kind: str, payload: bytes) -> None:
+        eid = self._episode_id(kind, payload)
+        with self._inbox_lock:
+            self._inbox_bytes -= len(payload)
+            self._inbox_ids.discard(eid)
+
+    def _episode_id(self, kind: str, payload: bytes) -> str | None:
+        """The id an episode message's header names (None: not an episode, or no readable
+        header; the worker rejects it with the reason)."""
+        if kind != "episode":
+            return None
         try:
-            self.inbox.put_nowait((kind, car_id, bytes(msg.payload)))
-        except queue.Full:  # the car keeps it on disk and sends it again without an ack
-            logger.warning("inbox full: dropped an episode from %s (it will be re-sent)", car_id)
+            return protocol.read_episode_header(payload, self.core.limits).episode_id
+        except protocol.ProtocolError:
+            return None
 
     def _publish_weights(self, car_id: str, message: bytes) -> None:
         self.client.publish(protocol.weights_topic(car_id), message, qos=1, retain=True)
@@ -93,6 +152,7 @@ class TrainerService:
                 kind, car_id, payload = self.inbox.get(timeout=0.2)
             except queue.Empty:
                 continue
+            self._dequeued(kind, payload)
             if kind != "episode":  # a car came online (or we did): it needs weights to drive
                 if kind == "hello" or self._car_online(payload):
                     self._publish_weights(car_id, self.core.weights_message())
@@ -136,10 +196,10 @@ class TrainerService:
         """Serve until ``max_episodes`` are trained or SIGTERM/SIGINT; checkpoint; return 0."""
         self.client.connect_async(self.url.host, self.url.port, keepalive=30)
         self.client.loop_start()
-        if not self.connected.wait(connect_timeout):
+        if not self._answered.wait(connect_timeout) or self.refused:
             self.client.loop_stop()
-            raise RuntimeError(f"cannot reach the broker at {self.url.host}:{self.url.port} "
-                               f"within {connect_timeout:.0f} s (is it running? credentials?)")
+            raise RuntimeError(self.refused or f"cannot reach the broker at {self.url.host}:"
+                               f"{self.url.port} within {connect_timeout:.0f} s (is it running?)")
         if not self.quiet:
             print(f"trainer: agent {self.core.agent}, policy v{self.core.policy_version}, "
                   f"{len(self.core.index)} episodes so far; waiting for "
@@ -169,8 +229,9 @@ def _tensorboard(core: TrainerCore):
     return SummaryWriter(str(folder))
 
 
-def _parse(argv: list[str] | None) -> argparse.Namespace:
-    p = argparse.ArgumentParser(prog="donkey-l2d-trainer", description=__doc__.splitlines()[0])
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="donkey-l2d-trainer", description=__doc__.splitlines()[0],
+                                allow_abbrev=False)
     p.add_argument("--agent", required=True,
                    help="the agent to train: dreamer, sac, sac-pixels or example")
     p.add_argument("--broker", default=None, help="mqtt://host:port or mqtts://host:port")
@@ -199,7 +260,21 @@ def _parse(argv: list[str] | None) -> argparse.Namespace:
                    help="largest episode or weights message accepted (MiB)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--quiet", action="store_true")
-    return p.parse_args(argv)
+    return p
+
+
+def _parse(argv: list[str] | None) -> argparse.Namespace:
+    """argparse's own error repeats unknown arguments, and after a mistyped option such as
+    ``--password pw`` that is the secret: name the unknown options only."""
+    p = _parser()
+    args, unknown = p.parse_known_args(argv)
+    if unknown:
+        options = [a.partition("=")[0] for a in unknown if a.startswith("-")]
+        hint = " (the password goes in a file: --password-file FILE)" \
+            if "--password" in options else ""
+        p.error(f"unrecognized arguments: {' '.join(options) or '(values only)'}{hint}; "
+                "values not shown")
+    return args
 
 
 def _read_users(path: str | None) -> dict[str, str] | None:
@@ -226,10 +301,11 @@ def main(argv: list[str] | None = None) -> int:
     try:
         password = None
         if args.password_file:
-            password = Path(args.password_file).read_text().splitlines()[0]
+            password = read_password_file(args.password_file, "--password-file")
         if args.embedded_broker:
             broker = EmbeddedBroker(host=args.bind, port=args.port,
-                                    users=_read_users(args.broker_users))
+                                    users=_read_users(args.broker_users),
+                                    trainer_user=args.username or "trainer")
             broker.start()
         mib = args.max_message_mb * 2**20
         limits = protocol.Limits(max_episode_bytes=mib, max_weights_bytes=mib)

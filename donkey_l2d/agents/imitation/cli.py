@@ -25,7 +25,8 @@ DEFAULT_OUT = "models/imitation.l2dw"
 def add_parser(subparsers) -> argparse.ArgumentParser:
     d = ImitationConfig()
     p = subparsers.add_parser(
-        COMMAND, help="train the imitation baseline (donkeycar's categorical CNN) on tubs",
+        COMMAND, allow_abbrev=False,
+        help="train the imitation baseline (donkeycar's categorical CNN) on tubs",
         description="Clone the driving in donkeycar tubs (l2d episodes, e.g. of the sim "
         "expert, or a person's driving with donkeycar's own templates) into the car's "
         "'imitation' model; then: python manage.py drive --model imitation")

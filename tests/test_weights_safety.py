@@ -1,0 +1,233 @@
+"""Weights that would stop the car are refused on both ends, a trainer's new run is taken
+whatever its versions, the car sends a trainer only its own agent's tubs, and a car waiting for
+weights stops with one line saying why (issue #12, findings 4, 5 and the car half of 7)."""
+
+import json
+import logging
+import struct
+import threading
+import time
+from functools import partial
+from pathlib import Path
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from donkey_l2d import protocol
+from donkey_l2d.agents import PolicyContext, make_learner, make_policy
+from donkey_l2d.agents.canary import WeightsCanaryError, check_weights
+from donkey_l2d.parts.link import ACKED, REJECTED, CarLink
+from donkey_l2d.parts.pilot import PilotPart
+from donkey_l2d.tasks import get_task
+from donkey_l2d.trainer.core import TrainerCore
+from donkey_l2d.vehicle import VehicleError, _LinkGate, drive, main_drive
+
+STEER = get_task("steer")
+CONTEXT = PolicyContext(task=STEER)
+FRAME = np.full((120, 160, 3), 120, np.uint8)
+EXAMPLE_SPEC = {"W": ("float32", (2, 102)), "log_std": ("float32", (2,))}
+LINK_LOG = "donkey_l2d.parts.link"
+
+
+def _overflowing(agent: str) -> dict[str, np.ndarray]:
+    """The agent's untrained policy weights with one tensor at +-3e38 (finite: the wire
+    checks pass) and random actions off, as a trainer that diverged would send them."""
+    weights = make_learner(agent, STEER).policy_weights()
+    shape = weights["encoder.head.weight"].shape
+    signs = np.where(np.arange(np.prod(shape)).reshape(shape) % 2 == 0, 1.0, -1.0)
+    weights["encoder.head.weight"] = (3e38 * signs).astype(np.float32)
+    weights["explore.random"] = np.zeros(1, np.float32)
+    return weights
+
+
+def _example(version: int, run_id: str) -> bytes:
+    return protocol.pack_weights({"W": np.zeros((2, 102), np.float32),
+                                  "log_std": np.zeros(2, np.float32)}, agent="example",
+                                 policy_version=version, config_hash="x", run_id=run_id)
+
+
+def _wait(condition, timeout: float = 10.0) -> None:
+    deadline = time.monotonic() + timeout
+    while not condition():
+        assert time.monotonic() < deadline, "timed out"
+        time.sleep(0.02)
+
+
+# --- finding 4: the canary --------------------------------------------------------------------
+def test_the_car_refuses_weights_that_overflow_into_nan_actions(mosquitto, tmp_path):
+    from brokers import Peer
+
+    bad = _overflowing("dreamer")
+    pilot = PilotPart(make_policy("dreamer", CONTEXT), STEER)
+    pilot.offer_weights(bad, 1, "a")
+    with pytest.raises(ValueError, match="non-finite action"):  # what they did to the car
+        pilot.run(FRAME, 0.5, True)
+    got = []
+    link = CarLink(mosquitto.url, "car1", tmp_path / "data", agent="dreamer",
+                   spec=make_policy("dreamer", CONTEXT).spec(),
+                   on_weights=lambda t, v, run: got.append(v), models_dir=tmp_path / "models",
+                   canary=partial(check_weights, "dreamer", CONTEXT))
+    try:
+        assert link.connected.wait(10)
+        with Peer(mosquitto.url, "trainer") as trainer:
+            trainer.publish(protocol.weights_topic("car1"),
+                            protocol.pack_weights(bad, "dreamer", 1, "x", run_id="a"))
+            _wait(lambda: link.rejected_weights == 1)
+            assert got == [] and not (tmp_path / "models").exists()
+            good = make_learner("dreamer", STEER).policy_weights()
+            trainer.publish(protocol.weights_topic("car1"),
+                            protocol.pack_weights(good, "dreamer", 2, "x", run_id="a"))
+            _wait(lambda: got)
+    finally:
+        link.shutdown()
+    assert got == [2] and link.rejected_weights == 1 and link.weights_version == 2
+    kept = (tmp_path / "models" / "dreamer-latest.l2dw").read_bytes()
+    assert protocol.read_weights_header(kept).policy_version == 2
+
+
+def test_the_trainer_publishes_no_weights_that_fail_the_canary(tmp_path, monkeypatch):
+    core = TrainerCore("sac", tmp_path)
+    assert protocol.read_weights_header(core.weights_message()).policy_version == 0
+    monkeypatch.setattr(core.learner, "policy_weights", lambda: _overflowing("sac"))
+    with pytest.raises(WeightsCanaryError, match="not finite in"):
+        core.weights_message()
+
+
+def test_a_weights_file_failing_the_canary_is_one_clear_error_at_start(tmp_path, capsys):
+    path = tmp_path / "models" / "dreamer-latest.l2dw"
+    path.parent.mkdir()
+    path.write_bytes(protocol.pack_weights(_overflowing("dreamer"), "dreamer", 7, "x"))
+    cfg = SimpleNamespace(SIM=True, L2D_WARMUP_STEPS=0, CAR_PATH=str(tmp_path))
+    assert main_drive(cfg, {"--model": str(path), "--episodes": "1"}) == 2
+    (line,) = capsys.readouterr().err.strip().splitlines()
+    assert line.startswith(f"drive: error: weights file {path}: the policy's action on the "
+                           "probe frame") and "not finite in [-1, 1]" in line
+    assert not list((tmp_path / "data").glob("episode-*"))
+
+
+# --- finding 5: trainer runs ------------------------------------------------------------------
+def _run_of(core: TrainerCore) -> str:
+    return protocol.read_weights_header(core.weights_message()).run_id
+
+
+def test_a_trainer_run_keeps_its_id_and_a_new_data_dir_gets_another(tmp_path):
+    first = _run_of(TrainerCore("example", tmp_path / "a"))
+    assert first and (tmp_path / "a" / "run_id").read_text().strip() == first
+    assert _run_of(TrainerCore("example", tmp_path / "a")) == first  # restarted: resumed
+    assert _run_of(TrainerCore("example", tmp_path / "b")) not in ("", first)
+
+
+def test_weights_from_before_run_ids_read_as_run_empty():
+    msg = _example(3, "abc")
+    (head_len,) = struct.unpack(">I", msg[4:8])
+    header = json.loads(msg[8:8 + head_len])
+    del header["run_id"]
+    head = json.dumps(header).encode()
+    old = msg[:4] + struct.pack(">I", len(head)) + head + msg[8 + head_len:]
+    assert protocol.unpack_weights(old)[0].run_id == ""
+    with pytest.raises(protocol.ProtocolError, match="run_id"):
+        _example(1, "no spaces")
+
+
+def test_the_car_takes_a_new_run_at_any_version_and_orders_versions_within_a_run(
+        mosquitto, tmp_path, caplog):
+    from brokers import Peer
+
+    got = []
+    link = CarLink(mosquitto.url, "car1", tmp_path, agent="example", spec=EXAMPLE_SPEC,
+                   on_weights=lambda t, v, run: got.append((run, v)))
+    try:
+        assert link.connected.wait(10)
+        with caplog.at_level(logging.WARNING, logger=LINK_LOG), \
+                Peer(mosquitto.url, "trainer") as trainer:
+            for run, version in [("A", 5), ("A", 3), ("A", 5), ("B", 1), ("B", 2**62),
+                                 ("C", 0)]:
+                trainer.publish(protocol.weights_topic("car1"), _example(version, run))
+            _wait(lambda: len(got) == 4)
+    finally:
+        link.shutdown()
+    assert got == [("A", 5), ("B", 1), ("B", 2**62), ("C", 0)]
+    assert "ignored weights v3 of run A: the car holds v5 of that run" in caplog.text
+    assert caplog.text.count("ignored weights") == 1  # the same A v5 again: nothing to say
+    assert (link.weights_run, link.weights_version) == ("C", 0)
+
+
+class _Link:
+    """What _LinkGate reads of a CarLink."""
+
+    def __init__(self) -> None:
+        self.weights_version, self.rejected_weights = -1, 0
+        self.connected = threading.Event()
+        self.url = SimpleNamespace(host="trainer.local", port=1883)
+        self.car_id, self.agent = "car1", "example"
+        self.submitted: list[int] = []
+
+    def submit(self, tub, version) -> None:
+        self.submitted.append(version)
+
+
+def test_the_gate_takes_a_new_run_after_a_higher_version_of_the_old_one():
+    weights = {"W": np.zeros((2, 102), np.float32), "log_std": np.zeros(2, np.float32)}
+    link, pilot = _Link(), PilotPart(make_policy("example", CONTEXT), STEER)
+    gate = _LinkGate(link, pilot, False, True, SimpleNamespace(on=True), wait_s=600)
+    pilot.offer_weights(weights, 5, "A")
+    link.weights_version = 5
+    assert gate.ready()
+    pilot.run(FRAME, 0.5, True)
+    gate.episode_done(Path("tub"))
+    assert link.submitted == [5] and not gate.ready()  # A v5 driven: wait for newer
+    pilot.offer_weights(weights, 1, "B")  # a trainer restarted on a new data dir
+    assert gate.ready()
+
+
+# --- the car never waits forever --------------------------------------------------------------
+def test_a_car_waiting_too_long_for_weights_stops_with_one_line(mosquitto, tmp_path):
+    cfg = SimpleNamespace(SIM=True, L2D_WARMUP_STEPS=0, L2D_BROKER_URL=mosquitto.url,
+                          L2D_WEIGHTS_WAIT_S=0.3)
+    stop = threading.Event()
+    timer = threading.Timer(30, stop.set)  # a car that waits forever returns, and fails
+    timer.start()
+    try:
+        with pytest.raises(VehicleError) as stopped:
+            drive(cfg, model="example", episodes=1, car_path=tmp_path, quiet=True,
+                  stop_event=stop)
+    finally:
+        timer.cancel()
+    line = str(stopped.value)
+    assert "\n" not in line
+    assert line.startswith("waited 0.3 s for the first weights from the trainer (")
+    assert f"connected to 127.0.0.1:{mosquitto.port}): " in line
+    assert "L2D_WEIGHTS_WAIT_S" in line and line.endswith("(the car stopped, throttle 0)")
+
+
+# --- finding 7, car half: only the agent's own tubs -------------------------------------------
+@pytest.fixture(scope="module")
+def car_data(tmp_path_factory):
+    """A car folder as the README's order leaves it: expert and random drives, then Dreamer."""
+    car = tmp_path_factory.mktemp("car")
+    cfg = SimpleNamespace(SIM=True, L2D_WARMUP_STEPS=0, L2D_MAX_EPISODE_STEPS=30)
+    for model in ("expert", "random", "dreamer"):
+        drive(cfg, model=model, episodes=1 if model == "dreamer" else 2, car_path=car,
+              quiet=True)
+    return car / "data"
+
+
+def test_the_car_sends_a_trainer_only_the_tubs_its_agent_drove(mosquitto, car_data, caplog):
+    from brokers import Peer
+
+    tubs = {protocol.episode_id_of(t): t for t in car_data.glob("episode-*")}
+    (dreamer_id,) = [e for e, t in tubs.items() if protocol.model_of(t) == "dreamer"]
+    with Peer(mosquitto.url, "trainer", [protocol.episodes_topic("car1")]) as trainer:
+        with caplog.at_level(logging.WARNING, logger=LINK_LOG):
+            link = CarLink(mosquitto.url, "car1", car_data, agent="dreamer",
+                           spec=make_policy("dreamer", CONTEXT).spec(), flush_timeout_s=0.1)
+        try:
+            sent = protocol.read_episode_header(trainer.get(timeout=10).payload)
+            trainer.assert_quiet(0.5)
+        finally:
+            link.shutdown()
+    assert (sent.episode_id, sent.agent) == (dreamer_id, "dreamer")
+    assert "not sending 4 tub(s)" in caplog.text and "(2 by expert, 2 by random)" in caplog.text
+    for eid, tub in tubs.items():  # the others stay on disk, unmarked, for their own trainer
+        assert eid == dreamer_id or not ((tub / ACKED).exists() or (tub / REJECTED).exists())
