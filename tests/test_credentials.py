@@ -32,6 +32,19 @@ def _car_cfg(password_file, url="mqtt://127.0.0.1:1"):
                                     "L2D_BROKER_PASSWORD_FILE": str(password_file)})()
 
 
+def _drive(cfg, car_path):
+    """drive(), ended after 10 s at most: a car that waits for weights instead of failing
+    returns then, and the test fails."""
+    give_up = threading.Event()
+    timer = threading.Timer(10, give_up.set)
+    timer.start()
+    try:
+        return drive(cfg, model="example", episodes=1, car_path=car_path, quiet=True,
+                     stop_event=give_up)
+    finally:
+        timer.cancel()
+
+
 @pytest.mark.parametrize("content", [None, "", "\n"], ids=["missing", "empty", "blank"])
 def test_trainer_password_file_missing_or_empty_is_one_line(tmp_path, capsys, content):
     pw = tmp_path / "pw"
@@ -50,7 +63,7 @@ def test_car_password_file_missing_or_empty_is_one_config_error(tmp_path, conten
     if content is not None:
         pw.write_text(content)
     with pytest.raises(ConfigError) as err:
-        drive(_car_cfg(pw), model="example", episodes=1, car_path=tmp_path, quiet=True)
+        _drive(_car_cfg(pw), tmp_path)
     assert str(err.value).startswith(f"L2D_BROKER_PASSWORD_FILE {pw}: ")
     assert "\n" not in str(err.value)
 
@@ -69,16 +82,10 @@ def test_trainer_login_refused_is_said_at_once(auth_broker, tmp_path):
 
 def test_car_login_refused_stops_the_car_with_one_line(auth_broker, tmp_path):
     (tmp_path / "pw").write_text("pw-trainer\n")  # car1's login with another's password
-    give_up = threading.Event()  # a car that waits for weights instead ends the test here
-    timer = threading.Timer(10, give_up.set)
-    timer.start()
-    try:
-        with pytest.raises(VehicleError) as err:
-            drive(_car_cfg(tmp_path / "pw", auth_broker.url), model="example", episodes=1,
-                  car_path=tmp_path, quiet=True, stop_event=give_up)
-    finally:
-        timer.cancel()
-    assert not give_up.is_set()
+    t0 = time.monotonic()
+    with pytest.raises(VehicleError) as err:
+        _drive(_car_cfg(tmp_path / "pw", auth_broker.url), tmp_path)
+    assert time.monotonic() - t0 < 5
     port = auth_broker.url.rsplit(":", 1)[1]
     assert str(err.value) == (f"the broker at 127.0.0.1:{port} refused the login of user car1: "
                               "not authorized: check L2D_BROKER_USERNAME and "
