@@ -225,14 +225,29 @@ class _LinkGate:
         self.wait_s = wait_s
         self.driven: tuple[str, int] | None = None  #: (run id, version) of the last episode
         self.gave_up: str | None = None
+        self.last_episode: str | None = None  #: id of the episode last handed to the link
+        self._told_rejected = False
         self._waiting_since: float | None = None
         self._told = 0.0
 
     def ready(self) -> bool:
         ok = self.link.weights_version >= 0 and (
-            self.train_while_driving or self.pilot.newest_weights_id != self.driven)
+            self.train_while_driving or self.pilot.newest_weights_id != self.driven
+            or self._last_rejected())
         self._tell_while_waiting(ok)
         return ok
+
+    def _last_rejected(self) -> bool:
+        """The trainer refused the last episode (a check failed, or training on it diverged
+        and was rolled back): no new weights will come for it, so drive on with these."""
+        reason = self.link.rejected_episodes.get(self.last_episode) if self.last_episode \
+            else None
+        if reason is not None and not self._told_rejected:
+            self._told_rejected = True
+            if not self.quiet:
+                print(f"the trainer rejected the last episode ({reason}): the next one drives "
+                      "with the weights at hand", flush=True)
+        return reason is not None
 
     def _tell_while_waiting(self, ok: bool) -> None:
         now = time.monotonic()
@@ -272,7 +287,10 @@ class _LinkGate:
         self.vehicle.on = False
 
     def episode_done(self, path: Path) -> None:
+        from .protocol import episode_id_of
+
         self.driven = self.pilot.weights_id
+        self.last_episode, self._told_rejected = episode_id_of(path), False
         self.link.submit(path, self.driven[1])
 
 

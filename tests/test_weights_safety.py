@@ -162,22 +162,48 @@ class _Link:
         self.url = SimpleNamespace(host="trainer.local", port=1883)
         self.car_id, self.agent = "car1", "example"
         self.submitted: list[int] = []
+        self.rejected_episodes: dict[str, str] = {}
 
     def submit(self, tub, version) -> None:
         self.submitted.append(version)
 
 
-def test_the_gate_takes_a_new_run_after_a_higher_version_of_the_old_one():
+def _tub(path: Path, episode_id: str) -> Path:
+    from donkeycar.parts.tub_v2 import Tub
+
+    Tub(str(path), inputs=["l2d/speed"], types=["float"],
+        metadata=[f"episode_id:{episode_id}"]).close()
+    return path
+
+
+def _driven(tmp_path, version=5, run="A"):
+    """A gate whose car just drove an episode with (run, version) and handed it over."""
     weights = {"W": np.zeros((2, 102), np.float32), "log_std": np.zeros(2, np.float32)}
     link, pilot = _Link(), PilotPart(make_policy("example", CONTEXT), STEER)
     gate = _LinkGate(link, pilot, False, True, SimpleNamespace(on=True), wait_s=600)
-    pilot.offer_weights(weights, 5, "A")
-    link.weights_version = 5
+    pilot.offer_weights(weights, version, run)
+    link.weights_version = version
     assert gate.ready()
     pilot.run(FRAME, 0.5, True)
-    gate.episode_done(Path("tub"))
+    gate.episode_done(_tub(tmp_path / "tub", "ab" * 16))
+    return gate, link, pilot, weights
+
+
+def test_the_gate_takes_a_new_run_after_a_higher_version_of_the_old_one(tmp_path):
+    gate, link, pilot, weights = _driven(tmp_path)
     assert link.submitted == [5] and not gate.ready()  # A v5 driven: wait for newer
     pilot.offer_weights(weights, 1, "B")  # a trainer restarted on a new data dir
+    assert gate.ready()
+
+
+def test_a_rejected_episode_does_not_leave_the_car_waiting(tmp_path):
+    """A trainer that refuses an episode (a content check, a rolled-back update) sends no
+    weights for it: the car drives the next one with what it has."""
+    gate, link, _, _ = _driven(tmp_path)
+    assert not gate.ready()
+    link.rejected_episodes["cd" * 16] = "another car's episode"
+    assert not gate.ready()
+    link.rejected_episodes["ab" * 16] = "training diverged: loss is nan"
     assert gate.ready()
 
 

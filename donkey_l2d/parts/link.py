@@ -64,6 +64,7 @@ class CarLink:
         self.weights_version = -1
         self.weights_run: str | None = None  #: run id of the weights held (None: none yet)
         self.rejected_weights = 0
+        self.rejected_episodes: dict[str, str] = {}  #: episode id -> the trainer's reason
         self._lock = threading.Lock()
         self._pending: dict[str, tuple[Path, int]] = {}  #: episode id -> (tub, policy version)
         self._sent_at: dict[str, float] = {}
@@ -188,6 +189,8 @@ class CarLink:
         elif ack.episode_id:
             logger.error("trainer rejected episode %s: %s", ack.episode_id[:8], ack.reason)
             self._mark(ack.episode_id, REJECTED)
+            with self._lock:  # no weights will answer it: the car must not wait for them
+                self.rejected_episodes[ack.episode_id] = ack.reason
 
     def _on_weights(self, payload: bytes) -> None:
         try:
