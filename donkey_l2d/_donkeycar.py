@@ -7,6 +7,7 @@ loggers down to WARNING; a user's LOGLEVEL still applies to everything else.
 
 from __future__ import annotations
 
+import atexit
 import contextlib
 import io
 import logging
@@ -26,11 +27,48 @@ def import_donkeycar():
         else:
             with contextlib.redirect_stdout(io.StringIO()):
                 import donkeycar
+    from donkeycar.parts import datastore_v2
+
+    datastore_v2.atexit = _EXIT_HOOKS  # idempotent: see _ManifestExitHooks
     if "LOGLEVEL" not in os.environ:  # ours print their own progress lines
         logging.getLogger("donkeycar").setLevel(logging.WARNING)
         logging.getLogger("donkey_l2d").setLevel(logging.WARNING)
         logging.getLogger("tornado").setLevel(logging.WARNING)  # web controller: a line a request
     return donkeycar
+
+
+class _ManifestExitHooks:
+    """Stands in for the ``atexit`` module inside donkeycar's ``datastore_v2``, whose Manifest
+    registers an exit hook per Tub and never removes it: the hook keeps the Manifest (and its
+    catalogs) alive, ~40 KB per episode tub a car records or a trainer reads, without end.
+    Hooks are still registered; :func:`close_tub` removes a closed tub's."""
+
+    def __init__(self) -> None:
+        self._hooks: dict[int, object] = {}  #: id(manifest) -> its exit hook
+        self._lock = threading.Lock()
+
+    def register(self, hook, *args, **kwargs):
+        atexit.register(hook, *args, **kwargs)
+        owner = hook.__closure__[0].cell_contents if getattr(hook, "__closure__", None) else None
+        if owner is not None:
+            with self._lock:
+                self._hooks[id(owner)] = hook
+        return hook
+
+    def release(self, manifest) -> None:
+        with self._lock:
+            hook = self._hooks.pop(id(manifest), None)
+        if hook is not None:
+            atexit.unregister(hook)
+
+
+_EXIT_HOOKS = _ManifestExitHooks()
+
+
+def close_tub(tub) -> None:
+    """Close a donkeycar Tub and drop the exit hook that would keep it in memory."""
+    tub.close()
+    _EXIT_HOOKS.release(tub.manifest)
 
 
 def new_vehicle():

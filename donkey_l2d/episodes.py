@@ -9,7 +9,7 @@ import numpy as np
 from PIL import Image
 
 from . import channels as ch
-from ._donkeycar import import_donkeycar
+from ._donkeycar import close_tub, import_donkeycar
 from .agents.base import Episode
 from .episode_checks import check_episode, frame_path
 from .tasks import Task
@@ -25,7 +25,7 @@ def read_tub(tub_dir: str | os.PathLike) -> tuple[list[dict], dict]:
     try:
         return list(tub), dict(tub.manifest.metadata)
     finally:
-        tub.close()
+        close_tub(tub)
 
 
 def read_image(tub_dir: str | os.PathLike, record: dict) -> np.ndarray:

@@ -512,7 +512,8 @@ def _tar_members(payload: bytes | memoryview, limits: Limits):
                 yield member, parts, data
     except ProtocolError:
         raise
-    except (tarfile.TarError, EOFError, OSError, ValueError):  # UnicodeError is a ValueError
+    # UnicodeError is a ValueError; OverflowError: a GNU long-name member claiming 2**63 bytes
+    except (tarfile.TarError, EOFError, OSError, ValueError, OverflowError):
         raise ProtocolError("payload is not a valid tar") from None
 
 

@@ -7,6 +7,7 @@ import json
 import struct
 import subprocess
 import sys
+import tarfile
 
 import pytest
 
@@ -52,6 +53,17 @@ def _tub_message(**files) -> bytes:
     c = fuzz.corpus()
     tub = {**c.tub_files, **files}
     return fuzz.sealed(c.episode, fuzz.tar_bytes(fuzz.tub_members(c.tub_name, tub)))
+
+
+def test_a_long_name_member_of_2_63_bytes_is_not_a_valid_tar(tmp_path):
+    """tarfile reads a GNU long-name member's data with read(size): a size of 2**63 (base-256
+    in the header) raised OverflowError out of unpack_episode, past the trainer's handler."""
+    c = fuzz.corpus()
+    member = fuzz.Member(f"{c.tub_name}/x", tarfile.GNUTYPE_LONGNAME, b"name", size=2**63)
+    with pytest.raises(P.ProtocolError) as e:
+        P.unpack_episode(fuzz.sealed(c.episode, fuzz.tar_bytes([member], tarfile.GNU_FORMAT)),
+                         tmp_path)
+    assert e.value.reason == "payload is not a valid tar" and list(tmp_path.iterdir()) == []
 
 
 #: run in a child process, as the trainer and the car run: with donkeycar imported

@@ -83,3 +83,22 @@ def test_reward_for_last_action_comes_with_the_end(tmp_path, n):
     _drive(m, rec, n + 2, disengage_at=n + 1)
     _, records = _read(rec.finished[0])
     assert [r[ch.REWARD] for r in records] == [-10.0]
+
+
+def test_a_finished_episode_tub_is_not_kept_in_memory(tmp_path):
+    """donkeycar's Manifest registers an atexit hook per Tub that keeps it alive: a car that
+    records (or a trainer that reads) thousands of episodes grew ~40 KB per episode."""
+    import gc
+    import weakref
+
+    from donkey_l2d.episodes import read_tub
+
+    rec = EpisodeRecorder(tmp_path)
+    img = np.zeros((120, 160, 3), np.uint8)
+    rec.run("driving", 0, None, False, False, "a" * 32, img, 0.5, 0, 0, 0, 0.0, 0.5, 0.2, 1)
+    manifest = weakref.ref(rec.tub.manifest)
+    rec.run("ended", -1, 1.0, False, True, "a" * 32, img, 0.5, 0, 0, 0, 0.0, 0.5, 0.2, 1)
+    (tub,) = rec.finished
+    read_tub(tub)
+    gc.collect()
+    assert manifest() is None

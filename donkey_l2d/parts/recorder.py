@@ -17,7 +17,7 @@ import time
 from pathlib import Path
 
 from .. import channels as ch
-from .._donkeycar import import_donkeycar
+from .._donkeycar import close_tub, import_donkeycar
 
 logger = logging.getLogger(__name__)
 
@@ -128,7 +128,7 @@ class EpisodeRecorder:
             return
         if reason is not None:  # donkeycar writes the manifest metadata when the tub closes
             self.tub.manifest.metadata["end_reason"] = reason
-        self.tub.close()
+        close_tub(self.tub)
         self.tub = None
         final = self.data_dir / f"episode-{time.strftime('%Y%m%d-%H%M%S')}-{episode_id[:12]}"
         os.rename(self._partial, final)
@@ -140,7 +140,7 @@ class EpisodeRecorder:
     def shutdown(self) -> None:
         """An unfinished episode is not an episode: drop it rather than publish half of it."""
         if self.tub is not None:
-            self.tub.close()
+            close_tub(self.tub)
             self.tub = None
             shutil.rmtree(self._partial, ignore_errors=True)
             logger.info("dropped the unfinished episode at shutdown")
