@@ -1,7 +1,9 @@
 """Car folders: put the l2d template where ``donkey createcar`` looks, and make cars from it.
 
 donkeycar's ``createcar`` only looks in its own ``templates`` folder, so ``install-template``
-copies ours there (idempotent: it rewrites only files whose content differs).
+copies ours there (idempotent: it rewrites only files whose content differs);
+``uninstall-template`` removes them again (``pip uninstall`` does not: they are not the
+package's files), leaving any file whose content is no longer ours.
 """
 
 from __future__ import annotations
@@ -38,6 +40,36 @@ def install_template(target: Path | None = None) -> list[Path]:
             dst.write_bytes(src)
             written.append(dst)
     return written
+
+
+#: what ``uninstall_template`` did to a file
+REMOVED, ABSENT, CHANGED = "removed", "not installed", "changed"
+
+
+def uninstall_template(target: Path | None = None) -> list[tuple[Path, str]]:
+    """Remove the files ``install_template`` wrote into donkeycar's templates folder.
+
+    Only a file whose bytes are exactly the package's template is removed; a changed one is
+    left in place. Idempotent. Returns ``(path, REMOVED | ABSENT | CHANGED)`` per file of
+    ``TEMPLATE_FILES``.
+    """
+    target = target or donkeycar_templates_dir()
+    done = []
+    for name in TEMPLATE_FILES:
+        src = resources.files("donkey_l2d.templates").joinpath(name).read_bytes()
+        dst = target / name
+        if not dst.is_file():
+            done.append((dst, ABSENT))
+        elif dst.read_bytes() != src:
+            done.append((dst, CHANGED))
+        else:
+            if not os.access(target, os.W_OK):
+                raise PermissionError(f"cannot remove {dst} from donkeycar's templates folder; "
+                                      "run with the permissions of the environment donkeycar "
+                                      "lives in")
+            dst.unlink()
+            done.append((dst, REMOVED))
+    return done
 
 
 def create_car(path: str | os.PathLike, overwrite: bool = False, quiet: bool = False) -> Path:

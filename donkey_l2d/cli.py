@@ -11,6 +11,10 @@ from . import broker_config
 from .agents.imitation import cli as imitation_cli
 from .sim.tracks import TRACK_NAMES, TrackError
 
+DESCRIPTION = ("donkey-l2d: learning to drive (L2D) on donkeycar cars: the demo, the benchmarks, "
+               "car folders, detector calibration, hardware checks and the imitation baseline. "
+               "Run donkey-l2d COMMAND --help for one command's options.")
+
 
 def _add_demo(sub) -> None:
     p = sub.add_parser("demo", allow_abbrev=False,
@@ -19,7 +23,7 @@ def _add_demo(sub) -> None:
     p.add_argument("--track", default="1", help=f"one of {', '.join(TRACK_NAMES)} or random:<seed>")
     p.add_argument("--agent", default="dreamer", help="the learning agent (dreamer, sac, ...)")
     p.add_argument("--preset", default=None, help="the agent's preset (default: its own)")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     p.add_argument("--budget-min", type=float, default=30.0,
                    help="stop after this many minutes of wall clock without a full episode")
     p.add_argument("--max-steps", type=int, default=20_000, help="driving-step budget")
@@ -27,7 +31,7 @@ def _add_demo(sub) -> None:
     e = p.add_argument_group("expert demo (no learning)")
     e.add_argument("--expert", action="store_true",
                    help="instead: the sim expert drives --laps laps (a one-minute look)")
-    e.add_argument("--laps", type=int, default=3)
+    e.add_argument("--laps", type=int, default=3, help="laps the expert drives (default 3)")
     e.add_argument("--speed", type=float, default=0.5, help="speed set-point, m/s")
     e.add_argument("--realtime", action="store_true", help="pace the loop at 20 Hz")
 
@@ -37,23 +41,23 @@ def _add_bench(sub) -> None:
     bsub = p.add_subparsers(dest="bench", required=True)
     s = bsub.add_parser("sim", allow_abbrev=False,
                         help="simulator steps/s on one thread, physics + render")
-    s.add_argument("--steps", type=int, default=5000)
-    s.add_argument("--track", default="1")
+    s.add_argument("--steps", type=int, default=5000, help="steps to time (default 5000)")
+    s.add_argument("--track", default="1", help="the track driven (default 1)")
     s.add_argument("--json", action="store_true", help="print one JSON object")
     t = bsub.add_parser("transfer", allow_abbrev=False,
                         help="trainer -> car weights round trip (~5 MB, loopback)")
-    t.add_argument("--rounds", type=int, default=30)
+    t.add_argument("--rounds", type=int, default=30, help="round trips to time (default 30)")
     t.add_argument("--broker", default=None, help="use this broker instead of a private one")
     t.add_argument("--json", action="store_true", help="print one JSON object")
     la = bsub.add_parser("latency", allow_abbrev=False,
                          help="car-side step (preprocess + policy), one thread")
-    la.add_argument("--agent", required=True)
-    la.add_argument("--steps", type=int, default=1000)
-    la.add_argument("--preset", default=None)
+    la.add_argument("--agent", required=True, help="the agent whose car-side policy is timed")
+    la.add_argument("--steps", type=int, default=1000, help="steps to time (default 1000)")
+    la.add_argument("--preset", default=None, help="the agent's preset (default: its own)")
     la.add_argument("--json", action="store_true", help="print one JSON object")
     up = bsub.add_parser("updates", allow_abbrev=False,
                          help="seconds per learner update and per full episode")
-    up.add_argument("--agent", required=True)
+    up.add_argument("--agent", required=True, help="the learning agent to time")
     up.add_argument("--preset", default=None,
                     help="preset, or several to compare in one run: cpu,paper")
     up.add_argument("--updates", type=int, default=50, help="updates to time (per preset)")
@@ -61,26 +65,27 @@ def _add_bench(sub) -> None:
     up.add_argument("--json", action="store_true", help="print one JSON object")
     ln = bsub.add_parser("learn", allow_abbrev=False,
                          help="driving steps to the first full episode, per seed")
-    ln.add_argument("--agent", required=True)
-    ln.add_argument("--track", default="1")
-    ln.add_argument("--seeds", type=int, default=3)
+    ln.add_argument("--agent", required=True, help="the learning agent")
+    ln.add_argument("--track", default="1", help="the track driven (default 1)")
+    ln.add_argument("--seeds", type=int, default=3, help="how many seeds to run (default 3)")
     ln.add_argument("--first-seed", type=int, default=0,
                     help="seeds are first-seed .. first-seed + seeds - 1")
     ln.add_argument("--max-steps", type=int, default=10_000, help="driving-step budget per seed")
     ln.add_argument("--updates", type=int, default=None, help="updates per episode")
-    ln.add_argument("--preset", default=None)
+    ln.add_argument("--preset", default=None, help="the agent's preset (default: its own)")
     ln.add_argument("--out", default=None, help="run folder (default: runs/learn-...)")
     ln.add_argument("--json", action="store_true", help="print the summary JSON")
     lp = bsub.add_parser("loop", allow_abbrev=False,
                          help="broker + trainer + sim cars to a stop; per-episode timing")
-    lp.add_argument("--agent", default="example")
+    lp.add_argument("--agent", default="example", help="the learning agent (default example)")
     lp.add_argument("--tracks", default="1", help="one sim car per track, e.g. 1,2,3")
     lp.add_argument("--episodes", type=int, default=5, help="per car")
     lp.add_argument("--max-steps", type=int, default=None, help="driving steps over all cars")
     lp.add_argument("--updates", type=int, default=None, help="updates per episode")
-    lp.add_argument("--train-while-driving", action="store_true")
+    lp.add_argument("--train-while-driving", action="store_true",
+                    help="the trainer updates while the cars drive (default: between episodes)")
     lp.add_argument("--realtime", action="store_true", help="sim cars at 20 Hz, like real ones")
-    lp.add_argument("--seed", type=int, default=0)
+    lp.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     lp.add_argument("--out", default=None, help="run folder (default: runs/loop-<time>)")
     lp.add_argument("--json", action="store_true", help="print the summary JSON")
     _add_suites(bsub)
@@ -99,7 +104,7 @@ def _add_bench(sub) -> None:
     d.add_argument("--tracks", default="1,2,3", help="comma-separated tracks")
     d.add_argument("--episodes", type=int, default=40, help="departure episodes per track")
     d.add_argument("--clean-episodes", type=int, default=5, help="clean expert episodes per track")
-    d.add_argument("--seed", type=int, default=0)
+    d.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     d.add_argument("--json", action="store_true", help="print one JSON object")
     _add_fuzz_soak(bsub)
 
@@ -144,8 +149,9 @@ def _cmd_soak(args) -> int:
 
 def _suite_args(p, agents: str) -> None:
     p.add_argument("--agents", default=agents, help="comma-separated agents")
-    p.add_argument("--seeds", type=int, default=3)
-    p.add_argument("--first-seed", type=int, default=0)
+    p.add_argument("--seeds", type=int, default=3, help="seeds per agent and track")
+    p.add_argument("--first-seed", type=int, default=0,
+                   help="seeds are first-seed .. first-seed + seeds - 1")
     p.add_argument("--out", default="results", help="results folder (JSON + PNG)")
     p.add_argument("--work", default="runs/bench",
                    help="folder for the bulky run folders (tubs, checkpoints, final weights)")
@@ -157,7 +163,7 @@ def _add_suites(bsub) -> None:
                          help="L2D Task 1: steps to the first full episode and return "
                          "vs driving time, agents x tracks x seeds (resumable)")
     _suite_args(t1, "dreamer,sac,sac-pixels")
-    t1.add_argument("--tracks", default="1,2,3")
+    t1.add_argument("--tracks", default="1,2,3", help="comma-separated tracks to train on")
     t1.add_argument("--max-steps", type=int, default=10_000, help="driving-step budget per run")
     t1.add_argument("--budget-min", type=float, default=None,
                     help="wall-clock budget per run, minutes (default: none)")
@@ -240,6 +246,9 @@ def _add_detector(sub) -> None:
 def _add_car(sub) -> None:
     sub.add_parser("install-template", allow_abbrev=False,
                    help="make `donkey createcar --template l2d` work (idempotent)")
+    sub.add_parser("uninstall-template", allow_abbrev=False,
+                   help="remove the files install-template put in donkeycar's templates "
+                   "folder (pip uninstall leaves them); a file changed since is kept")
     p = sub.add_parser("createcar", allow_abbrev=False,
                        help="make an L2D car folder (no install-template needed)")
     p.add_argument("--path", required=True, help="the car folder to create, e.g. ~/mycar")
@@ -303,10 +312,34 @@ def _cmd_install_template(args) -> int:
     return 0
 
 
+def _cmd_uninstall_template(args) -> int:
+    from .carfolder import CHANGED, REMOVED, uninstall_template
+
+    for path, what in uninstall_template():
+        if what == REMOVED:
+            print(f"removed {path}")
+        elif what == CHANGED:
+            print(f"left {path}: its content is not the l2d template's (changed since "
+                  "install-template); remove it by hand if it is not yours")
+        else:
+            print(f"not installed: {path}")
+    return 0
+
+
 def _cmd_createcar(args) -> int:
+    from pathlib import Path
+
     from .carfolder import create_car
 
-    path = create_car(args.path, overwrite=args.overwrite)
+    where = Path(args.path).expanduser().absolute()
+    if not where.parent.is_dir():
+        raise ValueError(f"--path {args.path}: the folder {where.parent} does not exist (create "
+                         "it first, or give a path in an existing folder)")
+    try:
+        path = create_car(args.path, overwrite=args.overwrite)
+    except OSError as e:
+        raise ValueError(f"--path {args.path}: cannot create the car folder there "
+                         f"({e.strerror or e}); give a folder you can write to") from e
     print(f"L2D car ready: cd {path} && python manage.py drive --sim --model expert --episodes 1")
     return 0
 
@@ -495,7 +528,8 @@ def _print_result(result: dict, as_json: bool) -> int:
 
 
 def _parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="donkey-l2d", description=__doc__, allow_abbrev=False)
+    parser = argparse.ArgumentParser(prog="donkey-l2d", description=DESCRIPTION,
+                                     allow_abbrev=False)
     sub = parser.add_subparsers(dest="command", required=True)
     _add_demo(sub)
     _add_bench(sub)
@@ -505,7 +539,20 @@ def _parser() -> argparse.ArgumentParser:
     _add_step_test(sub)
     imitation_cli.add_parser(sub)
     broker_config.add_parser(sub)
+    _describe(parser)
     return parser
+
+
+def _describe(parser: argparse.ArgumentParser) -> None:
+    """Each subcommand without a description gets its one-line help as one, so that
+    ``donkey-l2d COMMAND --help`` says what COMMAND does."""
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            helps = {a.dest: a.help for a in action._choices_actions}
+            for name, sub in action.choices.items():
+                if not sub.description and helps.get(name):
+                    sub.description = helps[name].replace("%%", "%")
+                _describe(sub)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -514,6 +561,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         commands = {"demo": _cmd_demo, "bench": _cmd_bench, "createcar": _cmd_createcar,
                     "install-template": _cmd_install_template,
+                    "uninstall-template": _cmd_uninstall_template,
                     "calibrate-detector": _cmd_calibrate_detector,
                     "check-hardware": _cmd_check_hardware,
                     "step-test": _cmd_step_test,

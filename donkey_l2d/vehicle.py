@@ -407,10 +407,23 @@ def _run(built: _Built, rate_hz: float) -> DriveResult:
     return out
 
 
+def _episodes_option(text: str | None) -> int | None:
+    """``--episodes`` as docopt hands it (a string, or None when not given)."""
+    if not text:
+        return None
+    try:
+        episodes = int(text)
+    except ValueError:
+        episodes = 0
+    if episodes < 1:
+        raise ValueError(f"--episodes must be a whole number >= 1, got {text!r}")
+    return episodes
+
+
 def main_drive(cfg: Any, args: dict) -> int:
     """Entry for ``manage.py drive`` (docopt ``args``): one clear line and non-zero on error."""
     try:
-        episodes = int(args["--episodes"]) if args.get("--episodes") else None
+        episodes = _episodes_option(args.get("--episodes"))
         result = drive(cfg, model=args.get("--model"), sim=True if args.get("--sim") else None,
                        track=args.get("--track"), episodes=episodes,
                        broker=args.get("--broker"),

@@ -1,7 +1,7 @@
 """Benchmark your own algorithm on L2D: a Stable-Baselines3 SAC agent on the gymnasium env,
 measured with the same protocol as our agents.
 
-    pip install 'donkey-l2d[sb3]'
+    pip install '.[sb3]'    # from a clone of the repository
     python examples/sb3_benchmark.py --track 1 --steps 20000
 
 Task 1: the env is the car's MDP (``donkey_l2d.envs.L2DEnv``: the car's parts, 20 Hz, +1 per
@@ -35,13 +35,13 @@ from donkey_l2d.tasks import Preprocess
 
 
 class SteerOnly(gym.Wrapper):
-    """Task 1 for an off-the-shelf agent: observe ``{view (40, 40, 1), speed}``, act with the
+    """Task 1 for an off-the-shelf agent: observe ``{view (1, 40, 40), speed}``, act with the
     steering alone; logs every episode's return and length (the L2D counts need them)."""
 
     def __init__(self, env: L2DEnv) -> None:
         super().__init__(env)
         self.observation_space = gym.spaces.Dict({
-            "view": gym.spaces.Box(0, 255, (40, 40, 1), np.uint8),
+            "view": env.observation_space["view"],  # (1, 40, 40) uint8, channel first
             "speed": env.observation_space["speed"]})
         self.action_space = gym.spaces.Box(-1.0, 1.0, (1,), np.float32)
         self.episodes: list[dict] = []
@@ -49,7 +49,7 @@ class SteerOnly(gym.Wrapper):
         self._steps = 0
 
     def _obs(self, obs: dict) -> dict:
-        return {"view": obs["view"][:, :, None], "speed": obs["speed"]}
+        return {"view": obs["view"], "speed": obs["speed"]}
 
     def reset(self, **kwargs):
         obs, info = self.env.reset(**kwargs)
@@ -78,7 +78,7 @@ class SB3Driver:
         pass
 
     def act(self, image: np.ndarray, speed: float) -> tuple[float, float]:
-        obs = {"view": self.pre(image)[:, :, None], "speed": np.array([speed], np.float32)}
+        obs = {"view": self.pre(image)[None], "speed": np.array([speed], np.float32)}
         action, _ = self.model.predict(obs, deterministic=True)
         return float(action[0]), 0.0
 
@@ -93,15 +93,20 @@ def train(env: SteerOnly, steps: int, seed: int, learning_starts: int):
     return model
 
 
-def main(argv: list[str] | None = None) -> dict:
+def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], allow_abbrev=False)
     p.add_argument("--track", default="1", help="the track to train on (1, 2, 3)")
     p.add_argument("--steps", type=int, default=20_000, help="training env steps")
-    p.add_argument("--learning-starts", type=int, default=1000)
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--learning-starts", type=int, default=1000,
+                   help="random-action steps before SAC starts learning (default 1000)")
+    p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     p.add_argument("--eval-episodes", type=int, default=5, help="Task 2 episodes per track")
     p.add_argument("--out", default=None, help="results JSON (default: runs/sb3-<time>.json)")
-    args = p.parse_args(argv)
+    return p
+
+
+def main(argv: list[str] | None = None) -> dict:
+    args = _parser().parse_args(argv)
     env = SteerOnly(L2DEnv(track=args.track, task="steer", include_view=True,
                            warmup_steps=WARMUP_STEPS))
     env.reset(seed=args.seed)

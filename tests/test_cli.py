@@ -78,3 +78,35 @@ def test_bench_latency_and_updates(capsys):
     both = json.loads(capsys.readouterr().out)["presets"]
     assert [r["preset"] for r in both] == ["paper", "fast"]
     assert all(r["s_per_update"] > 0 for r in both)
+
+
+def test_uninstall_template_removes_only_our_files(tmp_path):
+    from donkey_l2d import carfolder
+
+    written = carfolder.install_template(target=tmp_path)
+    assert sorted(p.name for p in written) == sorted(carfolder.TEMPLATE_FILES)
+    (tmp_path / "basic.py").write_text("donkeycar's own template\n")
+    changed = tmp_path / carfolder.TEMPLATE_FILES[1]
+    changed.write_text(changed.read_text() + "# edited by the user\n")
+    done = dict(carfolder.uninstall_template(target=tmp_path))
+    assert done == {tmp_path / carfolder.TEMPLATE_FILES[0]: carfolder.REMOVED,
+                    changed: carfolder.CHANGED}
+    assert not (tmp_path / carfolder.TEMPLATE_FILES[0]).exists() and changed.exists()
+    assert (tmp_path / "basic.py").exists()
+    again = dict(carfolder.uninstall_template(target=tmp_path))  # idempotent
+    assert again == {tmp_path / carfolder.TEMPLATE_FILES[0]: carfolder.ABSENT,
+                     changed: carfolder.CHANGED}
+
+
+def test_uninstall_template_command_prints_one_line_per_file(tmp_path, monkeypatch, capsys):
+    from donkey_l2d import carfolder
+
+    monkeypatch.setattr(carfolder, "donkeycar_templates_dir", lambda: tmp_path)
+    carfolder.install_template(target=tmp_path)
+    assert main(["uninstall-template"]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert lines == [f"removed {tmp_path / n}" for n in carfolder.TEMPLATE_FILES]
+    assert not list(tmp_path.iterdir())
+    assert main(["uninstall-template"]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert lines == [f"not installed: {tmp_path / n}" for n in carfolder.TEMPLATE_FILES]

@@ -256,12 +256,30 @@ def test_env_step_is_the_car_parts_in_the_car_order():
 def test_view_observation_is_the_preprocessed_frame():
     env = L2DEnv(track="1", include_view=True)
     obs, _ = env.reset(seed=0)
-    assert obs["view"].shape == (40, 40) and obs["view"].dtype == np.uint8
-    np.testing.assert_array_equal(obs["view"], Preprocess()(obs["image"]))
+    assert obs["view"].shape == (1, 40, 40) and obs["view"].dtype == np.uint8
+    assert env.observation_space["view"].shape == (1, 40, 40)
+    np.testing.assert_array_equal(obs["view"][0], Preprocess()(obs["image"]))
     obs, *_ = env.step(np.zeros(2, np.float32))
-    np.testing.assert_array_equal(obs["view"], Preprocess()(obs["image"]))
+    np.testing.assert_array_equal(obs["view"][0], Preprocess()(obs["image"]))
     assert obs["image"].shape == (120, 160, 3) and obs["speed"].dtype == np.float32
     assert "view" not in L2DEnv(track="1").reset(seed=0)[0]
+
+
+def test_view_is_an_image_space_for_sb3():
+    """SB3 treats ``view`` as a channel-first image (CnnPolicy, normalize_images), not a flat
+    vector, and the env still passes gymnasium's checker."""
+    preprocessing = pytest.importorskip("stable_baselines3.common.preprocessing")
+    env = gymnasium.make("L2D-Track1-v0", include_view=True).unwrapped
+    space = env.observation_space["view"]
+    assert preprocessing.is_image_space(space, check_channels=True)
+    assert preprocessing.is_image_space_channels_first(space)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        check_env(env)
+        pytest.importorskip("stable_baselines3.common.env_checker").check_env(env, warn=True)
+    assert not [str(w.message) for w in caught]
+    obs, _ = env.reset(seed=0)
+    assert space.contains(obs["view"])
 
 
 def test_render_returns_a_copy_of_the_latest_frame():

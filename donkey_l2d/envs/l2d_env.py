@@ -40,8 +40,9 @@ max_episode_steps=N)`` (it hands N to the env) or construct :class:`L2DEnv` dire
 
 Observation (``Dict``): ``image`` (120, 160, 3) uint8 RGB camera frame (``cam/image_array``);
 ``speed`` (1,) float32 measured speed in m/s (noisy, in [0, 10]); with
-``include_view=True`` also ``view`` (40, 40) uint8, the SAC+VAE preprocessing
-(:class:`~donkey_l2d.tasks.Preprocess`).
+``include_view=True`` also ``view`` (1, 40, 40) uint8, the SAC+VAE preprocessing
+(:class:`~donkey_l2d.tasks.Preprocess`) with a leading channel axis: an image space, channel
+first, as Stable-Baselines3's ``CnnPolicy``/``MultiInputPolicy`` expect (``is_image_space``).
 
 ``info`` keys are the car's channel names (``donkey_l2d.channels``), so a transition's info
 lines up with the car's tub record: ``l2d/step`` (index k of the action this step applied;
@@ -132,7 +133,7 @@ class L2DEnv(gym.Env):
             (Task 3: reward speed / max_speed, -10 x that off track), or a
             :class:`~donkey_l2d.tasks.Task`.
         max_episode_steps: time limit in actions (>= 1; L2D: 1000); ends ``truncated``.
-        include_view: add the 40x40 grayscale ``view`` to the observation.
+        include_view: add the (1, 40, 40) grayscale ``view`` to the observation.
         warmup_steps: control periods of standing still (throttle 0) after each reset, as the
             car does before an episode (20 on the car; not steps of the episode).
         render_mode: ``None`` or ``"rgb_array"`` (``render()`` returns the latest frame).
@@ -190,7 +191,7 @@ class L2DEnv(gym.Env):
                "speed": spaces.Box(0.0, SPEED_HIGH, (1,), np.float32)}
         if self.include_view:
             size = self.preprocess.size
-            obs["view"] = spaces.Box(0, 255, (size, size), np.uint8)
+            obs["view"] = spaces.Box(0, 255, (1, size, size), np.uint8)  # channel first
         return spaces.Dict(obs)
 
     def _new_world(self, track_seed: int | None = None) -> SimWorld:
@@ -310,7 +311,7 @@ class L2DEnv(gym.Env):
         speed = min(obs.speed, SPEED_HIGH)  # a guard: never reached (see SPEED_HIGH)
         out = {"image": obs.image, "speed": np.array([speed], dtype=np.float32)}
         if self.include_view:
-            out["view"] = self.preprocess(obs.image)
+            out["view"] = self.preprocess(obs.image)[None]  # (1, 40, 40)
         return out
 
     def _info(self, k: int, frac: float, setpoint: float, angle: float, throttle: float

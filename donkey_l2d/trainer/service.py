@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import os
 import queue
 import signal
 import sys
@@ -243,23 +244,31 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--broker-users", default=None,
                    help="embedded broker: a file of name:password lines; anonymous refused")
     group = p.add_mutually_exclusive_group()
-    group.add_argument("--car-id", default="car1")
+    group.add_argument("--car-id", default="car1",
+                       help="the one car id served (default car1); its episodes train the policy")
     group.add_argument("--all-cars", action="store_true", help="serve every car id")
-    p.add_argument("--data-dir", default="trainer-data")
-    p.add_argument("--task", default="steer", choices=["steer", "speed"])
+    p.add_argument("--data-dir", default="trainer-data", metavar="DIR",
+                   help="folder for episodes, checkpoints and TensorBoard logs; a run resumes "
+                   "from it (default trainer-data)")
+    p.add_argument("--task", default="steer", choices=["steer", "speed"],
+                   help="steer: steering only (Task 1/2); speed: steering + speed (Task 3); "
+                   "the car's task must match (default steer)")
     p.add_argument("--preset", default=None,
                    help="the agent's preset (dreamer: cpu (default), paper; sac: paper "
                    "(default), fast); the car's L2D_MODEL_PRESET must match")
     p.add_argument("--updates", type=int, default=None,
                    help="updates per episode (default: the preset's)")
-    p.add_argument("--max-episodes", type=int, default=None)
-    p.add_argument("--username", default=None)
+    p.add_argument("--max-episodes", type=int, default=None,
+                   help="stop after training on this many episodes (default: run until stopped)")
+    p.add_argument("--username", default=None,
+                   help="broker user name (embedded broker: the trainer's user, default trainer)")
     p.add_argument("--password-file", default=None, help="file whose first line is the password")
-    p.add_argument("--tls-ca", default=None)
+    p.add_argument("--tls-ca", default=None, metavar="FILE",
+                   help="CA certificate to verify an mqtts:// broker with (default: the system's)")
     p.add_argument("--max-message-mb", type=int, default=64,
                    help="largest episode or weights message accepted (MiB)")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--quiet", action="store_true")
+    p.add_argument("--seed", type=int, default=0, help="the learner's random seed (default 0)")
+    p.add_argument("--quiet", action="store_true", help="no line per trained episode")
     return p
 
 
@@ -290,6 +299,30 @@ def _read_users(path: str | None) -> dict[str, str] | None:
     return users
 
 
+def _check_agent(name: str) -> None:
+    """Any agent but one that learns, named or not, gets the list of those that do."""
+    from ..agents import get_agent, policy_names
+
+    trainable = [n for n in policy_names() if get_agent(n).make_learner is not None]
+    if name not in trainable:
+        what = "does not learn" if name in policy_names() else "is not an agent"
+        raise ValueError(f"--agent {name}: {what}; agents the trainer can train: "
+                         f"{', '.join(trainable)}")
+
+
+def _check_data_dir(data_dir: str) -> None:
+    """Fail at start, naming the option, where the trainer could not store a first episode."""
+    path = Path(data_dir)
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+        probe = path / f".write-test-{os.getpid()}"
+        probe.write_bytes(b"")
+        probe.unlink()
+    except OSError as e:
+        raise ValueError(f"--data-dir {data_dir}: cannot write there ({e.strerror or e}); give "
+                         "a folder you can write to") from e
+
+
 def main(argv: list[str] | None = None) -> int:
     args = _parse(argv)
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
@@ -299,6 +332,8 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     broker = None
     try:
+        _check_agent(args.agent)
+        _check_data_dir(args.data_dir)
         password = None
         if args.password_file:
             password = read_password_file(args.password_file, "--password-file")

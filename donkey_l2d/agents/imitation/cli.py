@@ -39,7 +39,8 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--epochs", type=int, default=d.epochs, help="most epochs (early stopping)")
     p.add_argument("--batch", type=int, default=d.batch, help="records per gradient step")
     p.add_argument("--lr", type=float, default=d.lr, help="Adam learning rate")
-    p.add_argument("--seed", type=int, default=d.seed)
+    p.add_argument("--seed", type=int, default=d.seed,
+                   help=f"random seed: split and initial weights (default {d.seed})")
     return p
 
 
