@@ -11,7 +11,7 @@ from PIL import Image
 from . import channels as ch
 from ._donkeycar import close_tub, import_donkeycar
 from .agents.base import Episode
-from .episode_checks import check_episode, frame_path
+from .episode_checks import BadEpisode, check_episode, frame_path
 from .tasks import Task
 
 
@@ -21,9 +21,14 @@ def read_tub(tub_dir: str | os.PathLike) -> tuple[list[dict], dict]:
     import_donkeycar()
     from donkeycar.parts.tub_v2 import Tub
 
-    tub = Tub(str(tub_dir), read_only=True)
+    try:
+        tub = Tub(str(tub_dir), read_only=True)
+    except Exception as e:  # donkeycar's reader: TypeError, KeyError, OSError, ... on bad files
+        raise BadEpisode(f"unreadable tub: {type(e).__name__}: {e}") from e
     try:
         return list(tub), dict(tub.manifest.metadata)
+    except Exception as e:
+        raise BadEpisode(f"unreadable tub: {type(e).__name__}: {e}") from e
     finally:
         close_tub(tub)
 
@@ -32,8 +37,12 @@ def read_image(tub_dir: str | os.PathLike, record: dict) -> np.ndarray:
     """The record's camera frame as an HxWx3 uint8 RGB array. Only a regular file of the
     tub's own ``images/`` is read (:func:`~donkey_l2d.episode_checks.frame_path`): a tub may
     come from the network, and its records name the files."""
-    with Image.open(frame_path(tub_dir, record.get(ch.CAM_IMAGE))) as image:
-        return np.asarray(image.convert("RGB"))
+    path = frame_path(tub_dir, record.get(ch.CAM_IMAGE))
+    try:
+        with Image.open(path) as image:
+            return np.asarray(image.convert("RGB"))
+    except (OSError, ValueError, SyntaxError) as e:  # PIL's errors for a broken file
+        raise BadEpisode(f"image {path.name} cannot be decoded: {e}") from e
 
 
 def load_episode(tub_dir: str | os.PathLike, task: Task, agent: str | None = None) -> Episode:

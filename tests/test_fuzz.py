@@ -24,9 +24,6 @@ def test_a_decoder_raises_nothing_but_protocol_error(name):
     fuzz.run_decoder(name, max_examples=200, derandomize=True)
 
 
-@pytest.mark.xfail(reason="episodes.read_tub (donkeycar's Tub reader) raises TypeError, KeyError, "
-                   "FileNotFoundError, AttributeError, RecursionError, OSError on malformed tubs "
-                   "(reported: episodes.py is being reworked)", strict=False)
 def test_the_trainer_tub_reader_raises_only_value_errors():
     fuzz.run_decoder("records", max_examples=200, derandomize=True)
 
