@@ -102,7 +102,7 @@ def _drive(service, core, car, run_dir, track, seed, preset, agent, budget_s, ma
                 outcome["reason"] = _watch(core, proc, t0, budget_s, max_steps, echo, run_dir,
                                            service.stopped)
             finally:
-                _stop_car(proc)
+                stop_process(proc)
     except Exception as e:  # re-raised by run_demo on the main thread
         outcome["error"] = e
     finally:
@@ -140,8 +140,9 @@ def _watch(core: TrainerCore, proc: subprocess.Popen, t0: float, budget_s: float
         time.sleep(0.2)
 
 
-def _stop_car(proc: subprocess.Popen) -> None:
-    """SIGTERM: the car finishes its loop cleanly (a half-driven episode is not published)."""
+def stop_process(proc: subprocess.Popen) -> int:
+    """SIGTERM (a car finishes its loop cleanly and publishes no half-driven episode; a
+    trainer checkpoints), then SIGKILL after 60 s; the exit code."""
     if proc.poll() is None:
         proc.send_signal(signal.SIGTERM)
         try:
@@ -149,6 +150,7 @@ def _stop_car(proc: subprocess.Popen) -> None:
         except subprocess.TimeoutExpired:
             proc.kill()
             proc.wait()
+    return proc.returncode
 
 
 def _episode_paths(tub_dirs: list[Path], track) -> dict[str, dict]:

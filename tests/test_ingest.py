@@ -12,6 +12,7 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
+from example_episodes import drive_tubs, episode_message
 from PIL import Image, ImageFile
 from safetensors.numpy import load_file, save_file
 
@@ -23,23 +24,13 @@ from donkey_l2d.episodes import read_image, read_tub
 from donkey_l2d.parts.recorder import TUB_SCHEMA
 from donkey_l2d.trainer.core import TrainerCore
 from donkey_l2d.trainer.service import TrainerService
-from donkey_l2d.vehicle import drive
 
-
-class _Cfg:
-    SIM = True
-    L2D_WARMUP_STEPS = 0
-    L2D_MAX_EPISODE_STEPS = 60
+_msg = episode_message
 
 
 @pytest.fixture(scope="module")
 def tubs(tmp_path_factory):
-    car = tmp_path_factory.mktemp("car")
-    return drive(_Cfg(), model="example", episodes=3, car_path=car, quiet=True).tubs
-
-
-def _msg(tub, version=0):
-    return protocol.pack_episode(tub, car_id="car1", agent="example", policy_version=version)
+    return drive_tubs(tmp_path_factory.mktemp("car"))
 
 
 def _forge(src, root, edit=None, n=None, **metadata):

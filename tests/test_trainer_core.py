@@ -3,28 +3,19 @@
 import shutil
 
 import pytest
+from example_episodes import drive_tubs, episode_message
 
 from donkey_l2d import protocol
 from donkey_l2d.agents import PolicyContext, make_policy
 from donkey_l2d.tasks import get_task
 from donkey_l2d.trainer.core import TrainerCore
-from donkey_l2d.vehicle import drive
 
-
-class _Cfg:
-    SIM = True
-    L2D_WARMUP_STEPS = 0
-    L2D_MAX_EPISODE_STEPS = 60
+_msg = episode_message
 
 
 @pytest.fixture(scope="module")
 def tubs(tmp_path_factory):
-    car = tmp_path_factory.mktemp("car")
-    return drive(_Cfg(), model="example", episodes=3, car_path=car, quiet=True).tubs
-
-
-def _msg(tub, version=0):
-    return protocol.pack_episode(tub, car_id="car1", agent="example", policy_version=version)
+    return drive_tubs(tmp_path_factory.mktemp("car"))
 
 
 def test_episode_in_weights_out(tubs, tmp_path):

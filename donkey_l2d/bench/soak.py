@@ -16,7 +16,6 @@ from __future__ import annotations
 import contextlib
 import json
 import os
-import signal
 import socket
 import subprocess
 import sys
@@ -25,6 +24,7 @@ from pathlib import Path
 
 from .. import protocol
 from ..carfolder import create_car
+from ..demo import stop_process
 from ..parts.link import ACKED, REJECTED
 
 #: the goal: each process grows less than this from the warm sample to the end, percent
@@ -101,18 +101,6 @@ def _start(cmd: list[str], cwd: Path, log: Path) -> subprocess.Popen:
                                 env={**os.environ, "PYTHONUNBUFFERED": "1"})
 
 
-def _stop(proc: subprocess.Popen) -> int:
-    """SIGTERM (both checkpoint or drop their episode cleanly), then SIGKILL after 60 s."""
-    if proc.poll() is None:
-        proc.send_signal(signal.SIGTERM)
-        try:
-            proc.wait(timeout=60)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
-    return proc.returncode
-
-
 def bench_soak(episodes: int = 200, steps: int = 50, out: str | Path | None = None,
                agent: str = "example") -> dict:
     if episodes < 1 or steps < 2:
@@ -127,15 +115,15 @@ def bench_soak(episodes: int = 200, steps: int = 50, out: str | Path | None = No
                       "--embedded-broker", "--port", str(port), "--data-dir", str(data)],
                      out, out / "trainer.log")
     with contextlib.ExitStack() as stack:
-        stack.callback(_stop, trainer)
+        stack.callback(stop_process, trainer)
         driver = _start([sys.executable, "manage.py", "drive", "--model", agent, "--sim",
                          "--broker", f"mqtt://127.0.0.1:{port}", "--episodes", str(episodes)],
                         car, out / "car.log")
-        stack.callback(_stop, driver)
+        stack.callback(stop_process, driver)
         memory, stalled = _watch(trainer, driver, car / "data", data / "episodes", out,
                                  warm=max(1, min(10, episodes // 10)), episodes=episodes)
-        car_exit = driver.wait() if not stalled else _stop(driver)
-        trainer_exit = _stop(trainer)
+        car_exit = driver.wait() if not stalled else stop_process(driver)
+        trainer_exit = stop_process(trainer)
     result = _count(car / "data", data)
     result.update(bench="soak", agent=agent, episodes=episodes, steps=steps,
                   wall_s=round(time.monotonic() - t0, 1), stalled=stalled, car_exit=car_exit,
