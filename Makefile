@@ -19,6 +19,7 @@ lint: $(STAMP)
 	$(BIN)/ruff check donkey_l2d tests templates
 
 test: lint
+	@command -v mosquitto >/dev/null || test -x /usr/sbin/mosquitto || echo "make test: no mosquitto here, so the tests against a real broker are skipped (apt-get install mosquitto; .ci/run installs it)"
 	$(BIN)/python -m pytest -q
 
 demo: $(STAMP)
