@@ -79,3 +79,37 @@ def test_data_dir_of_another_agent_is_refused(tubs, tmp_path):
     state.write_text(state.read_text().replace('"agent": "example"', '"agent": "sac"'))
     with pytest.raises(ValueError, match="agent 'sac'"):
         TrainerCore("example", tmp_path)
+
+
+def test_a_stop_request_ends_training_within_one_update(tubs, tmp_path):
+    """SIGTERM sets the service's stop flag: the episode's remaining updates are skipped, and
+    what was trained is stored and checkpointed whole (the service then exits)."""
+    core = TrainerCore("example", tmp_path / "data", updates=50)
+    asked = []
+    core.should_stop = lambda: len(asked) >= 3 or asked.append(1) is not None
+    out = core.handle_episode(_msg(tubs[0]), car_id="car1")
+    assert out.ack.status == "stored" and out.weights is not None and len(asked) == 3
+    again = TrainerCore("example", tmp_path / "data")
+    assert again.index == core.index and again.policy_version == core.policy_version == 1
+
+
+@pytest.mark.parametrize("agent", ["sac", "dreamer"])
+def test_the_learners_stop_between_updates(tubs, agent):
+    from donkey_l2d.agents import make_learner
+    from donkey_l2d.episodes import load_episode
+
+    learner = make_learner(agent, get_task("steer"))
+    learner.add_episode(load_episode(tubs[0], get_task("steer")))
+    asked = []
+    out = learner.train(updates=40, stop=lambda: len(asked) >= 2 or asked.append(1) is not None)
+    assert out["train/updates"] == 2.0 and learner.policy_version == 1
+
+
+def test_the_service_stops_training_when_it_is_told_to_stop(tmp_path):
+    from donkey_l2d.trainer.service import TrainerService
+
+    core = TrainerCore("example", tmp_path / "data")
+    service = TrainerService(core, "mqtt://127.0.0.1:1")
+    assert not core.should_stop()
+    service.stopped.set()  # what SIGTERM/SIGINT do
+    assert core.should_stop()

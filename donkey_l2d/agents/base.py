@@ -88,9 +88,13 @@ class Learner(abc.ABC):
     def add_episode(self, episode: Episode) -> None: ...
 
     @abc.abstractmethod
-    def train(self, updates: int | None = None) -> dict[str, float]:
+    def train(self, updates: int | None = None,
+              stop: Callable[[], bool] | None = None) -> dict[str, float]:
         """Run ``updates`` gradient/fit steps (the agent's default when None); returns
-        namespaced metrics (``losses/...``, ``train/...``)."""
+        namespaced metrics (``losses/...``, ``train/...``). ``stop`` is asked before each
+        step: True ends the call after the steps done so far (a trainer told to stop must
+        not finish an episode's minutes of updates first), with the learner as consistent
+        as after a full call."""
 
     @abc.abstractmethod
     def policy_weights(self) -> dict[str, np.ndarray]:

@@ -21,6 +21,7 @@ from __future__ import annotations
 import hashlib
 import json
 import math
+from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -120,11 +121,14 @@ class ExampleLearner(Learner):
         self.X, self.Y, self.G = (np.concatenate([self.X, X]), np.concatenate([self.Y, Y]),
                                   np.concatenate([self.G, G]))
 
-    def train(self, updates: int | None = None) -> dict[str, float]:
+    def train(self, updates: int | None = None,
+              stop: Callable[[], bool] | None = None) -> dict[str, float]:
         c = self.config
         if len(self.G) == 0:
             return {}
         for _ in range(c.updates if updates is None else updates):
+            if stop is not None and stop():
+                break
             idx = self.rng.integers(0, len(self.G), size=min(c.batch, len(self.G)))
             X, Y, G = self.X[idx], self.Y[idx], self.G[idx]
             adv = (G - G.mean()) / (G.std() + 1e-6)

@@ -21,6 +21,7 @@ import math
 import os
 import shutil
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -62,6 +63,8 @@ class TrainerCore:
         self.quarantine_dir = self.data_dir / "quarantine"
         self.episodes_dir.mkdir(parents=True, exist_ok=True)
         self.updates = updates
+        #: asked between updates: True ends training on the current episode early (SIGTERM)
+        self.should_stop: Callable[[], bool] | None = None
         self.limits = limits or protocol.Limits()
         self.preset, self.seed = preset, seed
         self.history: list[dict] = []  #: one row per episode trained on in this process
@@ -151,7 +154,7 @@ class TrainerCore:
         """(metrics, weights message, None), or (metrics, None, what broke the learner): an
         update that raised, or what :meth:`_publishable` finds."""
         try:
-            metrics = self.learner.train(self.updates)
+            metrics = self.learner.train(self.updates, stop=self.should_stop)
         except Exception as e:  # a learner bug must not kill the trainer at every resend
             logger.exception("training failed")
             return {}, None, f"training raised {type(e).__name__}: {e}"

@@ -47,6 +47,7 @@ class TrainerService:
         self._inbox_bytes = 0  #: payload bytes in the inbox
         self._inbox_ids: set[str] = set()  #: episode ids in the inbox
         self.stopped = threading.Event()
+        core.should_stop = self.stopped.is_set  # SIGTERM ends training within one update
         self.connected = threading.Event()
         self.username = username
         self.refused: str | None = None  #: the broker's refusal of our login, one line

@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import contextlib
 import copy
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -127,7 +128,8 @@ class DreamerLearner(Learner):
         return export_weights(self.encoder, self.rssm, self.actor, self.random_actions,
                               self.config.expl_noise)
 
-    def train(self, updates: int | None = None) -> dict[str, float]:
+    def train(self, updates: int | None = None,
+              stop: Callable[[], bool] | None = None) -> dict[str, float]:
         """Run ``updates`` updates (default: ``config.updates_for(last episode's steps)``),
         then refresh the target value net. The policy version goes up by one per call once
         an episode is in: the car waits for a newer version to drive again."""
@@ -138,9 +140,9 @@ class DreamerLearner(Learner):
         sums = torch.zeros(len(_METRICS))
         done = 0
         if length >= 2:
-            for _ in range(n):
+            while done < n and not (stop is not None and stop()):
                 sums += self._update(self._batch(length)).cpu()
-            done = n
+                done += 1
             self.value_target.load_state_dict(self.value.state_dict())
         self.updates_done += done
         self._version += 1

@@ -29,6 +29,7 @@ from __future__ import annotations
 import contextlib
 import copy
 import math
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -134,7 +135,8 @@ class SACLearner(Learner):
     def policy_weights(self) -> dict[str, np.ndarray]:
         return export_weights(self.encoder, self.actor, self.random_actions)
 
-    def train(self, updates: int | None = None) -> dict[str, float]:
+    def train(self, updates: int | None = None,
+              stop: Callable[[], bool] | None = None) -> dict[str, float]:
         """Run ``updates`` updates (default: ``config.updates_for(last episode's steps)``).
         The policy version goes up by one per call once an episode is in, even with no
         transition to learn from yet: the car waits for a newer version to drive again."""
@@ -144,9 +146,9 @@ class SACLearner(Learner):
         sums = torch.zeros(len(_METRICS))
         done = 0
         if self.replay.transitions > 0:
-            for _ in range(n):
+            while done < n and not (stop is not None and stop()):
                 sums += self._update(self._batch())
-            done = n
+                done += 1
         self.updates_done += done
         self._version += 1
         out = {k: float(v) / done for k, v in zip(_METRICS, sums.tolist())} if done else {}
