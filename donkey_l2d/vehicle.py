@@ -212,8 +212,9 @@ class _LinkGate:
     id, version): the link passes on only newer weights of a run, or another run's at any
     version (a trainer restarted on a new data dir counts from v0 again).
 
-    A car never waits without a word: a line every 10 s, and after ``wait_s`` it stops the
-    loop (``vehicle.on``) with ``gave_up``, the one line ``_run`` raises."""
+    A car never waits without a word: a line every 10 s, and after ``wait_s`` (at once when
+    the broker refused the car's login: the same credentials cannot get an answer) it stops
+    the loop (``vehicle.on``) with ``gave_up``, the one line ``_run`` raises."""
 
     def __init__(self, link, pilot: PilotPart, train_while_driving: bool, quiet: bool,
                  vehicle, wait_s: float) -> None:
@@ -231,6 +232,9 @@ class _LinkGate:
         self._told = 0.0
 
     def ready(self) -> bool:
+        if self.link.refused:
+            self.gave_up, self.vehicle.on = self.link.refused, False
+            return False
         ok = self.link.weights_version >= 0 and (
             self.train_while_driving or self.pilot.newest_weights_id != self.driven
             or self._last_rejected())
@@ -287,24 +291,8 @@ class _LinkGate:
         self.vehicle.on = False
 
     def episode_done(self, path: Path) -> None:
-        from .protocol import episode_id_of
-
         self.driven = self.pilot.weights_id
-        self.last_episode, self._told_rejected = episode_id_of(path), False
-        self.link.submit(path, self.driven[1])
-
-
-class _StopWhenRefused:
-    """Part: a car whose login the broker refused would wait for weights forever; once it
-    waits, end the loop (``_run`` then raises the link's one-line reason)."""
-
-    def __init__(self, link, vehicle) -> None:
-        self.link = link
-        self.vehicle = vehicle
-
-    def run(self, state) -> None:
-        if self.link.refused and state == "waiting_weights":
-            self.vehicle.on = False
+        self.last_episode, self._told_rejected = self.link.submit(path, self.driven[1]), False
 
 
 def _limits(mib: int):
@@ -348,7 +336,6 @@ def _add_link(veh, s: L2DSettings, agent: str, policy, pilot: PilotPart, car_pat
     started.append(link)
     veh.add_last(link, outputs=[ch.LINK_CONNECTED, ch.LINK_WEIGHTS_VERSION, ch.LINK_PENDING],
                  threaded=True)  # shut down last: its flush may take seconds
-    veh.add(_StopWhenRefused(link, veh), inputs=[ch.EPISODE_STATE])
     return _LinkGate(link, pilot, s.TRAIN_WHILE_DRIVING, quiet, veh, s.L2D_WEIGHTS_WAIT_S)
 
 
@@ -386,8 +373,6 @@ def _run(built: _Built, rate_hz: float) -> DriveResult:
     finally:
         for sig, handler in previous.items():
             signal.signal(sig, handler)
-    if built.link is not None and built.link.refused:
-        raise VehicleError(f"{built.link.refused} (the car stopped, throttle 0)")
     if built.gate is not None and built.gate.gave_up:
         raise VehicleError(f"{built.gate.gave_up} (the car stopped, throttle 0)")
     out = DriveResult(list(built.manager.history), list(built.recorder.finished),

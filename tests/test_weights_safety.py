@@ -163,9 +163,11 @@ class _Link:
         self.car_id, self.agent = "car1", "example"
         self.submitted: list[int] = []
         self.rejected_episodes: dict[str, str] = {}
+        self.refused: str | None = None
 
-    def submit(self, tub, version) -> None:
+    def submit(self, tub, version) -> str:
         self.submitted.append(version)
+        return protocol.episode_id_of(tub)
 
 
 def _tub(path: Path, episode_id: str) -> Path:

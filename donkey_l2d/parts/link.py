@@ -105,13 +105,14 @@ class CarLink:
                            "stay on disk", sum(foreign.values()), self.data_dir, self.agent,
                            counts)
 
-    def submit(self, tub: Path, policy_version: int | None = None) -> None:
-        """Queue a finished episode tub for upload (returns at once)."""
+    def submit(self, tub: Path, policy_version: int | None = None) -> str:
+        """Queue a finished episode tub for upload (returns at once); its episode id."""
         eid = protocol.episode_id_of(tub)
         version = policy_version if policy_version is not None else protocol.policy_version_of(tub)
         with self._lock:
             self._pending[eid] = (Path(tub), version)
             self._submitted.setdefault(eid, time.monotonic())
+        return eid
 
     @property
     def pending(self) -> int:
