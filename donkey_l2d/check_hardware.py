@@ -145,19 +145,37 @@ def camera_results(cfg: Any, s: L2DSettings, chosen: list[str],
 
 
 # --- odometry -------------------------------------------------------------------------------
+class PartsLoop:
+    """Parts given as (part, inputs, outputs, threaded) in a small drive loop of their own,
+    without a Vehicle: threaded ones update on their own thread, as in the vehicle, and
+    ``step`` runs each once through one memory dict. check-hardware and step-test read the
+    odometry parts through it."""
+
+    def __init__(self, parts: list, mem: dict | None = None) -> None:
+        self.parts = parts
+        self.mem: dict = dict(mem or {})
+        for part, _, _, threaded in parts:
+            if threaded:
+                threading.Thread(target=part.update, daemon=True).start()
+
+    def step(self, inputs: dict | None = None) -> dict:
+        self.mem.update(inputs or {})
+        for part, keys, outputs, threaded in self.parts:
+            out = (part.run_threaded if threaded else part.run)(*[self.mem.get(k) for k in keys])
+            self.mem.update(zip(outputs, out if isinstance(out, tuple) else (out,)))
+        return self.mem
+
+    def close(self) -> None:
+        shutdown_all(part for part, *_ in self.parts)
+
+
 def sample_odometry(parts: list, seconds: float, hz: float) -> list[tuple]:
-    """The odometry parts in a small drive loop of their own (threaded ones on their own
-    thread, as in the vehicle): the car's (speed, x, y, yaw, confidence) at ``hz``."""
-    for part, _, _, threaded in parts:
-        if threaded:
-            threading.Thread(target=part.update, daemon=True).start()
-    mem: dict = {}
+    """The car's (speed, x, y, yaw, confidence) at ``hz`` from the odometry parts."""
+    loop = PartsLoop(parts)
     samples: list[tuple] = []
 
     def step() -> tuple:
-        for part, inputs, outputs, threaded in parts:
-            out = (part.run_threaded if threaded else part.run)(*[mem.get(k) for k in inputs])
-            mem.update(zip(outputs, out if isinstance(out, tuple) else (out,)))
+        mem = loop.step()
         return tuple(mem.get(k) for k in ch.ODOMETRY)
 
     try:
@@ -169,7 +187,7 @@ def sample_odometry(parts: list, seconds: float, hz: float) -> list[tuple]:
             samples.append(step())
             time.sleep(1.0 / hz)
     finally:
-        _shutdown(parts)
+        loop.close()
     return samples
 
 

@@ -30,7 +30,6 @@ from __future__ import annotations
 
 import math
 import sys
-import threading
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
@@ -38,10 +37,9 @@ from pathlib import Path
 from typing import Any
 
 from . import channels as ch
-from .check_hardware import LOST_HINTS, ODOMETRY_WARMUP_S, confirmer
+from .check_hardware import LOST_HINTS, ODOMETRY_WARMUP_S, PartsLoop, confirmer
 from .config import ConfigError, L2DSettings
 from .hardware import HardwareError
-from .safe_stop import shutdown_all
 from .tasks import TASKS
 
 PROG = "donkey-l2d step-test"
@@ -169,19 +167,13 @@ class OdometryLoop:
     the wheel-encoder pose estimator reads."""
 
     def __init__(self, parts: list, source: str, lost_steps: int) -> None:
-        self.parts, self.source, self.lost_steps = parts, source, lost_steps
-        self.mem: dict = {ch.ANGLE: 0.0, ch.THROTTLE: 0.0}
+        self.loop = PartsLoop(parts, {ch.ANGLE: 0.0, ch.THROTTLE: 0.0})
+        self.source, self.lost_steps = source, lost_steps
         self.lost = 0
-        for part, _, _, threaded in parts:
-            if threaded:
-                threading.Thread(target=part.update, daemon=True).start()
 
     def _poll(self, throttle: float) -> float:
-        self.mem[ch.THROTTLE] = throttle
-        for part, inputs, outputs, threaded in self.parts:
-            out = (part.run_threaded if threaded else part.run)(*[self.mem.get(k) for k in inputs])
-            self.mem.update(zip(outputs, out if isinstance(out, tuple) else (out,)))
-        speed, confidence = self.mem.get(ch.SPEED), self.mem.get(ch.CONFIDENCE)
+        mem = self.loop.step({ch.THROTTLE: throttle})
+        speed, confidence = mem.get(ch.SPEED), mem.get(ch.CONFIDENCE)
         fresh = (confidence or 0) > 0 and speed is not None and math.isfinite(speed)
         return float(speed) if fresh else NAN
 
@@ -205,7 +197,7 @@ class OdometryLoop:
             time.sleep(1.0 / SAMPLE_HZ)
 
     def close(self) -> None:
-        shutdown_all(part for part, *_ in self.parts)
+        self.loop.close()
 
 
 def _ticks(hz: float) -> Iterator[float]:
