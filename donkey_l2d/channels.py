@@ -6,6 +6,9 @@ slot, so every module imports the names from here.
 
 #: camera frame, (120, 160, 3) uint8 RGB (donkeycar's own name)
 CAM_IMAGE = "cam/image_array"
+#: its shape (rows, columns, channels): donkeycar's default camera settings, and what the
+#: detector strip, the policies and the trainer's checks are defined on
+FRAME_SHAPE = (120, 160, 3)
 
 #: odometry (T265, wheel encoders or the sim): speed in m/s, pose in metres/radians with the
 #: origin at the episode's start position, tracker confidence 0..3 (T265 convention)

@@ -20,12 +20,12 @@ from pathlib import Path
 from PIL import Image
 
 from . import channels as ch
-from .hardware import IMAGE_H, IMAGE_W
 from .tasks import MAX_EPISODE_STEPS, Task
 
 #: records in one tub: the warm-up is not recorded (parts/episode.py), so an episode of the
 #: longest allowed length holds this many
 MAX_RECORDS = MAX_EPISODE_STEPS
+IMAGE_H, IMAGE_W, _ = ch.FRAME_SHAPE
 #: bytes of one frame file: twice a raw 160x120x3 frame (pure noise at JPEG quality 100,
 #: no chroma subsampling, takes 80 KB)
 MAX_IMAGE_BYTES = 2 * IMAGE_W * IMAGE_H * 3

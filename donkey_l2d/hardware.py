@@ -20,7 +20,7 @@ from ._donkeycar import import_donkeycar
 from .config import ConfigError, L2DSettings
 
 #: the frame every L2D part expects (donkeycar's default camera settings)
-IMAGE_W, IMAGE_H, IMAGE_DEPTH = 160, 120, 3
+IMAGE_H, IMAGE_W, IMAGE_DEPTH = ch.FRAME_SHAPE
 CAMERA_TYPES = ("PICAM", "CSIC", "WEBCAM", "CVCAM", "MOCK")
 JOYSTICK_TYPES = ("ps3", "ps3sixad", "ps4", "nimbus", "xbox", "xboxswapped", "wiiu", "F710",
                   "rc3")

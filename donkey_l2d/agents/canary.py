@@ -24,6 +24,8 @@ from typing import Any
 
 import numpy as np
 
+from ..channels import FRAME_SHAPE
+
 PROBE_SPEED = 0.5  #: m/s, Task 1's speed
 PROBE_STEPS = 4  #: a recurrent policy's state goes round three times
 
@@ -39,7 +41,7 @@ class WeightsCanaryError(ValueError):
 
 def probe_frame() -> np.ndarray:
     """(120, 160, 3) uint8: a grey floor with a dark band across it, like a tape line ahead."""
-    frame = np.full((120, 160, 3), 150, np.uint8)
+    frame = np.full(FRAME_SHAPE, 150, np.uint8)
     frame[70:85] = 30
     return frame
 

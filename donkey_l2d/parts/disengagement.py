@@ -27,6 +27,8 @@ from typing import Any
 import cv2
 import numpy as np
 
+from .. import channels as ch
+
 #: Original L2D detector (L2D_FACTS, "MDP"): bottom 20 rows, 20 px side margins, dark < 70,
 #: off track under 10 % dark.
 DEFAULT_ROI = (20, 20)  #: (rows_from_bottom, side_margin) in pixels
@@ -36,7 +38,7 @@ DEFAULT_MIN_DARK_FRACTION = 0.10  #: off-track candidate when the dark fraction 
 DEFAULT_DEBOUNCE = 2
 
 #: donkeycar's camera frame: (120, 160, 3) uint8 RGB
-FRAME_SHAPE = (120, 160, 3)
+FRAME_SHAPE = ch.FRAME_SHAPE
 
 
 def _check_roi(roi: Any, height: int = FRAME_SHAPE[0], width: int = FRAME_SHAPE[1]
