@@ -17,6 +17,9 @@ from pathlib import Path
 from ._donkeycar import import_donkeycar
 
 TEMPLATE_FILES = ("l2d.py", "cfg_l2d.py")
+#: the car folder's train.py (not installed into donkeycar's folder: its train.py is shared
+#: by all of donkeycar's templates)
+CAR_TRAIN_FILE = "car_train.py"
 
 
 def donkeycar_templates_dir() -> Path:
@@ -80,6 +83,28 @@ def create_car(path: str | os.PathLike, overwrite: bool = False, quiet: bool = F
     out = io.StringIO()
     with contextlib.redirect_stdout(out):
         CreateCar().create_car(path=str(path), template="l2d", overwrite=overwrite)
+    car = Path(os.path.expanduser(str(path))).resolve()
     if not quiet:
         print(out.getvalue().rstrip())
-    return Path(os.path.expanduser(str(path))).resolve()
+    replace_donkeycar_train_py(car, quiet=quiet)
+    return car
+
+
+def replace_donkeycar_train_py(car: str | os.PathLike, quiet: bool = False) -> bool:
+    """``createcar`` copies donkeycar's TensorFlow ``train.py`` into every car; in an l2d car
+    that cannot run, so put ours (the imitation pilot) in its place. Only a train.py that is
+    still byte for byte donkeycar's is replaced (or a missing one written): an edited one is
+    the user's. ``manage.py`` calls this too, for cars made by ``donkey createcar``. Returns
+    whether it wrote the file."""
+    dst = Path(car) / "train.py"
+    ours = resources.files("donkey_l2d.templates").joinpath(CAR_TRAIN_FILE).read_bytes()
+    if dst.exists():
+        current = dst.read_bytes()
+        if current == ours or current != (donkeycar_templates_dir() / "train.py").read_bytes():
+            return False
+    dst.write_bytes(ours)
+    dst.chmod(0o755)
+    if not quiet:
+        print(f"{dst}: donkey-l2d's train.py (the imitation pilot; donkeycar's needs "
+              "TensorFlow): python train.py --tubs data --model models/imitation.l2dw")
+    return True

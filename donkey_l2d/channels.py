@@ -29,6 +29,14 @@ PILOT_THROTTLE = "pilot/throttle"
 ANGLE = "angle"
 THROTTLE = "throttle"
 
+#: donkeycar's own record keys, which its pilots, ``tubclean`` and ``makemovie`` read: what
+#: the driver commanded (in an l2d episode the actuated command: the pilot drove, mode "local")
+USER_ANGLE = "user/angle"
+USER_THROTTLE = "user/throttle"
+USER_MODE = "user/mode"
+#: donkeycar's ``user/mode`` values: a person drove, the pilot steered, the pilot drove
+MODE_USER, MODE_LOCAL_ANGLE, MODE_LOCAL = "user", "local_angle", "local"
+
 #: sim ground truth (sim only: car-side parts must never read these)
 SIM_PROGRESS = "sim/progress"
 SIM_LAPS = "sim/laps"

@@ -28,6 +28,7 @@ def _add_demo(sub) -> None:
                    help="stop after this many minutes of wall clock without a full episode")
     p.add_argument("--max-steps", type=int, default=20_000, help="driving-step budget")
     p.add_argument("--out", default="runs", help="folder for run folders")
+    _threads_arg(p)
     e = p.add_argument_group("expert demo (no learning)")
     e.add_argument("--expert", action="store_true",
                    help="instead: the sim expert drives --laps laps (a one-minute look)")
@@ -61,7 +62,10 @@ def _add_bench(sub) -> None:
     up.add_argument("--preset", default=None,
                     help="preset, or several to compare in one run: cpu,paper")
     up.add_argument("--updates", type=int, default=50, help="updates to time (per preset)")
-    up.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's)")
+    _threads_arg(up)
+    up.add_argument("--beside-car", action="store_true",
+                    help="time the updates while a sim car drives beside them (its own process, "
+                    "unpaced: one busy core)")
     up.add_argument("--json", action="store_true", help="print one JSON object")
     ln = bsub.add_parser("learn", allow_abbrev=False,
                          help="driving steps to the first full episode, per seed")
@@ -75,6 +79,7 @@ def _add_bench(sub) -> None:
     ln.add_argument("--preset", default=None, help="the agent's preset (default: its own)")
     ln.add_argument("--out", default=None, help="run folder (default: runs/learn-...)")
     ln.add_argument("--json", action="store_true", help="print the summary JSON")
+    _threads_arg(ln)
     lp = bsub.add_parser("loop", allow_abbrev=False,
                          help="broker + trainer + sim cars to a stop; per-episode timing")
     lp.add_argument("--agent", default="example", help="the learning agent (default example)")
@@ -88,6 +93,7 @@ def _add_bench(sub) -> None:
     lp.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     lp.add_argument("--out", default=None, help="run folder (default: runs/loop-<time>)")
     lp.add_argument("--json", action="store_true", help="print the summary JSON")
+    _threads_arg(lp)
     _add_suites(bsub)
     r = bsub.add_parser("report", allow_abbrev=False,
                         help="a results folder -> REPORT.md with the L2D tables "
@@ -156,6 +162,13 @@ def _suite_args(p, agents: str) -> None:
     p.add_argument("--work", default="runs/bench",
                    help="folder for the bulky run folders (tubs, checkpoints, final weights)")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
+    _threads_arg(p)
+
+
+def _threads_arg(p) -> None:
+    from .torch_threads import describe_default
+
+    p.add_argument("--threads", type=int, default=None, metavar="N", help=describe_default())
 
 
 def _add_suites(bsub) -> None:
@@ -201,7 +214,8 @@ def _cmd_suite(args) -> int:
         summary = run_task1(agents, parse_list(args.tracks, "tracks"), seeds=args.seeds,
                             first_seed=args.first_seed, max_steps=args.max_steps,
                             budget_min=args.budget_min, out=args.out, work=args.work,
-                            preset=args.preset, progress=not args.quiet)
+                            preset=args.preset, progress=not args.quiet,
+                            threads=args.threads)
         print(f"{summary['runs']} runs; table: {args.out}/task1/task1.json")
     elif args.bench == "task2":
         from .bench.task2 import run_task2
@@ -209,7 +223,7 @@ def _cmd_suite(args) -> int:
         summary = run_task2(agents, parse_list(args.tracks, "tracks"), seeds=args.seeds,
                             first_seed=args.first_seed, episodes=args.episodes,
                             max_extra=args.max_extra, out=args.out,
-                            work=args.work, progress=not args.quiet)
+                            work=args.work, progress=not args.quiet, threads=args.threads)
         print(f"{summary['runs']} policies evaluated; table: {args.out}/task2/task2.json")
     else:
         from .bench.task3 import run_task3
@@ -218,7 +232,7 @@ def _cmd_suite(args) -> int:
                             max_steps=args.max_steps, budget_min=args.budget_min,
                             converge=args.converge, laps=args.laps,
                             imitation_steps=args.imitation_steps, out=args.out, work=args.work,
-                            progress=not args.quiet)
+                            progress=not args.quiet, threads=args.threads)
         for row in summary["table"]:
             print(f"{row['driver']:>10}: mean flying lap {row['mean_lap_s']} s "
                   f"({row['completed']} runs completed the laps; paper {row['paper_s']} s)")
@@ -253,6 +267,29 @@ def _add_car(sub) -> None:
                        help="make an L2D car folder (no install-template needed)")
     p.add_argument("--path", required=True, help="the car folder to create, e.g. ~/mycar")
     p.add_argument("--overwrite", action="store_true", help="replace manage.py and config.py")
+
+
+def _add_movie(sub) -> None:
+    p = sub.add_parser("movie", allow_abbrev=False,
+                       help="a tub as an MP4 with the commanded and the policy's steering, "
+                       "throttle, speed and return drawn on (donkey makemovie without "
+                       "TensorFlow)")
+    p.add_argument("--tub", required=True, help="the tub folder, e.g. data/episode-<time>-<id>")
+    p.add_argument("--out", default=None,
+                   help="the MP4 to write (default: <tub name>.mp4 in this folder)")
+    p.add_argument("--scale", type=int, default=4, help="frame enlargement (default 4)")
+    p.add_argument("--start", type=int, default=0, help="first record (default 0)")
+    p.add_argument("--end", type=int, default=None, help="record to stop before (default: all)")
+    p.add_argument("--fps", type=float, default=20.0, help="frames per second (the car's 20 Hz)")
+
+
+def _cmd_movie(args) -> int:
+    from .movie import make_movie
+
+    r = make_movie(args.tub, args.out, scale=args.scale, start=args.start, end=args.end,
+                   fps=args.fps)
+    print(f"movie: {r['out']} ({r['frames']} frames, {r['seconds']} s)")
+    return 0
 
 
 def _add_check_hardware(sub) -> None:
@@ -370,7 +407,8 @@ def _learning_demo(args) -> int:
         raise SystemExit("donkey-l2d demo: --budget-min and --max-steps must be positive")
     try:
         summary = run_demo(agent=args.agent, track=args.track, out=args.out, preset=args.preset,
-                           seed=args.seed, budget_min=args.budget_min, max_steps=args.max_steps)
+                           seed=args.seed, budget_min=args.budget_min, max_steps=args.max_steps,
+                           threads=args.threads)
     except DemoError as e:
         print(f"donkey-l2d demo: {e}", file=sys.stderr)
         return 1
@@ -435,7 +473,8 @@ def _cmd_loop(args) -> int:
     out = Path(args.out or f"runs/loop-{args.agent}-{time.strftime('%Y%m%d-%H%M%S')}")
     cfg = LoopConfig(agent=args.agent, tracks=tracks, episodes=args.episodes,
                      max_steps=args.max_steps, updates=args.updates, seed=args.seed,
-                     train_while_driving=args.train_while_driving, realtime=args.realtime)
+                     train_while_driving=args.train_while_driving, realtime=args.realtime,
+                     threads=args.threads)
     result = run_loop(cfg, out)
     if args.json:
         print(result.to_json())
@@ -456,7 +495,7 @@ def _cmd_learn(args) -> int:
     result = bench_learn(args.agent, track=args.track, seeds=args.seeds,
                          first_seed=args.first_seed,
                          max_steps=args.max_steps, out=args.out, updates=args.updates,
-                         preset=args.preset, progress=not args.json)
+                         preset=args.preset, progress=not args.json, threads=args.threads)
     if args.json:
         print(json.dumps({k: v for k, v in result.items() if k != "per_seed"}))
         return 0
@@ -478,7 +517,8 @@ def _cmd_bench(args) -> int:
         if args.bench == "latency":
             return _print_result(bench_latency(args.agent, args.steps, args.preset), args.json)
         presets = args.preset.split(",") if args.preset else [None]
-        results = [bench_updates(args.agent, p, args.updates, args.threads) for p in presets]
+        results = [bench_updates(args.agent, p, args.updates, args.threads, args.beside_car)
+                   for p in presets]
         return _print_result(results[0] if len(results) == 1 else
                              {"bench": "updates", "agent": args.agent, "presets": results},
                              args.json)
@@ -537,6 +577,7 @@ def _parser() -> argparse.ArgumentParser:
     _add_detector(sub)
     _add_check_hardware(sub)
     _add_step_test(sub)
+    _add_movie(sub)
     imitation_cli.add_parser(sub)
     broker_config.add_parser(sub)
     _describe(parser)
@@ -564,7 +605,7 @@ def main(argv: list[str] | None = None) -> int:
                     "uninstall-template": _cmd_uninstall_template,
                     "calibrate-detector": _cmd_calibrate_detector,
                     "check-hardware": _cmd_check_hardware,
-                    "step-test": _cmd_step_test,
+                    "step-test": _cmd_step_test, "movie": _cmd_movie,
                     "train-imitation": imitation_cli.run,
                     "broker-config": broker_config.run}
         return commands[args.command](args)

@@ -47,7 +47,7 @@ class DemoError(RuntimeError):
 
 def run_demo(agent: str = "dreamer", track: str = "1", out: str | Path = "runs",
              preset: str | None = None, seed: int = 0, budget_min: float = 30.0,
-             max_steps: int = 20_000, echo=print) -> dict:
+             max_steps: int = 20_000, echo=print, threads: int | None = None) -> dict:
     """Run the loop until the first full episode or a budget; returns the summary."""
     load_track(track)  # a bad track or agent fails here, before anything starts
     if get_agent(agent).make_learner is None:
@@ -58,7 +58,8 @@ def run_demo(agent: str = "dreamer", track: str = "1", out: str | Path = "runs",
     run_dir.mkdir(parents=True, exist_ok=True)
     car = create_car(run_dir / "mycar", quiet=True)
     broker = EmbeddedBroker().start()
-    core = TrainerCore(agent, run_dir / "trainer", task="steer", preset=preset, seed=seed)
+    core = TrainerCore(agent, run_dir / "trainer", task="steer", preset=preset, seed=seed,
+                       threads=threads)
     service = TrainerService(core, broker.url, car_id=None, quiet=True)
     t0 = time.monotonic()
     outcome: dict = {}

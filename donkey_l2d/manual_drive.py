@@ -37,11 +37,10 @@ WEB_ANGLE, WEB_THROTTLE, WEB_MODE, WEB_BUTTONS = "web/angle", "web/throttle", "w
     "web/buttons"
 JS_ANGLE, JS_THROTTLE, JS_MODE = "js/angle", "js/throttle", "js/mode"
 MANUAL_ANGLE, MANUAL_THROTTLE = "manual/angle", "manual/throttle"
-USER_ANGLE, USER_THROTTLE, USER_MODE = "user/angle", "user/throttle", "user/mode"
 RECORDING, NUM_RECORDS = "recording", "tub/num_records"
 #: (key, donkeycar type) of each manual record
-TUB_SCHEMA = [(ch.CAM_IMAGE, "image_array"), (USER_ANGLE, "float"), (USER_THROTTLE, "float"),
-              (USER_MODE, "str"), (ch.SPEED, "float"), (ch.DARK_FRACTION, "float")]
+TUB_SCHEMA = [(ch.CAM_IMAGE, "image_array"), (ch.USER_ANGLE, "float"), (ch.USER_THROTTLE, "float"),
+              (ch.USER_MODE, "str"), (ch.SPEED, "float"), (ch.DARK_FRACTION, "float")]
 #: options of ``manage.py drive`` that only mean something to the RL car
 RL_ONLY_OPTIONS = ("--episodes", "--model", "--broker")
 
@@ -90,7 +89,7 @@ class TakeOver:
             self.source = "web"
         self.web, self.js = web, js
         angle, throttle = js if self.source == "js" else web
-        return angle, throttle, "user"
+        return angle, throttle, ch.MODE_USER
 
     def shutdown(self) -> None:
         pass
@@ -180,7 +179,7 @@ def _add_controllers(veh, s: L2DSettings, cfg: Any, started: list):
     from donkeycar.parts.web_controller.web import LocalWebController
 
     veh.add(LocalWebController(port=s.WEB_CONTROL_PORT, mode="user"),
-            inputs=[ch.CAM_IMAGE, NUM_RECORDS, USER_MODE, RECORDING],
+            inputs=[ch.CAM_IMAGE, NUM_RECORDS, ch.USER_MODE, RECORDING],
             outputs=[WEB_ANGLE, WEB_THROTTLE, WEB_MODE, RECORDING, WEB_BUTTONS], threaded=True)
     js = None
     if s.L2D_USE_JOYSTICK:
@@ -188,10 +187,10 @@ def _add_controllers(veh, s: L2DSettings, cfg: Any, started: list):
 
         js = make_joystick(cfg)  # its throttle scaled by JOYSTICK_MAX_THROTTLE
         started.append(js)
-        veh.add(js, inputs=[ch.CAM_IMAGE, USER_MODE, RECORDING],
+        veh.add(js, inputs=[ch.CAM_IMAGE, ch.USER_MODE, RECORDING],
                 outputs=[JS_ANGLE, JS_THROTTLE, JS_MODE, RECORDING], threaded=True)
     veh.add(TakeOver(), inputs=[WEB_ANGLE, WEB_THROTTLE, JS_ANGLE, JS_THROTTLE],
-            outputs=[MANUAL_ANGLE, MANUAL_THROTTLE, USER_MODE])
+            outputs=[MANUAL_ANGLE, MANUAL_THROTTLE, ch.USER_MODE])
     return js
 
 
@@ -205,7 +204,7 @@ def _assemble(s: L2DSettings, cfg: Any, car_path: Path, started: list,
     _pd, gate, detector = s.control_parts()
     veh.add(detector, inputs=[ch.CAM_IMAGE], outputs=[ch.DISENGAGED, ch.DARK_FRACTION])
     veh.add(ThrottleCap(gate), inputs=[MANUAL_ANGLE, MANUAL_THROTTLE],
-            outputs=[ch.ANGLE, ch.THROTTLE, USER_ANGLE, USER_THROTTLE])
+            outputs=[ch.ANGLE, ch.THROTTLE, ch.USER_ANGLE, ch.USER_THROTTLE])
     for part, inputs, _threaded in actuators:  # in the loop: see vehicle.py
         veh.add_motor(part, inputs=inputs)
     tub = _new_tub_path(s.data_path(car_path))

@@ -45,6 +45,7 @@ class LoopConfig:
     #: also stop once this many episodes in a row drove their full length with returns within
     #: CONVERGED_SPREAD of each other ("trained to convergence", Task 3)
     converge_episodes: int | None = None
+    threads: int | None = None  #: the trainer's torch threads (default: torch_threads' rule)
 
 
 @dataclass
@@ -84,7 +85,7 @@ def run_loop(cfg: LoopConfig, workdir: str | Path, on_progress=None) -> LoopResu
     broker = None if cfg.broker else EmbeddedBroker().start()
     url = cfg.broker or broker.url
     core = TrainerCore(cfg.agent, workdir / "trainer", task=cfg.task, preset=cfg.preset,
-                       updates=cfg.updates, seed=cfg.seed)
+                       updates=cfg.updates, seed=cfg.seed, threads=cfg.threads)
     if cfg.init_from is not None and not core.index:
         core.learner.init_from(Path(cfg.init_from))
     service = TrainerService(core, url, car_id=None, quiet=True)

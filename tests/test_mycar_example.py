@@ -53,6 +53,7 @@ def test_example_matches_the_templates():
     tpl = resources.files("donkey_l2d.templates")
     assert (EXAMPLE / "manage.py").read_text() == tpl.joinpath("l2d.py").read_text()
     assert (EXAMPLE / "config.py").read_text() == tpl.joinpath("cfg_l2d.py").read_text()
+    assert (EXAMPLE / "train.py").read_text() == tpl.joinpath("car_train.py").read_text()
     assert "\nSIM = True\n" in (EXAMPLE / "myconfig.py").read_text()
 
 

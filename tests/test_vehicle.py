@@ -5,6 +5,7 @@ import signal
 import subprocess
 import sys
 import time
+from importlib import resources
 from pathlib import Path
 
 import pytest
@@ -58,6 +59,28 @@ def test_expert_drives_one_full_episode_into_one_tub(car):
     assert sum(r[ch.REWARD] for r in records) == 1000.0
     assert records[-1][ch.TRUNCATED] and not any(r[ch.TERMINAL] for r in records)
     assert "episode 1: 1000 steps, return 1000.0 (time limit)" in res.stdout
+    _donkeycar_reads_it(tub, records)
+
+
+def _donkeycar_reads_it(tub, records):
+    """donkeycar's own training pipeline sees a tub of its kind: its keys, the commands
+    that reached the motors, mode "local" (the pilot drove)."""
+    from donkeycar.pipeline.types import TubDataset
+
+    from donkey_l2d._donkeycar import load_car_config
+
+    dataset = TubDataset(load_car_config(str(tub.parent.parent)), [str(tub)])
+    got = dataset.get_records()
+    assert len(got) == len(records)
+    for rec in got[::100]:
+        u = rec.underlying
+        assert u[ch.USER_MODE] == ch.MODE_LOCAL
+        assert u[ch.USER_ANGLE] == pytest.approx(max(-1.0, min(1.0, u[ch.PILOT_ANGLE])))
+        assert -1.0 <= u[ch.USER_THROTTLE] <= 1.0
+        assert rec.image().shape == ch.FRAME_SHAPE
+    assert sum(abs(r[ch.USER_ANGLE]) for r in records) > 0  # it steered, not zeros
+    assert sum(r[ch.USER_THROTTLE] for r in records) > 0
+    dataset.close()
 
 
 def test_random_policy_ends_three_episodes_by_disengagement(car):
@@ -106,6 +129,39 @@ def test_donkey_createcar_with_the_installed_template(tmp_path):
     assert "from donkey_l2d.vehicle import main_drive" in (tmp_path / "c" / "manage.py").read_text()
     assert "L2D_MODEL" in (tmp_path / "c" / "config.py").read_text()
     assert "# SIM = False" in (tmp_path / "c" / "myconfig.py").read_text()
+    _train_py_is_ours_after_the_first_manage_py(tmp_path / "c")
+
+
+def _train_py_is_ours_after_the_first_manage_py(car):
+    """donkey createcar copies donkeycar's TensorFlow train.py; manage.py swaps in ours."""
+    from donkey_l2d.carfolder import donkeycar_templates_dir
+
+    donkeys = (donkeycar_templates_dir() / "train.py").read_bytes()
+    assert (car / "train.py").read_bytes() == donkeys
+    res = subprocess.run([sys.executable, "manage.py", "drive", "--sim", "--model", "random",
+                          "--episodes", "1"], cwd=car, capture_output=True, text=True, timeout=120)
+    assert res.returncode == 0, res.stderr
+    assert "donkey-l2d's train.py" in res.stdout
+    ours = resources.files("donkey_l2d.templates").joinpath("car_train.py").read_bytes()
+    assert (car / "train.py").read_bytes() == ours
+    res = subprocess.run([sys.executable, "train.py", "--help"], cwd=car, capture_output=True,
+                         text=True, timeout=60)
+    assert res.returncode == 0 and "imitation" in res.stdout, res.stderr
+
+
+def test_manage_py_train_learns_from_the_cars_tubs(car):
+    """The plumbing: the car's data/ and task reach the imitation trainer (whose training
+    itself tests/test_imitation.py checks); one short episode is too few records."""
+    _clear(car)
+    assert _manage(car, "--model=random", "--sim", "--episodes=1").returncode == 0
+    for cmd in (["manage.py", "train"], ["train.py", "--tubs", "data"]):
+        res = subprocess.run([sys.executable, *cmd], cwd=car, capture_output=True, text=True,
+                             timeout=120)
+        assert res.returncode == 2, res.stderr
+        assert "usable records in 1 tub(s)" in res.stderr and "at least 100" in res.stderr
+    (car / "train.py").write_text("# my own\n")  # an edited train.py is the user's: kept
+    assert _manage(car, "--model=random", "--sim", "--episodes=1").returncode == 0
+    assert (car / "train.py").read_text() == "# my own\n"
 
 
 def test_sigterm_stops_the_car_and_leaves_only_whole_episodes(car):

@@ -7,7 +7,12 @@ configured batch, and what the updates after one full 1000-step episode cost.
 
 from __future__ import annotations
 
+import contextlib
+import subprocess
+import sys
+import tempfile
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -70,19 +75,62 @@ def synthetic_episode(steps: int, seed: int = 0) -> Episode:
 
 
 def bench_updates(agent: str, preset: str | None = None, updates: int = 50,
-                  threads: int | None = None) -> dict:
-    import torch
+                  threads: int | None = None, beside_car: bool = False) -> dict:
+    """``beside_car``: a sim car (``manage.py drive --sim`` in a fresh l2d car folder, the
+    agent's untrained policy, unpaced: one busy core, the worst a car beside a trainer does)
+    drives for the whole timing, as in the README's one-machine setup."""
+    from ..torch_threads import use_trainer_threads
 
-    if threads:
-        torch.set_num_threads(threads)
+    n = use_trainer_threads(threads)
     learner = make_learner(agent, get_task("steer"), preset=preset)
     learner.add_episode(synthetic_episode(MAX_EPISODE_STEPS))
-    learner.train(updates=min(5, updates))  # warm-up: allocations, first-call overheads
-    t0 = time.perf_counter()
-    learner.train(updates=updates)
-    s_per_update = (time.perf_counter() - t0) / updates
+    with sim_car_beside(agent) if beside_car else contextlib.nullcontext() as car:
+        learner.train(updates=min(5, updates))  # warm-up: allocations, first-call overheads
+        t0 = time.perf_counter()
+        learner.train(updates=updates)
+        s_per_update = (time.perf_counter() - t0) / updates
+        car_steps = car.steps() if car else None
     per_episode = learner.updates_for(MAX_EPISODE_STEPS)
     return {"bench": "updates", "agent": agent, "preset": preset or "default",
-            "updates_timed": updates, "threads": torch.get_num_threads(),
+            "updates_timed": updates, "threads": n, "beside_car": beside_car,
+            "car_steps_while_timed": car_steps,
             "s_per_update": round(s_per_update, 5), "updates_per_full_episode": per_episode,
             "train_s_per_full_episode": round(s_per_update * per_episode, 3)}
+
+
+class _CarBeside:
+    def __init__(self, proc: subprocess.Popen, data: Path) -> None:
+        self.proc, self.data = proc, data
+
+    def steps(self) -> int:
+        """Records the car has written so far (tub catalogs: one line a step)."""
+        return sum(sum(1 for _ in open(c)) for c in self.data.glob("*/*.catalog"))
+
+
+@contextlib.contextmanager
+def sim_car_beside(agent: str, start_timeout_s: float = 120.0):
+    """A sim car driving in its own process until the block ends; yields once it drives."""
+    from ..carfolder import create_car
+    from ..demo import stop_process
+
+    with tempfile.TemporaryDirectory(prefix="l2d-car-beside-") as tmp:
+        car = create_car(Path(tmp) / "car", quiet=True)
+        with open(car / "myconfig.py", "a") as f:
+            f.write("\nSIM = True\n")
+        log = open(Path(tmp) / "car.log", "w")
+        proc = subprocess.Popen([sys.executable, "manage.py", "drive", "--model", agent, "--sim"],
+                                cwd=car, stdout=log, stderr=subprocess.STDOUT,
+                                start_new_session=True)
+        try:
+            beside = _CarBeside(proc, car / "data")
+            deadline = time.monotonic() + start_timeout_s
+            while beside.steps() == 0:
+                if proc.poll() is not None or time.monotonic() > deadline:
+                    log.flush()
+                    raise RuntimeError("the sim car beside the trainer did not start driving: "
+                                       + (Path(tmp) / "car.log").read_text()[-1500:])
+                time.sleep(0.2)
+            yield beside
+        finally:
+            stop_process(proc)
+            log.close()

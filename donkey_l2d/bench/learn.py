@@ -97,7 +97,8 @@ def plot_learning_curves(per_seed: list[dict], path: Path, title: str) -> Path:
 
 def bench_learn(agent: str, track: str = "1", seeds: int = 3, max_steps: int = 10_000,
                 out: str | Path | None = None, updates: int | None = None,
-                preset: str | None = None, progress: bool = True, first_seed: int = 0) -> dict:
+                preset: str | None = None, progress: bool = True, first_seed: int = 0,
+                threads: int | None = None) -> dict:
     from tqdm import tqdm
 
     out = Path(out or f"runs/learn-{agent}-track{track}-{time.strftime('%Y%m%d-%H%M%S')}")
@@ -107,7 +108,8 @@ def bench_learn(agent: str, track: str = "1", seeds: int = 3, max_steps: int = 1
         bar = tqdm(total=max_steps, desc=f"{agent} seed {seed}", unit="step",
                    disable=not progress, leave=True)
         cfg = LoopConfig(agent=agent, tracks=(track,), episodes=1_000_000, max_steps=max_steps,
-                         stop_at_full=True, seed=seed, updates=updates, preset=preset)
+                         stop_at_full=True, seed=seed, updates=updates, preset=preset,
+                         threads=threads)
         result = run_loop(cfg, out / f"seed{seed}", on_progress=functools.partial(_tick, bar))
         bar.close()
         per_seed.append(_seed_summary(seed, result))

@@ -41,7 +41,8 @@ def work_path(work: Path, key: RunKey) -> Path:
 def run_task1(agents: list[str], tracks: list[str], seeds: int = 3, first_seed: int = 0,
               max_steps: int = 10_000, budget_min: float | None = None,
               out: str | Path = "results", work: str | Path = "runs/bench",
-              preset: str | None = None, progress: bool = True, log=print) -> dict:
+              preset: str | None = None, progress: bool = True, log=print,
+              threads: int | None = None) -> dict:
     from tqdm import tqdm
 
     check_tracks(tracks)
@@ -56,7 +57,8 @@ def run_task1(agents: list[str], tracks: list[str], seeds: int = 3, first_seed: 
         shutil.rmtree(wd, ignore_errors=True)  # an interrupted run starts over
         cfg = LoopConfig(agent=key.agent, tracks=(key.track,), episodes=1_000_000,
                          max_steps=max_steps, stop_at_full=True, seed=key.seed, preset=preset,
-                         max_wall_s=None if budget_min is None else budget_min * 60)
+                         max_wall_s=None if budget_min is None else budget_min * 60,
+                         threads=threads)
         bar = tqdm(total=max_steps, desc=label, unit="step", disable=not progress, leave=True)
         result = run_loop(cfg, wd, on_progress=functools.partial(_tick, bar))
         bar.close()

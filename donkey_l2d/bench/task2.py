@@ -34,7 +34,8 @@ CHECK_SEED = 500  #: sim seed of the "is it trained" check (evaluation uses 1000
 
 def run_task2(agents: list[str], tracks: list[str], seeds: int = 3, first_seed: int = 0,
               episodes: int = 5, max_extra: int = 10, out: str | Path = "results",
-              work: str | Path = "runs/bench", progress: bool = True, log=print) -> dict:
+              work: str | Path = "runs/bench", progress: bool = True, log=print,
+              threads: int | None = None) -> dict:
     from tqdm import tqdm
 
     check_tracks(tracks)
@@ -49,7 +50,7 @@ def run_task2(agents: list[str], tracks: list[str], seeds: int = 3, first_seed: 
     for label, path in pending(runs, log):
         key = by_name[path.stem]
         run = json.loads(task1.run_path(out, key).read_text())
-        weights, extra = trained_policy(key, run.get("preset"), work, max_extra, log)
+        weights, extra = trained_policy(key, run.get("preset"), work, max_extra, log, threads)
         policy = load_policy_file(weights)
         per_track = {}
         for test in tqdm(L2D_TRACKS, desc=label, unit="track", disable=not progress,
@@ -64,8 +65,8 @@ def run_task2(agents: list[str], tracks: list[str], seeds: int = 3, first_seed: 
     return aggregate(out)
 
 
-def trained_policy(key: RunKey, preset: str | None, work: Path, max_extra: int, log
-                   ) -> tuple[Path, int | None]:
+def trained_policy(key: RunKey, preset: str | None, work: Path, max_extra: int, log,
+                   threads: int | None = None) -> tuple[Path, int | None]:
     """The run's policy once its fixed policy drives a full episode on its training track;
     extra episodes are trained in a copy (``<work>/task2/<run>``), so Task 1's folder stays as
     Task 1 left it (Task 3 starts from it). Returns the weights and the extra episodes (None:
@@ -86,7 +87,7 @@ def trained_policy(key: RunKey, preset: str | None, work: Path, max_extra: int, 
             f"(extra episode {extra + 1} of at most {max_extra})")
         run_loop(LoopConfig(agent=key.agent, tracks=(key.track,), episodes=1,
                             stop_at_full=False, seed=key.seed + 1000 * (extra + 1),
-                            preset=preset), folder)
+                            preset=preset, threads=threads), folder)
     return folder / POLICY_FILE, None
 
 

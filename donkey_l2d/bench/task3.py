@@ -44,7 +44,8 @@ def _row_path(out: Path, name: str) -> Path:
 def run_task3(agents: list[str], seeds: int = 1, first_seed: int = 0, max_steps: int = 10_000,
               budget_min: float | None = None, converge: int = 3, laps: int = 5,
               imitation_steps: int = 10_000, out: str | Path = "results",
-              work: str | Path = "runs/bench", progress: bool = True, log=print) -> dict:
+              work: str | Path = "runs/bench", progress: bool = True, log=print,
+              threads: int | None = None) -> dict:
     if laps < 1 or max_steps < 1 or imitation_steps < 1000 or converge < 1:
         raise ValueError("--laps, --max-steps, --converge must be >= 1 and --imitation-steps "
                          ">= 1000 (one episode)")
@@ -53,7 +54,7 @@ def run_task3(agents: list[str], seeds: int = 1, first_seed: int = 0, max_steps:
     task1.require(out, keys, "Task 3 starts from Task 1's Track 1 weights",
                   "run `donkey-l2d bench task1 --tracks 1` first")
     rows = {k.name: functools.partial(_agent_row, k, work, max_steps, budget_min, converge,
-                                      laps, progress) for k in keys}
+                                      laps, progress, threads) for k in keys}
     rows["expert"] = lambda: _expert_row(laps)
     rows["imitation"] = lambda: _imitation_row(work, laps, imitation_steps, progress, log)
     for label, path in pending([(name, _row_path(out, name)) for name in rows], log):
@@ -100,7 +101,7 @@ def record_expert_tubs(car: Path, episodes: int, seed: int = 0) -> list[Path]:
 
 
 def _agent_row(key: RunKey, work: Path, max_steps: int, budget_min: float | None,
-               converge: int, laps: int, progress: bool) -> dict:
+               converge: int, laps: int, progress: bool, threads: int | None) -> dict:
     from tqdm import tqdm
 
     start = task1.work_path(work, key) / "trainer" / "checkpoint" / "learner"
@@ -112,7 +113,8 @@ def _agent_row(key: RunKey, work: Path, max_steps: int, budget_min: float | None
     cfg = LoopConfig(agent=key.agent, tracks=(TRACK,), task="speed", episodes=1_000_000,
                      max_steps=max_steps, stop_at_full=False, seed=key.seed,
                      init_from=str(start), converge_episodes=converge,
-                     max_wall_s=None if budget_min is None else budget_min * 60)
+                     max_wall_s=None if budget_min is None else budget_min * 60,
+                     threads=threads)
     bar = tqdm(total=max_steps, desc=f"task3 {key.name}", unit="step", disable=not progress)
     result = run_loop(cfg, wd, on_progress=functools.partial(_tick, bar))
     bar.close()

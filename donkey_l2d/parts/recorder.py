@@ -24,9 +24,15 @@ logger = logging.getLogger(__name__)
 #: Tub schema: (record key, donkeycar type). Record t holds observation t, the action taken
 #: on it, and the reward/terminal/truncated that action earned (see parts/episode.py). The
 #: speed is the one the policy saw: a lost reading (NaN, see parts/odometry.py) is 0.0, as the
-#: pilot part feeds it (and donkeycar's catalog cannot hold a NaN).
+#: pilot part feeds it (and donkeycar's catalog cannot hold a NaN). ``user/*`` are donkeycar's
+#: own keys, so its tools read an episode like any tub: the command that reached the motors
+#: (after the safety gate) and mode "local" (the pilot drove); ``pilot/*`` are the policy's
+#: action (and the PD controller's throttle), which the trainer learns from.
 TUB_SCHEMA: list[tuple[str, str]] = [
     (ch.CAM_IMAGE, "image_array"),
+    (ch.USER_ANGLE, "float"),
+    (ch.USER_THROTTLE, "float"),
+    (ch.USER_MODE, "str"),
     (ch.SPEED, "float"),
     (ch.POSE_X, "float"),
     (ch.POSE_Y, "float"),
@@ -44,8 +50,13 @@ TUB_SCHEMA: list[tuple[str, str]] = [
 #: the recorder's part inputs: the manager's outputs, then the step's data
 RECORDER_INPUTS = [ch.EPISODE_STATE, ch.EPISODE_STEP, ch.REWARD, ch.TERMINAL, ch.TRUNCATED,
                    ch.EPISODE_ID, ch.CAM_IMAGE, ch.SPEED, ch.POSE_X, ch.POSE_Y, ch.YAW,
-                   ch.PILOT_ANGLE, ch.PILOT_SPEED, ch.PILOT_THROTTLE, ch.POLICY_VERSION]
+                   ch.PILOT_ANGLE, ch.PILOT_SPEED, ch.PILOT_THROTTLE, ch.POLICY_VERSION,
+                   ch.ANGLE, ch.THROTTLE]
 PARTIAL_PREFIX = ".partial-"
+
+
+def _or(value, default):
+    return default if value is None else float(value)
 
 
 def _seen_speed(speed: float | None) -> float:
@@ -84,7 +95,9 @@ class EpisodeRecorder:
             shutil.rmtree(stale, ignore_errors=True)
 
     def run(self, state, step, reward, terminal, truncated, episode_id, image, speed, x, y, yaw,
-            angle, speed_setpoint, throttle, policy_version) -> None:
+            angle, speed_setpoint, throttle, policy_version, actuated_angle=None,
+            actuated_throttle=None) -> None:
+        """``actuated_*``: what the safety gate passed to the motors (None: the pilot's)."""
         if self._pending is not None and reward is not None:
             self._write(reward, bool(terminal), bool(truncated))
         if terminal or truncated:
@@ -96,6 +109,8 @@ class EpisodeRecorder:
             self._pending = {
                 ch.CAM_IMAGE: image, ch.SPEED: _seen_speed(speed), ch.POSE_X: x, ch.POSE_Y: y,
                 ch.YAW: yaw,
+                ch.USER_ANGLE: _or(actuated_angle, angle),
+                ch.USER_THROTTLE: _or(actuated_throttle, throttle), ch.USER_MODE: ch.MODE_LOCAL,
                 ch.PILOT_ANGLE: angle, ch.PILOT_SPEED: speed_setpoint, ch.PILOT_THROTTLE: throttle,
                 ch.EPISODE_STEP: step, ch.POLICY_VERSION: int(policy_version or 0),
                 ch.OBS_TIME_MS: int(time.time() * 1000),

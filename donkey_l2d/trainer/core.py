@@ -33,6 +33,7 @@ from ..agents.canary import WeightsCanaryError
 from ..episode_checks import BadEpisode
 from ..episodes import load_episode
 from ..tasks import Task, get_task
+from ..torch_threads import use_trainer_threads
 
 logger = logging.getLogger(__name__)
 
@@ -54,7 +55,10 @@ class TrainerCore:
 
     def __init__(self, agent: str, data_dir: str | os.PathLike, task: Task | str = "steer",
                  preset: str | None = None, updates: int | None = None, seed: int = 0,
-                 limits: protocol.Limits | None = None) -> None:
+                 limits: protocol.Limits | None = None, threads: int | None = None) -> None:
+        #: torch threads for training (:mod:`donkey_l2d.torch_threads`); set here, on the
+        #: thread that builds the core, which is the thread that trains
+        self.threads = use_trainer_threads(threads)
         self.agent = agent
         self.task = get_task(task) if isinstance(task, str) else task
         self.data_dir = Path(data_dir)

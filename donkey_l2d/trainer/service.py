@@ -21,6 +21,7 @@ from pathlib import Path
 from .. import protocol
 from ..brokers import EmbeddedBroker
 from ..mqtt_client import login_refusal, make_client, parse_broker_url, read_password_file
+from ..torch_threads import describe_default
 from .core import TrainerCore
 
 logger = logging.getLogger("donkey_l2d.trainer")
@@ -204,8 +205,9 @@ class TrainerService:
                                f"{self.url.port} within {connect_timeout:.0f} s (is it running?)")
         if not self.quiet:
             print(f"trainer: agent {self.core.agent}, policy v{self.core.policy_version}, "
-                  f"{len(self.core.index)} episodes so far; waiting for "
-                  f"{self._episodes_filter()} on {self.url.host}:{self.url.port}", flush=True)
+                  f"{len(self.core.index)} episodes so far, {self.core.threads} torch "
+                  f"thread(s); waiting for {self._episodes_filter()} on "
+                  f"{self.url.host}:{self.url.port}", flush=True)
         self.tb = _tensorboard(self.core)
         try:
             # training runs on the calling thread: torch's intra-op parallelism measured 1.5-2.5x
@@ -269,6 +271,7 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--max-message-mb", type=int, default=64,
                    help="largest episode or weights message accepted (MiB)")
     p.add_argument("--seed", type=int, default=0, help="the learner's random seed (default 0)")
+    p.add_argument("--threads", type=int, default=None, metavar="N", help=describe_default())
     p.add_argument("--quiet", action="store_true", help="no line per trained episode")
     return p
 
@@ -346,7 +349,8 @@ def main(argv: list[str] | None = None) -> int:
         mib = args.max_message_mb * 2**20
         limits = protocol.Limits(max_episode_bytes=mib, max_weights_bytes=mib)
         core = TrainerCore(args.agent, args.data_dir, task=args.task, preset=args.preset,
-                           updates=args.updates, seed=args.seed, limits=limits)
+                           updates=args.updates, seed=args.seed, limits=limits,
+                           threads=args.threads)
         service = TrainerService(core, broker.url if broker else args.broker,
                                  car_id=None if args.all_cars else args.car_id,
                                  username=args.username, password=password,

@@ -106,8 +106,6 @@ class DreamerConfig:
     2-core EPYC we measured, 256 starts x 15 steps took 208 ms in fp32 and 146 ms in bf16."""
     device: str = "auto"
     """"cpu", "cuda" or "auto" (CUDA when torch sees it). The car always runs on the CPU."""
-    torch_threads: int | None = None
-    """torch intra-op threads set at construction (None: torch's default)."""
 
     def __post_init__(self) -> None:
         for name in ("stoch", "deter", "hidden", "depth", "embed", "batch_size", "seq_len",

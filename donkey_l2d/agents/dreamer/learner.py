@@ -67,8 +67,6 @@ class DreamerLearner(Learner):
         self.name = name
         self.task = get_task(task) if isinstance(task, str) else (task or get_task("steer"))
         self.action_dim = action_dim_of(self.task)
-        if c.torch_threads:
-            torch.set_num_threads(c.torch_threads)
         self.device = pick_device(c.device)
         self.sizes = s = c.sizes(self.action_dim)
         self.encoder, self.rssm, self.actor = policy_modules(s, seed)

@@ -16,6 +16,7 @@ import sys
 from pathlib import Path
 
 from ...tasks import TASKS
+from . import WEIGHTS_FILE
 from .config import ImitationConfig
 
 COMMAND = "train-imitation"
@@ -44,6 +45,21 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     return p
 
 
+def main_car(cfg, car_dir: str, tubs: str | None, model: str | None) -> int:
+    """``manage.py train`` and the car's ``train.py``, donkeycar's train command for an l2d
+    car: its tubs (default ``data/``), its task (``L2D_TASK``), into the file ``--model
+    imitation`` loads (default ``models/imitation.l2dw``); other options default."""
+    from ...config import L2DSettings
+
+    s = L2DSettings.from_cfg(cfg)
+    car = Path(car_dir)
+    d = ImitationConfig()
+    paths = [t.strip() for t in tubs.split(",") if t.strip()] if tubs else [str(car / "data")]
+    out = model or str(car / s.MODELS_PATH / WEIGHTS_FILE)
+    return run(argparse.Namespace(tubs=paths, out=out, task=s.L2D_TASK, epochs=d.epochs,
+                                  batch=d.batch, lr=d.lr, seed=d.seed))
+
+
 def run(args: argparse.Namespace) -> int:
     """Train, print where everything went; 2 and one line on stderr for a ValueError."""
     from .train import train_imitation
@@ -59,8 +75,9 @@ def run(args: argparse.Namespace) -> int:
     print(f"trained on {s['train_records']} records ({s['val_records']} held out) of "
           f"{len(s['tubs'])} tub(s) (driven by: {models}); best epoch "
           f"{s['best_epoch']}/{len(s['history'])}: val loss {b['val/loss']:.3f}, "
-          f"steering acc {b['val/steering_acc']:.3f}, "
-          f"speed acc {b['val/speed_acc']:.3f}; {s['train_s']:.0f} s")
+          f"steering acc {b['val/steering_acc']:.3f}"
+          + (f", speed acc {b['val/speed_acc']:.3f}" if args.task == "speed" else "")
+          + f"; {s['train_s']:.0f} s")
     print(f"weights {s['weights']}, curves {s['curves']}, summary "
           f"{Path(s['weights']).with_suffix('.json')}")
     print("drive it: python manage.py drive --model imitation (in the car folder whose "

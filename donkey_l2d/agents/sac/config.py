@@ -98,9 +98,6 @@ class SACConfig:
     (bf16 where the CPU has AVX512-BF16 or AMX, else fp32). Ours: bf16 convs cut an update by
     about a third on the 2-core AMD EPYC we measured; the encoder's linear head, the SAC
     networks, the losses and the optimiser states stay float32. The car always runs fp32."""
-    torch_threads: int | None = None
-    """torch intra-op threads the learner sets at construction (None: leave torch's default,
-    one per physical core: 2 on the L2D workstation class we measured)."""
 
     def __post_init__(self) -> None:
         if self.encoder_loss not in ("vae", "critic"):

@@ -75,8 +75,6 @@ class SACLearner(Learner):
         self.name = name
         self.task = get_task(task) if isinstance(task, str) else (task or get_task("steer"))
         self.action_dim = action_dim_of(self.task)
-        if c.torch_threads:
-            torch.set_num_threads(c.torch_threads)
         self.sizes = c.sizes(self.action_dim)
         self.target_entropy = (-float(self.action_dim) if c.target_entropy is None
                                else float(c.target_entropy))
