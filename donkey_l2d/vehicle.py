@@ -212,9 +212,13 @@ class _LinkGate:
     id, version): the link passes on only newer weights of a run, or another run's at any
     version (a trainer restarted on a new data dir counts from v0 again).
 
-    A car never waits without a word: a line every 10 s, and after ``wait_s`` (at once when
-    the broker refused the car's login: the same credentials cannot get an answer) it stops
-    the loop (``vehicle.on``) with ``gave_up``, the one line ``_run`` raises."""
+    A car never waits without a word: a line after 3 s and then every 10 s saying what it
+    waits for, whether the broker answers at all (paho keeps reconnecting, with backoff) and
+    how long until it gives up; after ``wait_s`` (at once when the broker refused the car's
+    login: the same credentials cannot get an answer) it stops the loop (``vehicle.on``) with
+    ``gave_up``, the one line ``_run`` raises."""
+
+    FIRST_WORD_S, EVERY_S = 3.0, 10.0
 
     def __init__(self, link, pilot: PilotPart, train_while_driving: bool, quiet: bool,
                  vehicle, wait_s: float) -> None:
@@ -259,13 +263,22 @@ class _LinkGate:
             self._waiting_since = None
             return
         if self._waiting_since is None:
-            self._waiting_since = self._told = now
-        elif now - self._waiting_since > self.wait_s:
+            self._waiting_since = now
+            self._told = now - self.EVERY_S + self.FIRST_WORD_S
+        waited = now - self._waiting_since
+        if waited > self.wait_s:
             self._give_up()
-        elif not self.quiet and now - self._told > 10.0:
+        elif not self.quiet and now - self._told > self.EVERY_S:
             self._told = now
-            print(f"waiting {now - self._waiting_since:.0f} s for {self._awaited()}",
-                  flush=True)
+            print(self._waiting_line(waited), flush=True)
+
+    def _waiting_line(self, waited: float) -> str:
+        left = f"the car stops in {self.wait_s - waited:.0f} s (L2D_WEIGHTS_WAIT_S)"
+        if self.link.connected.is_set():
+            return f"waiting {waited:.0f} s for {self._awaited()}; {left}"
+        where = f"{self.link.url.host}:{self.link.url.port}"
+        return (f"broker {where} unreachable ({self.link.probe()}), {waited:.0f} s so far: "
+                f"retrying; {left} unless it answers")
 
     def _awaited(self) -> str:
         """What the car waits for, and whether it can hear the trainer at all."""
@@ -358,9 +371,13 @@ def _report_episodes(manager: EpisodeManager, recorder: EpisodeRecorder, veh, qu
 
 # --- running -----------------------------------------------------------------------------
 def _run(built: _Built, rate_hz: float) -> DriveResult:
-    interrupted = {"signal": None}
+    interrupted = {"signal": None, "count": 0}
 
     def on_signal(signum, frame):  # SIGTERM must stop the car like Ctrl-C does
+        interrupted["count"] += 1
+        if interrupted["count"] == 2:
+            return  # already stopping: a second signal (GNU timeout sends two) must not
+            # break off the shutdown that closes the tub; a third one does (a hung part)
         interrupted["signal"] = signum
         raise KeyboardInterrupt
 

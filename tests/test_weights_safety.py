@@ -4,6 +4,8 @@ weights stops with one line saying why (issue #12, findings 4, 5 and the car hal
 
 import json
 import logging
+import re
+import socket
 import struct
 import threading
 import time
@@ -227,6 +229,22 @@ def test_a_car_waiting_too_long_for_weights_stops_with_one_line(mosquitto, tmp_p
     assert line.startswith("waited 0.3 s for the first weights from the trainer (")
     assert f"connected to 127.0.0.1:{mosquitto.port}): " in line
     assert "L2D_WEIGHTS_WAIT_S" in line and line.endswith("(the car stopped, throttle 0)")
+
+
+def test_an_unreachable_broker_is_said_with_a_countdown_while_paho_retries(tmp_path, capsys):
+    with socket.socket() as s:  # a port nothing listens on
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    cfg = SimpleNamespace(SIM=True, L2D_WARMUP_STEPS=0, L2D_BROKER_URL=f"mqtt://127.0.0.1:{port}",
+                          L2D_WEIGHTS_WAIT_S=4.5)
+    with pytest.raises(VehicleError, match="is the broker up, and L2D_BROKER_URL right"):
+        drive(cfg, model="example", episodes=1, car_path=tmp_path)
+    lines = [ln for ln in capsys.readouterr().out.splitlines() if ln.startswith("broker ")]
+    assert len(lines) == 1, lines  # after 3 s, then every 10 s
+    said = re.fullmatch(rf"broker 127\.0\.0\.1:{port} unreachable \(Connection refused\), 3 s so "
+                        r"far: retrying; the car stops in (\d) s \(L2D_WEIGHTS_WAIT_S\) unless it "
+                        r"answers", lines[0])
+    assert said and int(said[1]) in (1, 2), lines[0]
 
 
 # --- finding 7, car half: only the agent's own tubs -------------------------------------------

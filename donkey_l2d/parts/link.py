@@ -11,6 +11,7 @@ the pilot may use them; nothing is pickled.
 from __future__ import annotations
 
 import logging
+import socket
 import threading
 import time
 from collections.abc import Callable
@@ -243,6 +244,16 @@ class CarLink:
         tmp.replace(final)
 
     # --- part --------------------------------------------------------------------------------
+    def probe(self, timeout_s: float = 0.5) -> str:
+        """Why the broker does not answer, in the socket's words ("Connection refused",
+        "timed out", a name that does not resolve): paho's reconnect loop keeps that to
+        itself. A TCP connect only; the MQTT session is paho's."""
+        try:
+            with socket.create_connection((self.url.host, self.url.port), timeout=timeout_s):
+                return "it accepts TCP connections but no MQTT session is up yet"
+        except OSError as e:
+            return e.strerror or str(e) or type(e).__name__
+
     def update(self) -> None:
         """donkeycar's thread hook: the work happens in paho's and the sender's threads."""
         self._stop.wait()

@@ -36,10 +36,6 @@ from ...episodes import read_image, read_tub
 from ...tasks import Task
 from .network import check_image, crop
 
-USER_ANGLE = "user/angle"  #: donkeycar's templates: the person's steering in [-1, 1]
-USER_THROTTLE = "user/throttle"  #: donkeycar's templates: the person's throttle in [-1, 1]
-USER_MODE = "user/mode"  #: "user" (a person drives), "local_angle", "local" (an autopilot)
-
 
 @dataclass
 class Demonstrations:
@@ -91,10 +87,11 @@ def record_label(record: dict, task: Task) -> tuple[str, tuple[float, float] | N
         if record.get(ch.TERMINAL):
             return "disengagement", None
         return "pilot", (float(record[ch.PILOT_ANGLE]), task.speed_action(record[ch.PILOT_SPEED]))
-    if USER_ANGLE in record and USER_THROTTLE in record:
-        if record.get(USER_MODE, "user") != "user":
+    if ch.USER_ANGLE in record and ch.USER_THROTTLE in record:
+        if record.get(ch.USER_MODE, ch.MODE_USER) != ch.MODE_USER:
             return "driven by an autopilot", None
-        return "user", (float(record[USER_ANGLE]), person_speed_action(record[USER_THROTTLE], task))
+        return "user", (float(record[ch.USER_ANGLE]),
+                        person_speed_action(record[ch.USER_THROTTLE], task))
     return "neither pilot/angle + pilot/speed nor user/angle + user/throttle", None
 
 
