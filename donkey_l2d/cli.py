@@ -44,6 +44,8 @@ def _add_bench(sub) -> None:
                         help="simulator steps/s on one thread, physics + render")
     s.add_argument("--steps", type=int, default=5000, help="steps to time (default 5000)")
     s.add_argument("--track", default="1", help="the track driven (default 1)")
+    s.add_argument("--look", default="clean", help="the camera's look: clean or room (every "
+                   "effect on)")
     s.add_argument("--json", action="store_true", help="print one JSON object")
     t = bsub.add_parser("transfer", allow_abbrev=False,
                         help="trainer -> car weights round trip (~5 MB, loopback)")
@@ -112,7 +114,35 @@ def _add_bench(sub) -> None:
     d.add_argument("--clean-episodes", type=int, default=5, help="clean expert episodes per track")
     d.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     d.add_argument("--json", action="store_true", help="print one JSON object")
+    _add_fidelity(bsub)
     _add_fuzz_soak(bsub)
+
+
+def _add_fidelity(bsub) -> None:
+    fi = bsub.add_parser("fidelity", allow_abbrev=False,
+                         help="the sim against policy-free real-car evidence: the camera view vs "
+                         "the real onboard frame, random-policy episode lengths per track, "
+                         "speed and steering responses")
+    fi.add_argument("--looks", default=None,
+                    help="comma-separated sim looks to measure (default: all of them)")
+    fi.add_argument("--episodes", type=int, default=30,
+                    help="random-policy episodes per track and look (default 30)")
+    fi.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    fi.add_argument("--out", default=None,
+                    help="folder for fidelity.json and fidelity.png "
+                    "(default: runs/fidelity-<time>)")
+    fi.add_argument("--json", action="store_true", help="print one JSON object")
+
+
+def _cmd_fidelity(args) -> int:
+    from .bench.fidelity import bench_fidelity, check_looks, describe
+
+    looks = None if args.looks is None else [s.strip() for s in args.looks.split(",")
+                                              if s.strip()]
+    looks = check_looks(looks)  # an unknown look fails before any driving
+    result = bench_fidelity(looks=looks, episodes=args.episodes, seed=args.seed, out=args.out)
+    print(json.dumps(result) if args.json else describe(result))
+    return 0
 
 
 def _add_fuzz_soak(bsub) -> None:
@@ -541,8 +571,8 @@ def _cmd_bench(args) -> int:
         from .bench.startup import bench_startup
 
         return _print_result(bench_startup(args.agent, args.runs), args.json)
-    if args.bench in ("fuzz", "soak"):
-        return {"fuzz": _cmd_fuzz, "soak": _cmd_soak}[args.bench](args)
+    if args.bench in ("fuzz", "soak", "fidelity"):
+        return {"fuzz": _cmd_fuzz, "soak": _cmd_soak, "fidelity": _cmd_fidelity}[args.bench](args)
     if args.bench == "detector":
         from .bench.detector import bench_detector
 
@@ -554,7 +584,7 @@ def _cmd_bench(args) -> int:
 
     if args.steps < 10:
         raise SystemExit("donkey-l2d bench sim: --steps must be >= 10")
-    result = bench_sim(steps=args.steps, track=args.track)
+    result = bench_sim(steps=args.steps, track=args.track, look=args.look)
     return _print_result(result, args.json)
 
 

@@ -1,55 +1,32 @@
 """The car model turns, lags and accelerates like the real L2D car (data/car_calibration.json)."""
 
 import json
-import math
 from dataclasses import replace
 from importlib import resources
 
 import numpy as np
 import pytest
 
+from donkey_l2d.bench.fidelity import (
+    ORIGIN,
+    held_curvature,
+    speed_step_response,
+    steering_lag_xcorr,
+)
+from donkey_l2d.bench.fidelity import calibrated_car as _car
+from donkey_l2d.bench.fidelity import drive_car as _drive
 from donkey_l2d.parts.speed_controller import PDSpeedController
-from donkey_l2d.sim.car import CarModel, CarParams, ControlTiming
+from donkey_l2d.sim.car import CarParams, ControlTiming
 from donkey_l2d.sim.tracks import Pose
 
 CAL = json.loads(resources.files("donkey_l2d.sim").joinpath("data", "car_calibration.json")
                  .read_text())
-ORIGIN = Pose(0.0, 0.0, math.pi / 2)
-
-
-def _car(seed=0, **overrides):
-    car = CarModel(CarParams.from_calibration(**overrides))
-    rng = np.random.default_rng(seed)
-    car.reset(ORIGIN, rng)
-    car.trim = 0.0
-    return car, rng
-
-
-def _drive(car, rng, steering, steps, setpoint=0.5, pd=None, dt=0.05):
-    """Drive with the paper's PD at ``setpoint``; returns rows of (camera-point speed, heading,
-    throttle, camera-point distance): the calibration measures curvature at the camera."""
-    pd = pd or PDSpeedController()
-    out, dist, last = [], 0.0, car.pose
-    for i in range(steps):
-        u = steering(i) if callable(steering) else steering
-        th = pd.run(setpoint, car.measured_speed(rng))
-        car.step(u, th, dt, rng)
-        pose = car.pose
-        dist += math.hypot(pose.x - last.x, pose.y - last.y)
-        last = pose
-        out.append((car.speed, pose.heading, th, dist))
-    return np.array(out)
 
 
 @pytest.mark.parametrize("knot", ["-1.00", "-0.50", "+0.00", "+0.25", "+0.50", "+1.00"])
 def test_static_steering_map_matches_calibration(knot):
     """A held command gives the calibrated steady curvature at 0.5 m/s."""
-    car, rng = _car(curvature_noise=0.0, accel_noise=0.0)
-    u = float(knot)
-    run = _drive(car, rng, u, 160)
-    tail = run[80:]
-    heading = np.unwrap(tail[:, 1])
-    kappa = (heading[-1] - heading[0]) / (tail[-1, 3] - tail[0, 3])
+    kappa = held_curvature(float(knot))
     expected = CAL["steering_curvature"]["nonlinearity"]["static_map"]["all"][
         "curvature_at_knots_1pm"][knot]
     assert kappa == pytest.approx(expected, abs=0.12), (knot, kappa, expected)
@@ -67,18 +44,7 @@ def test_full_lock_radius_and_trim():
 def test_steering_lag_matches_calibration():
     """Heading change over (t, t+1] correlates most with the command 1-2 steps earlier, as
     the calibration's forward-difference cross-correlation (best lag 2, lag 1 a tie)."""
-    car, rng = _car(seed=3)
-    cmd_rng = np.random.default_rng(7)
-    cmds = cmd_rng.uniform(-0.6, 0.8, 3000)
-    run = _drive(car, rng, lambda i: cmds[i], len(cmds))
-    dh = np.diff(np.unwrap(run[:, 1]))  # heading after step t+1 minus after step t
-    u = cmds[1:]  # dh[t] is the change over the period that applied cmds[t+1]
-
-    def xcorr(lag):
-        a, b = dh[lag:], u[: len(u) - lag]
-        return float(np.corrcoef(a, b)[0, 1])
-
-    xc = {lag: xcorr(lag) for lag in range(6)}
+    xc = steering_lag_xcorr(n=3000, seed=3, cmd_seed=7, lags=6)
     best = min(xc, key=xc.get)  # most negative: positive steering turns right
     assert best in (1, 2), xc
     assert xc[1] < xc[0] and xc[2] < xc[0] and xc[2] < xc[4], xc
@@ -100,14 +66,9 @@ def test_understeer_at_speed():
 
 def test_speed_response_with_paper_pd_matches_calibration():
     """Paper PD at 0.5 m/s: first motion ~5 steps, 50 % ~16, 90 % ~30, steady throttle ~0.19."""
-    res = []
-    for seed in range(12):
-        car, rng = _car(seed=seed)
-        run = _drive(car, rng, 0.114, 200)
-        v = run[:, 0]
-        res.append((np.argmax(v >= 0.05) + 1, np.argmax(v >= 0.25) + 1, np.argmax(v >= 0.45) + 1,
-                    v[60:].mean(), np.median(run[60:, 2])))
-    first, t50, t90, mean, throttle = np.median(np.array(res), axis=0)
+    res = speed_step_response(seeds=12, steps=200, setpoint=0.5)
+    first, t50, t90 = res["steps_to_first_motion"], res["steps_to_50pct"], res["steps_to_90pct"]
+    mean, throttle = res["steady_mean_mps"], res["steady_throttle"]
     cal = CAL["speed_response_target_0p5"]
     assert abs(first - cal["steps_to_first_motion_0p05mps"]["median"]) <= 3, first
     assert abs(t50 - cal["steps_to_50pct"]["median"]) <= 5, t50

@@ -107,6 +107,18 @@ class _CarBeside:
         return sum(sum(1 for _ in open(c)) for c in self.data.glob("*/*.catalog"))
 
 
+def _die_with_parent() -> None:
+    """Linux: the car gets SIGTERM when the benchmark dies (killed by ``timeout`` it runs no
+    ``finally``): an orphaned car would spin a core until someone notices."""
+    import ctypes
+    import signal
+
+    try:
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+    except OSError:
+        pass
+
+
 @contextlib.contextmanager
 def sim_car_beside(agent: str, start_timeout_s: float = 120.0):
     """A sim car driving in its own process until the block ends; yields once it drives."""
@@ -120,7 +132,7 @@ def sim_car_beside(agent: str, start_timeout_s: float = 120.0):
         log = open(Path(tmp) / "car.log", "w")
         proc = subprocess.Popen([sys.executable, "manage.py", "drive", "--model", agent, "--sim"],
                                 cwd=car, stdout=log, stderr=subprocess.STDOUT,
-                                start_new_session=True)
+                                start_new_session=True, preexec_fn=_die_with_parent)
         try:
             beside = _CarBeside(proc, car / "data")
             deadline = time.monotonic() + start_timeout_s

@@ -23,12 +23,12 @@ def _single_thread() -> None:
         pass
 
 
-def bench_sim(steps: int = 5000, track: str = "1", seed: int = 0, episode_steps: int = 1000
-              ) -> dict:
+def bench_sim(steps: int = 5000, track: str = "1", seed: int = 0, episode_steps: int = 1000,
+              look: str = "clean") -> dict:
     """Time ``world.step`` (physics + ground truth) and ``world.observe`` (render + odometry)
     while the expert drives; the expert's own time is not counted."""
     _single_thread()
-    world = SimWorld(SimConfig(track=track, seed=seed))
+    world = SimWorld(SimConfig(track=track, seed=seed, look=look))
     expert = ExpertDriver(world.track, world.car.p)
     pd = PDSpeedController()
     obs = world.reset()
@@ -49,7 +49,7 @@ def bench_sim(steps: int = 5000, track: str = "1", seed: int = 0, episode_steps:
         step_s[i], render_s[i] = t1 - t0, t2 - t1
     total = step_s + render_s
     return {
-        "bench": "sim", "track": world.track.name, "steps": steps, "threads": 1,
+        "bench": "sim", "track": world.track.name, "look": look, "steps": steps, "threads": 1,
         "steps_per_s": round(steps / float(total.sum()), 1),
         "step_ms_p50": round(float(np.median(total)) * 1e3, 4),
         "step_ms_p99": round(float(np.percentile(total, 99)) * 1e3, 4),

@@ -598,6 +598,12 @@ class CameraRenderer:
         cv2.subtract(out, self._noise_neg[r:r + H], dst=out)
         return out
 
+    def wall_distance(self, x: float, y: float, heading: float) -> float:
+        """Horizontal distance (m) from the lens to the wall straight ahead: this look's
+        wall is a panorama at infinity that hides the floor beyond WALL_DISTANCE_M."""
+        _finite_pose(x, y, heading)
+        return WALL_DISTANCE_M
+
     def render_pose(self, pose: PoseLike, rng: np.random.Generator | None = None) -> np.ndarray:
         """:meth:`render` for a :class:`Pose` or an (x, y, heading) sequence."""
         return self.render(*_check_pose(pose), rng=rng)

@@ -15,11 +15,19 @@ import numpy as np
 
 from .camera import CameraModel, CameraRenderer
 from .car import CarModel, CarParams, ControlTiming
+from .room import RoomEffects
+from .room_camera import RoomRenderer
 from .tracks import DEFAULT_WIDTH_M, Pose, Track, load_track
 
 #: Per-track floor friction: the paper's three tracks lie in different rooms (our choice of
 #: spread; the point is that one fixed throttle cannot serve every track).
 FLOOR_FRICTION = {"Track 1": 1.0, "Track 2": 1.1, "Track 3": 0.9}
+
+
+LOOKS = ("clean", "room")
+#: the start pose placed by hand (``start_jitter``): std of the offset along and across the
+#: track and of the heading. Our estimate of placing a car by eye on a marked spot.
+START_JITTER_M, START_JITTER_DEG = 0.03, 3.0
 
 
 @dataclass(frozen=True)
@@ -36,6 +44,25 @@ class SimConfig:
     #: calibration file: the threaded Pi camera part hands over the newest frame of a 20 fps
     #: stream (0-50 ms old) plus ~15 ms of capture and transfer.
     obs_latency_ms: tuple[float, float] = (15.0, 65.0)
+    #: what the camera sees: "clean" (a tilted pinhole view of a uniform band on a mottled
+    #: floor, a wall panorama at infinity: the look the Task 1-3 results so far were made
+    #: on) or "room" (the real camera's fisheye view of a black sheet on oak parquet in a
+    #: furnished room, with its auto-exposure: ``sim/room.py`` lists each effect's source)
+    look: str = "clean"
+    #: the room look's effects, each switchable (``sim/room.py``)
+    room_effects: RoomEffects = field(default_factory=RoomEffects)
+    #: start each episode a few cm and degrees off the start pose, as a person places the car;
+    #: None: on for the room look, off for the clean one (whose results were made without)
+    start_jitter: bool | None = None
+
+    def __post_init__(self) -> None:
+        if self.look not in LOOKS:
+            raise ValueError(f"SimConfig.look must be one of {', '.join(LOOKS)}, got "
+                             f"{self.look!r}")
+
+    @property
+    def jitters_start(self) -> bool:
+        return self.look == "room" if self.start_jitter is None else self.start_jitter
 
 
 @dataclass(frozen=True)
@@ -86,9 +113,7 @@ class SimWorld:
                                          seed=self.config.seed)
         self.car = CarModel(params, floor_friction=FLOOR_FRICTION.get(self.track.name, 1.0))
         self.timing = ControlTiming()
-        self.renderer = CameraRenderer(self.track, camera or CameraModel(), seed=self.config.seed,
-                                       lighting_variation=self.config.lighting_variation,
-                                       noise=self.config.sensor_noise)
+        self.renderer = _renderer(self.config, self.track, camera)
         self.rng = np.random.default_rng(self.config.seed)
         self.episode = 0
         self.reset()
@@ -100,7 +125,10 @@ class SimWorld:
         if seed is not None:
             self.rng = np.random.default_rng(seed)
         self.episode += 1
-        self.car.reset(start or self.track.start, self.rng)
+        if start is None:
+            start = self._placed(self.track.start) if self.config.jitters_start \
+                else self.track.start
+        self.car.reset(start, self.rng)
         self.renderer.new_episode(self.rng)
         self.t = 0.0
         self.steps = 0
@@ -110,6 +138,12 @@ class SimWorld:
         self._progress = _Progress(s=proj.s)
         self._truth = self._measure_truth(proj)
         return self.observe()
+
+    def _placed(self, pose: Pose) -> Pose:
+        along, across = self.rng.normal(0.0, START_JITTER_M, 2)
+        c, s = math.cos(pose.heading), math.sin(pose.heading)
+        return Pose(pose.x + along * c - across * s, pose.y + along * s + across * c,
+                    pose.heading + math.radians(self.rng.normal(0.0, START_JITTER_DEG)))
 
     # --- stepping ------------------------------------------------------------------------
     def sample_period(self) -> float:
@@ -180,6 +214,9 @@ class SimWorld:
 
     def render(self) -> np.ndarray:
         cam = self.camera_pose()
+        if self.config.look == "room":  # its motion blur needs the speed
+            return self.renderer.render(cam.x, cam.y, cam.heading, self.rng,
+                                        speed=self.car.speed)
         return self.renderer.render(cam.x, cam.y, cam.heading, self.rng)
 
     def odometry(self) -> tuple[float, float, float, float]:
@@ -191,3 +228,13 @@ class SimWorld:
     def observe(self) -> Observation:
         speed, x, y, yaw = self.odometry()
         return Observation(image=self.render(), speed=speed, x=x, y=y, yaw=yaw)
+
+
+def _renderer(config: SimConfig, track: Track, camera):
+    if config.look == "room":
+        return RoomRenderer(track, camera, seed=config.seed,
+                            lighting_variation=config.lighting_variation,
+                            noise=config.sensor_noise, effects=config.room_effects)
+    return CameraRenderer(track, camera or CameraModel(), seed=config.seed,
+                          lighting_variation=config.lighting_variation,
+                          noise=config.sensor_noise)
