@@ -113,6 +113,7 @@ def _add_bench(sub) -> None:
     d.add_argument("--episodes", type=int, default=40, help="departure episodes per track")
     d.add_argument("--clean-episodes", type=int, default=5, help="clean expert episodes per track")
     d.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    d.add_argument("--look", default="clean", help="the sim camera's look: clean or room")
     d.add_argument("--json", action="store_true", help="print one JSON object")
     _add_fidelity(bsub)
     _add_fuzz_soak(bsub)
@@ -211,6 +212,7 @@ def _add_suites(bsub) -> None:
     t1.add_argument("--budget-min", type=float, default=None,
                     help="wall-clock budget per run, minutes (default: none)")
     t1.add_argument("--preset", default=None, help="the agents' preset (default: their own)")
+    t1.add_argument("--look", default="clean", help="the sim camera's look: clean or room")
     t2 = bsub.add_parser("task2", allow_abbrev=False,
                          help="L2D Task 2: each Task 1 policy, fixed, on all three "
                          "tracks; %% of the max return (Table I)")
@@ -245,7 +247,7 @@ def _cmd_suite(args) -> int:
                             first_seed=args.first_seed, max_steps=args.max_steps,
                             budget_min=args.budget_min, out=args.out, work=args.work,
                             preset=args.preset, progress=not args.quiet,
-                            threads=args.threads)
+                            threads=args.threads, look=args.look)
         print(f"{summary['runs']} runs; table: {args.out}/task1/task1.json")
     elif args.bench == "task2":
         from .bench.task2 import run_task2
@@ -578,7 +580,8 @@ def _cmd_bench(args) -> int:
 
         tracks = tuple(t.strip() for t in args.tracks.split(",") if t.strip())
         result = bench_detector(tracks=tracks, episodes=args.episodes,
-                                clean_episodes=args.clean_episodes, seed=args.seed)
+                                clean_episodes=args.clean_episodes, seed=args.seed,
+                                look=args.look)
         return _print_result(result, args.json)
     from .bench.sim import bench_sim
 

@@ -26,6 +26,7 @@ class L2DSettings:
     SIM_TRACK: str = "1"
     SIM_SEED: int = 0
     SIM_REALTIME: bool = False
+    SIM_LOOK: str = "clean"
     # episodes and task
     L2D_TASK: str = "steer"
     L2D_MAX_EPISODE_STEPS: int = 1000
@@ -95,6 +96,7 @@ class L2DSettings:
                 raise ConfigError(f"config: {name} = {getattr(self, name)!r}: {why}")
 
         need(self.L2D_TASK in TASKS, "L2D_TASK", f"must be one of {', '.join(TASKS)}")
+        need(self.SIM_LOOK in ("clean", "room"), "SIM_LOOK", "must be 'clean' or 'room'")
         need(1 <= self.L2D_MAX_EPISODE_STEPS <= MAX_EPISODE_STEPS, "L2D_MAX_EPISODE_STEPS",
              f"must be in [1, {MAX_EPISODE_STEPS}] (L2D's limit; the trainer refuses longer "
              "episodes)")

@@ -159,7 +159,7 @@ def _sensors(s: L2DSettings, cfg: Any, started: list):
         from .sim.parts import SimActuator, SimCamera, SimOdometry
         from .sim.world import SimConfig, SimWorld
 
-        world = SimWorld(SimConfig(track=s.SIM_TRACK, seed=s.SIM_SEED))
+        world = SimWorld(SimConfig(track=s.SIM_TRACK, seed=s.SIM_SEED, look=s.SIM_LOOK))
         return world, [(SimCamera(world), [], [ch.CAM_IMAGE], False),
                        (SimOdometry(world), [], ch.ODOMETRY, False)], \
             [(SimActuator(world), [ch.ANGLE, ch.THROTTLE], False)]

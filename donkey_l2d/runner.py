@@ -46,6 +46,7 @@ class LoopConfig:
     #: CONVERGED_SPREAD of each other ("trained to convergence", Task 3)
     converge_episodes: int | None = None
     threads: int | None = None  #: the trainer's torch threads (default: torch_threads' rule)
+    look: str = "clean"  #: the sim cars' camera look (SimConfig.look)
 
 
 @dataclass
@@ -74,6 +75,7 @@ class _CarSettings:
         self.L2D_WARMUP_STEPS = cfg.warmup_steps
         self.SIM_REALTIME = cfg.realtime
         self.L2D_MODEL_PRESET = cfg.preset
+        self.SIM_LOOK = cfg.look
 
 
 def run_loop(cfg: LoopConfig, workdir: str | Path, on_progress=None) -> LoopResult:

@@ -114,7 +114,7 @@ def _assemble(s, cfg, episodes, car_path, quiet, started, stop_event=None) -> _B
         from .sim.parts import SimActuator, SimCamera, SimOdometry
         from .sim.world import SimConfig, SimWorld
 
-        world = SimWorld(SimConfig(track=s.SIM_TRACK, seed=s.SIM_SEED))
+        world = SimWorld(SimConfig(track=s.SIM_TRACK, seed=s.SIM_SEED, look=s.SIM_LOOK))
     policy, agent = load_policy(s.L2D_MODEL, PolicyContext(task=task, seed=s.SIM_SEED,
                                                            world=world,
                                                            preset=s.L2D_MODEL_PRESET),

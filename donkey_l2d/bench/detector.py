@@ -166,9 +166,10 @@ def _track_offset(track: str) -> int:
 
 
 def _run_track(track: str, episodes: int, clean_episodes: int, clean_steps: int,
-               max_steps: int, seed: int, detector_kwargs: dict) -> list[_Episode]:
+               max_steps: int, seed: int, detector_kwargs: dict, look: str = "clean"
+               ) -> list[_Episode]:
     # one world seed per track (floor texture, lighting draws), derived from the bench seed
-    world = SimWorld(SimConfig(track=track, seed=seed * 1000 + _track_offset(track)))
+    world = SimWorld(SimConfig(track=track, seed=seed * 1000 + _track_offset(track), look=look))
     expert = ExpertDriver(world.track, world.car.p)
     detector = DisengagementDetector(**detector_kwargs)
     rng = np.random.default_rng([seed, _track_offset(track)])
@@ -187,7 +188,8 @@ def _run_track(track: str, episodes: int, clean_episodes: int, clean_steps: int,
 
 def bench_detector(tracks: tuple[str, ...] = ("1", "2", "3"), episodes: int = 40,
                    clean_episodes: int = 5, clean_steps: int = 1000, max_steps: int = 1000,
-                   seed: int = 0, detector_kwargs: dict | None = None) -> dict:
+                   seed: int = 0, detector_kwargs: dict | None = None, look: str = "clean"
+                   ) -> dict:
     """Catch rate within 2 steps and false positives per 1000 on-track steps, per track and
     overall (module docstring). ``episodes`` departure episodes (half holds, half drifts) and
     ``clean_episodes`` expert episodes of ``clean_steps`` per track; ``detector_kwargs`` go
@@ -205,13 +207,13 @@ def bench_detector(tracks: tuple[str, ...] = ("1", "2", "3"), episodes: int = 40
     per_track, everything = {}, []
     for track in tracks:
         eps = _run_track(track, episodes, clean_episodes, clean_steps, max_steps, seed,
-                         detector_kwargs)
+                         detector_kwargs, look)
         per_track[str(track)] = _summarise(eps)
         everything += eps
     wall = time.perf_counter() - t0
     steps = sum(e.steps for e in everything)
     return {
-        "bench": "detector", "seed": seed, "tracks": [str(t) for t in tracks],
+        "bench": "detector", "seed": seed, "look": look, "tracks": [str(t) for t in tracks],
         "detector": {"roi": list(det.roi), "dark_level": det.dark_level,
                      "min_dark_fraction": det.min_dark_fraction, "debounce": det.debounce},
         "catch_steps": CATCH_STEPS, "lead_window": LEAD_WINDOW,

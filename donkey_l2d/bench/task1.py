@@ -23,6 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from ..runner import POLICY_FILE, LoopConfig, run_loop
+from ..sim.world import LOOKS
 from .learn import _seed_summary, _tick, mean_curve, plot_learning_curves
 from .meta import run_meta, write_json
 from .suite import RunKey, check_tracks, grid, pending
@@ -42,10 +43,12 @@ def run_task1(agents: list[str], tracks: list[str], seeds: int = 3, first_seed: 
               max_steps: int = 10_000, budget_min: float | None = None,
               out: str | Path = "results", work: str | Path = "runs/bench",
               preset: str | None = None, progress: bool = True, log=print,
-              threads: int | None = None) -> dict:
+              threads: int | None = None, look: str = "clean") -> dict:
     from tqdm import tqdm
 
     check_tracks(tracks)
+    if look not in LOOKS:
+        raise ValueError(f"--look must be one of {', '.join(LOOKS)}, got {look!r}")
     if max_steps < 1:
         raise ValueError("--max-steps must be >= 1")
     out, work = Path(out), Path(work)
@@ -58,14 +61,15 @@ def run_task1(agents: list[str], tracks: list[str], seeds: int = 3, first_seed: 
         cfg = LoopConfig(agent=key.agent, tracks=(key.track,), episodes=1_000_000,
                          max_steps=max_steps, stop_at_full=True, seed=key.seed, preset=preset,
                          max_wall_s=None if budget_min is None else budget_min * 60,
-                         threads=threads)
+                         threads=threads, look=look)
         bar = tqdm(total=max_steps, desc=label, unit="step", disable=not progress, leave=True)
         result = run_loop(cfg, wd, on_progress=functools.partial(_tick, bar))
         bar.close()
         summary = _seed_summary(key.seed, result)
         write_json(path, {"bench": TASK, "agent": key.agent, "track": key.track,
                           "seed": key.seed, "max_steps": max_steps, "budget_min": budget_min,
-                          "preset": preset, "config": result.config, "meta": run_meta(),
+                          "preset": preset, "look": look, "config": result.config,
+                          "meta": run_meta(),
                           "result": summary, "policy": str(wd / POLICY_FILE)})
         got = summary["steps_to_first_full"]
         log(f"{label}: " + (

@@ -53,6 +53,9 @@ OAK = np.array([182.0, 146.0, 108.0])
 WALL_WHITE = np.array([232.0, 230.0, 224.0])
 SHEET_LEVEL = (14.0, 24.0)  #: the real frame's bottom rows read 30-40 with the reflection
 TAPE_LEVEL = (150.0, 185.0)
+#: the brightest wrinkle glints, DN: the real frame's sheet under the car varies by ~11 DN
+#: (std of the bottom rows' middle), the flat sheet by ~2
+GLINT_DN = 32.0
 
 
 @dataclass(frozen=True)
@@ -156,6 +159,15 @@ def _parquet(rng: np.random.Generator, h: int, w: int, ppm: float, on: bool) -> 
     return tone
 
 
+def _glints(wrinkles: np.ndarray) -> np.ndarray:
+    """Where a wrinkle's flank faces a lamp: the steepest 10-15 % of the wrinkle field, 0-1.
+    Baked into the sheet (they do not move with the view); the view-dependent glare is the
+    gloss term."""
+    gy, gx = np.gradient(wrinkles)
+    slope = np.hypot(gx, gy)
+    return np.clip(slope / (2.0 * float(slope.std()) + 1e-9) - 0.6, 0.0, 1.0)
+
+
 def _sheet_mask(track: Track, a: np.ndarray, h: int, w: int) -> np.ndarray:
     pts = np.hstack([track.centerline, np.ones((len(track.centerline), 1))]) @ a[:2].T
     mask = np.zeros((h, w), np.uint8)
@@ -207,7 +219,7 @@ def build_floor(track: Track, room: RoomLayout, fx: RoomEffects,
     band = _sheet_mask(track, a, h, w)
     if fx.sheet:
         wrinkles = _noise(rng, (h, w), 0.06 * ppm) + 0.5 * _noise(rng, (h, w), 0.015 * ppm)
-        sheet = sheet_level * (1.0 + 0.12 * wrinkles)
+        sheet = sheet_level * (1.0 + 0.12 * wrinkles) + GLINT_DN * _glints(wrinkles)
         sheet_gloss = np.clip(120.0 + 90.0 * wrinkles, 20.0, 255.0)
         tape = _tape(track, a, rng, h, w)
         tape_level = float(rng.uniform(*TAPE_LEVEL))
