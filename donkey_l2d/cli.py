@@ -44,8 +44,8 @@ def _add_bench(sub) -> None:
                         help="simulator steps/s on one thread, physics + render")
     s.add_argument("--steps", type=int, default=5000, help="steps to time (default 5000)")
     s.add_argument("--track", default="1", help="the track driven (default 1)")
-    s.add_argument("--look", default="clean", help="the camera's look: clean or room (every "
-                   "effect on)")
+    s.add_argument("--look", default="room", help="the camera's look: room (the default: "
+                   "every effect on) or clean")
     s.add_argument("--json", action="store_true", help="print one JSON object")
     t = bsub.add_parser("transfer", allow_abbrev=False,
                         help="trainer -> car weights round trip (~5 MB, loopback)")
@@ -113,7 +113,7 @@ def _add_bench(sub) -> None:
     d.add_argument("--episodes", type=int, default=40, help="departure episodes per track")
     d.add_argument("--clean-episodes", type=int, default=5, help="clean expert episodes per track")
     d.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
-    d.add_argument("--look", default="clean", help="the sim camera's look: clean or room")
+    d.add_argument("--look", default="room", help="the sim camera's look: room or clean")
     d.add_argument("--json", action="store_true", help="print one JSON object")
     _add_fidelity(bsub)
     _add_fuzz_soak(bsub)
@@ -212,7 +212,9 @@ def _add_suites(bsub) -> None:
     t1.add_argument("--budget-min", type=float, default=None,
                     help="wall-clock budget per run, minutes (default: none)")
     t1.add_argument("--preset", default=None, help="the agents' preset (default: their own)")
-    t1.add_argument("--look", default="clean", help="the sim camera's look: clean or room")
+    t1.add_argument("--look", default="room",
+                    help="the sim camera's look: room or clean (the look of the results until "
+                    "2026-12-15); Tasks 2 and 3 follow the look Task 1 trained on")
     t2 = bsub.add_parser("task2", allow_abbrev=False,
                          help="L2D Task 2: each Task 1 policy, fixed, on all three "
                          "tracks; %% of the max return (Table I)")

@@ -26,7 +26,7 @@ class L2DSettings:
     SIM_TRACK: str = "1"
     SIM_SEED: int = 0
     SIM_REALTIME: bool = False
-    SIM_LOOK: str = "clean"
+    SIM_LOOK: str = "room"
     # episodes and task
     L2D_TASK: str = "steer"
     L2D_MAX_EPISODE_STEPS: int = 1000

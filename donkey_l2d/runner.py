@@ -46,7 +46,7 @@ class LoopConfig:
     #: CONVERGED_SPREAD of each other ("trained to convergence", Task 3)
     converge_episodes: int | None = None
     threads: int | None = None  #: the trainer's torch threads (default: torch_threads' rule)
-    look: str = "clean"  #: the sim cars' camera look (SimConfig.look)
+    look: str = "room"  #: the sim cars' camera look (SimConfig.look)
 
 
 @dataclass

@@ -17,7 +17,7 @@ SIM = False            # True: the embedded simulator stands in for camera, moto
 SIM_TRACK = "1"        # "1", "2", "3" (the L2D tracks) or "random:<seed>"
 SIM_SEED = 0           # seeds lighting, trim, friction and the random policy
 SIM_REALTIME = False   # True: pace the sim at DRIVE_LOOP_HZ; False: as fast as the CPU allows
-SIM_LOOK = "clean"     # "room": the real camera's fisheye view of a sheet track in a furnished room
+SIM_LOOK = "room"      # the real camera's fisheye view of a sheet in a room; "clean": the old look
 
 # --- episodes and task -----------------------------------------------------------------------
 L2D_MODEL = "random"           # default policy for `manage.py drive` (--model overrides it)

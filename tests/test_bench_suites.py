@@ -161,8 +161,9 @@ def test_task3_learner_starts_from_task1_weights_with_the_speed_action_added(age
 
 
 def test_lap_times_from_a_flying_start_and_a_glare_start_redrawn():
-    got = lap_times(expert("speed"), "1", laps=2, seed=2000)
-    assert got["restarts"] == 1 and got["seed"] != 2000  # seed 2000 starts under glare
+    # the clean look's glare (3 % of its episodes) fools the detector at seed 2000's start
+    got = lap_times(expert("speed"), "1", laps=2, seed=2000, look="clean")
+    assert got["restarts"] == 1 and got["seed"] != 2000
     assert got["flying_laps"] == 2 and not got["left_track"]
     assert 4.5 < got["mean_lap_s"] < 7.0 and got["first_lap_s"] > got["mean_lap_s"]
     assert np.isclose(np.mean(got["lap_times_s"]), got["mean_lap_s"], atol=1e-3)

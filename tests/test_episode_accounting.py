@@ -14,6 +14,7 @@ from donkey_l2d.episodes import load_episode, read_tub
 from donkey_l2d.parts.episode import START_DRAWS, EpisodeManager, MotionGuard, State
 from donkey_l2d.parts.recorder import EpisodeRecorder
 from donkey_l2d.parts.safety import SafetyGate
+from donkey_l2d.sim.world import SimConfig
 from donkey_l2d.tasks import get_task
 
 NAN = math.nan
@@ -212,8 +213,8 @@ def test_env_truncates_a_car_that_does_not_move():
 
 
 def test_env_redraws_a_glare_start_like_the_car():
-    env = L2DEnv(track="1", task="speed", warmup_steps=20)
-    obs, info = env.reset(seed=2000)  # glare: the detector reads the start pose as off track
+    env = L2DEnv(track="1", task="speed", warmup_steps=20, sim_config=SimConfig(look="clean"))
+    obs, info = env.reset(seed=2000)  # the clean look's glare: the start pose reads off track
     assert info["start_redraws"] == 1 and env.world.renderer.lighting.regime != "glare"
     assert info["l2d/dark_fraction"] >= env.detector.min_dark_fraction
     assert not env.detector.disengaged

@@ -166,7 +166,7 @@ def _track_offset(track: str) -> int:
 
 
 def _run_track(track: str, episodes: int, clean_episodes: int, clean_steps: int,
-               max_steps: int, seed: int, detector_kwargs: dict, look: str = "clean"
+               max_steps: int, seed: int, detector_kwargs: dict, look: str = "room"
                ) -> list[_Episode]:
     # one world seed per track (floor texture, lighting draws), derived from the bench seed
     world = SimWorld(SimConfig(track=track, seed=seed * 1000 + _track_offset(track), look=look))
@@ -188,7 +188,7 @@ def _run_track(track: str, episodes: int, clean_episodes: int, clean_steps: int,
 
 def bench_detector(tracks: tuple[str, ...] = ("1", "2", "3"), episodes: int = 40,
                    clean_episodes: int = 5, clean_steps: int = 1000, max_steps: int = 1000,
-                   seed: int = 0, detector_kwargs: dict | None = None, look: str = "clean"
+                   seed: int = 0, detector_kwargs: dict | None = None, look: str = "room"
                    ) -> dict:
     """Catch rate within 2 steps and false positives per 1000 on-track steps, per track and
     overall (module docstring). ``episodes`` departure episodes (half holds, half drifts) and

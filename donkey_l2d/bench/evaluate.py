@@ -17,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..sim.world import SimConfig
 from ..tasks import FULL_RETURN, MAX_EPISODE_STEPS, get_task
 
 WARMUP_STEPS = 20  #: the car's warm-up standing still (L2D_FACTS)
@@ -71,13 +72,13 @@ def _clean_start(env, seed: int):
 
 
 def evaluate_returns(policy, track: str, episodes: int = 5, seed: int = 1000,
-                     task: str = "steer") -> dict:
+                     task: str = "steer", look: str = "room") -> dict:
     """Task 2: ``episodes`` episodes of 1000 steps on ``track``; mean and std of the return
     as % of 1000."""
     from ..envs import L2DEnv
 
     env = L2DEnv(track=track, task=task, warmup_steps=WARMUP_STEPS,
-                 max_episode_steps=MAX_EPISODE_STEPS)
+                 max_episode_steps=MAX_EPISODE_STEPS, sim_config=SimConfig(look=look))
     rows = [run_episode(policy, env, seed + e) for e in range(episodes)]
     pct = [100.0 * r["return"] / FULL_RETURN for r in rows]
     return {"track": track, "episodes": rows, "return_pct": [round(p, 2) for p in pct],
@@ -85,13 +86,14 @@ def evaluate_returns(policy, track: str, episodes: int = 5, seed: int = 1000,
 
 
 def lap_times(policy, track: str = "1", laps: int = 5, seed: int = 2000,
-              task: str = "speed", max_steps: int = 4000) -> dict:
+              task: str = "speed", max_steps: int = 4000, look: str = "room") -> dict:
     """Task 3: drive until ``laps`` flying laps are done (plus the first, from standstill), or
     the car leaves the track; mean over the flying laps. One long episode: the 1000-step limit
     of training does not apply to the lap-time test."""
     from ..envs import L2DEnv
 
-    env = L2DEnv(track=track, task=task, warmup_steps=WARMUP_STEPS, max_episode_steps=max_steps)
+    env = L2DEnv(track=track, task=task, warmup_steps=WARMUP_STEPS, max_episode_steps=max_steps,
+                 sim_config=SimConfig(look=look))
     ep = run_episode(policy, env, seed, max_steps=max_steps, stop_after_laps=laps + 1)
     flying = ep["lap_times"][1:laps + 1]
     return {"track": track, "laps_wanted": laps, "flying_laps": len(flying),

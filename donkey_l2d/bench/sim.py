@@ -24,7 +24,7 @@ def _single_thread() -> None:
 
 
 def bench_sim(steps: int = 5000, track: str = "1", seed: int = 0, episode_steps: int = 1000,
-              look: str = "clean") -> dict:
+              look: str = "room") -> dict:
     """Time ``world.step`` (physics + ground truth) and ``world.observe`` (render + odometry)
     while the expert drives; the expert's own time is not counted."""
     _single_thread()

@@ -43,7 +43,7 @@ def run_task1(agents: list[str], tracks: list[str], seeds: int = 3, first_seed: 
               max_steps: int = 10_000, budget_min: float | None = None,
               out: str | Path = "results", work: str | Path = "runs/bench",
               preset: str | None = None, progress: bool = True, log=print,
-              threads: int | None = None, look: str = "clean") -> dict:
+              threads: int | None = None, look: str = "room") -> dict:
     from tqdm import tqdm
 
     check_tracks(tracks)

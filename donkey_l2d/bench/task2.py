@@ -50,23 +50,25 @@ def run_task2(agents: list[str], tracks: list[str], seeds: int = 3, first_seed: 
     for label, path in pending(runs, log):
         key = by_name[path.stem]
         run = json.loads(task1.run_path(out, key).read_text())
-        weights, extra = trained_policy(key, run.get("preset"), work, max_extra, log, threads)
+        look = run.get("look", "clean")  # Task 1 runs from before the room look: clean
+        weights, extra = trained_policy(key, run.get("preset"), work, max_extra, log, threads,
+                                        look)
         policy = load_policy_file(weights)
         per_track = {}
         for test in tqdm(L2D_TRACKS, desc=label, unit="track", disable=not progress,
                          leave=False):
-            per_track[test] = evaluate_returns(policy, test, episodes=episodes)
+            per_track[test] = evaluate_returns(policy, test, episodes=episodes, look=look)
         write_json(path, {"bench": TASK, "agent": key.agent, "train_track": key.track,
                           "seed": key.seed, "episodes": episodes, "weights": str(weights),
                           "policy_version": policy.version, "extra_episodes": extra,
-                          "trained": extra is not None, "meta": run_meta(),
+                          "trained": extra is not None, "look": look, "meta": run_meta(),
                           "tracks": per_track})
         log(f"{label}: " + ", ".join(f"T{t} {r['mean_pct']:.0f}%" for t, r in per_track.items()))
     return aggregate(out)
 
 
 def trained_policy(key: RunKey, preset: str | None, work: Path, max_extra: int, log,
-                   threads: int | None = None) -> tuple[Path, int | None]:
+                   threads: int | None = None, look: str = "clean") -> tuple[Path, int | None]:
     """The run's policy once its fixed policy drives a full episode on its training track;
     extra episodes are trained in a copy (``<work>/task2/<run>``), so Task 1's folder stays as
     Task 1 left it (Task 3 starts from it). Returns the weights and the extra episodes (None:
@@ -75,7 +77,8 @@ def trained_policy(key: RunKey, preset: str | None, work: Path, max_extra: int, 
     folder = src
     for extra in range(max_extra + 1):
         policy = load_policy_file(folder / POLICY_FILE)
-        if evaluate_returns(policy, key.track, episodes=1, seed=CHECK_SEED)["mean_pct"] >= 100:
+        check = evaluate_returns(policy, key.track, episodes=1, seed=CHECK_SEED, look=look)
+        if check["mean_pct"] >= 100:
             return folder / POLICY_FILE, extra
         if extra == max_extra:
             break
@@ -87,7 +90,7 @@ def trained_policy(key: RunKey, preset: str | None, work: Path, max_extra: int, 
             f"(extra episode {extra + 1} of at most {max_extra})")
         run_loop(LoopConfig(agent=key.agent, tracks=(key.track,), episodes=1,
                             stop_at_full=False, seed=key.seed + 1000 * (extra + 1),
-                            preset=preset, threads=threads), folder)
+                            preset=preset, threads=threads, look=look), folder)
     return folder / POLICY_FILE, None
 
 

@@ -53,25 +53,37 @@ def run_task3(agents: list[str], seeds: int = 1, first_seed: int = 0, max_steps:
     keys = [RunKey(a, TRACK, s) for a in agents for s in range(first_seed, first_seed + seeds)]
     task1.require(out, keys, "Task 3 starts from Task 1's Track 1 weights",
                   "run `donkey-l2d bench task1 --tracks 1` first")
+    look = _task1_look(out, keys)
     rows = {k.name: functools.partial(_agent_row, k, work, max_steps, budget_min, converge,
-                                      laps, progress, threads) for k in keys}
-    rows["expert"] = lambda: _expert_row(laps)
-    rows["imitation"] = lambda: _imitation_row(work, laps, imitation_steps, progress, log)
+                                      laps, progress, threads, look) for k in keys}
+    rows["expert"] = lambda: _expert_row(laps, look)
+    rows["imitation"] = lambda: _imitation_row(work, laps, imitation_steps, progress, log, look)
     for label, path in pending([(name, _row_path(out, name)) for name in rows], log):
         row = rows[path.stem]()
         write_json(path, {"bench": TASK, "name": path.stem, "track": TRACK, "laps": laps,
-                          "meta": run_meta(), **row})
+                          "look": look, "meta": run_meta(), **row})
         got = row["laps_result"]["mean_lap_s"]
         log(f"{label}: " + (f"mean flying lap {got:.2f} s" if got else
             f"{row['laps_result']['flying_laps']} of {laps} flying laps (left the track)"))
     return aggregate(out)
 
 
-def _expert_row(laps: int) -> dict:
-    return {"driver": "expert", "laps_result": lap_times(expert("speed"), TRACK, laps=laps)}
+def _task1_look(out: Path, keys: list[RunKey]) -> str:
+    """The look Task 1 trained on (runs from before the room look: clean); Task 3 drives
+    every row on it."""
+    looks = {json.loads(task1.run_path(out, k).read_text()).get("look", "clean") for k in keys}
+    if len(looks) > 1:
+        raise ValueError(f"the Task 1 runs were trained on different looks ({sorted(looks)}): "
+                         "Task 3 needs one")
+    return looks.pop() if looks else "room"
 
 
-def _imitation_row(work: Path, laps: int, steps: int, progress: bool, log) -> dict:
+def _expert_row(laps: int, look: str) -> dict:
+    return {"driver": "expert",
+            "laps_result": lap_times(expert("speed"), TRACK, laps=laps, look=look)}
+
+
+def _imitation_row(work: Path, laps: int, steps: int, progress: bool, log, look: str) -> dict:
     from ..agents.imitation.train import train_imitation
 
     folder = work / TASK / "imitation"
@@ -79,21 +91,23 @@ def _imitation_row(work: Path, laps: int, steps: int, progress: bool, log) -> di
     episodes = math.ceil(steps / 1000)
     log(f"imitation: the expert drives {episodes} Task 3 episodes through the car's loop "
           "(recorded as tubs), then the CNN trains on them")
-    tubs = record_expert_tubs(folder / "car", episodes=episodes)
+    tubs = record_expert_tubs(folder / "car", episodes=episodes, look=look)
     weights = folder / "imitation.l2dw"
     report = train_imitation(tubs, weights, task="speed", progress=progress)
     policy = load_policy_file(weights, task="speed")
     return {"driver": "imitation", "training": report, "tubs": len(tubs),
-            "laps_result": lap_times(policy, TRACK, laps=laps)}
+            "laps_result": lap_times(policy, TRACK, laps=laps, look=look)}
 
 
-def record_expert_tubs(car: Path, episodes: int, seed: int = 0) -> list[Path]:
+def record_expert_tubs(car: Path, episodes: int, seed: int = 0, look: str = "room"
+                       ) -> list[Path]:
     """The expert drives ``episodes`` Task 3 episodes through the car's own vehicle loop; the
     car records each as a donkeycar tub, as it would a person's driving."""
     from ..runner import _CarSettings
     from ..vehicle import drive
 
-    settings = _CarSettings(LoopConfig(agent="expert", task="speed", seed=seed), 0, TRACK, "")
+    settings = _CarSettings(LoopConfig(agent="expert", task="speed", seed=seed, look=look), 0,
+                            TRACK, "")
     result = drive(settings, model="expert", episodes=episodes, car_path=car, quiet=True)
     if len(result.tubs) < episodes:
         raise RuntimeError(f"the expert drove {len(result.tubs)} of {episodes} episodes")
@@ -101,7 +115,8 @@ def record_expert_tubs(car: Path, episodes: int, seed: int = 0) -> list[Path]:
 
 
 def _agent_row(key: RunKey, work: Path, max_steps: int, budget_min: float | None,
-               converge: int, laps: int, progress: bool, threads: int | None) -> dict:
+               converge: int, laps: int, progress: bool, threads: int | None, look: str
+               ) -> dict:
     from tqdm import tqdm
 
     start = task1.work_path(work, key) / "trainer" / "checkpoint" / "learner"
@@ -114,14 +129,14 @@ def _agent_row(key: RunKey, work: Path, max_steps: int, budget_min: float | None
                      max_steps=max_steps, stop_at_full=False, seed=key.seed,
                      init_from=str(start), converge_episodes=converge,
                      max_wall_s=None if budget_min is None else budget_min * 60,
-                     threads=threads)
+                     threads=threads, look=look)
     bar = tqdm(total=max_steps, desc=f"task3 {key.name}", unit="step", disable=not progress)
     result = run_loop(cfg, wd, on_progress=functools.partial(_tick, bar))
     bar.close()
     policy = load_policy_file(wd / POLICY_FILE, task="speed")
     return {"driver": key.agent, "seed": key.seed, "config": result.config,
             "training": _seed_summary(key.seed, result),
-            "laps_result": lap_times(policy, TRACK, laps=laps)}
+            "laps_result": lap_times(policy, TRACK, laps=laps, look=look)}
 
 
 def _training_note(r: dict) -> str | None:

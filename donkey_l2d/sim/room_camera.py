@@ -296,8 +296,8 @@ class RoomRenderer:
         spec[c0:] = _sample(self._walls4_blur, u[:nfar], rows_r, cv2.INTER_NEAREST)
         gloss = np.ascontiguousarray(floor[:, 3])
         w = cv2.multiply(gloss, self._fresnel8, scale=1.0 / 255.0)
-        cv2.multiply(spec, cv2.merge([w, w, w, w]).reshape(-1, 4), dst=spec, scale=1.0 / 255.0)
-        cv2.add(floor, spec, dst=out[:nf])
+        glare = cv2.multiply(spec, cv2.merge([w, w, w, w]).reshape(-1, 4), scale=1.0 / 255.0)
+        cv2.add(floor, glare, dst=out[:nf])
         out[nf:] = walls[nfar:]
         o32, w32 = out[c0:nf].view(np.uint32), walls[:nfar].view(np.uint32)
         np.copyto(o32, w32, where=self._rf[:nfar, None] > d[:nfar, None])

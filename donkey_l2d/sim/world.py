@@ -48,7 +48,7 @@ class SimConfig:
     #: floor, a wall panorama at infinity: the look the Task 1-3 results so far were made
     #: on) or "room" (the real camera's fisheye view of a black sheet on oak parquet in a
     #: furnished room, with its auto-exposure: ``sim/room.py`` lists each effect's source)
-    look: str = "clean"
+    look: str = "room"
     #: the room look's effects, each switchable (``sim/room.py``)
     room_effects: RoomEffects = field(default_factory=RoomEffects)
     #: start each episode a few cm and degrees off the start pose, as a person places the car;
@@ -129,6 +129,7 @@ class SimWorld:
             start = self._placed(self.track.start) if self.config.jitters_start \
                 else self.track.start
         self.car.reset(start, self.rng)
+        self._origin = start  # the T265 counts from where the car stood at the start
         self.renderer.new_episode(self.rng)
         self.t = 0.0
         self.steps = 0
@@ -220,8 +221,8 @@ class SimWorld:
         return self.renderer.render(cam.x, cam.y, cam.heading, self.rng)
 
     def odometry(self) -> tuple[float, float, float, float]:
-        """(speed, x, y, yaw) as the T265 reports them: origin at the start position."""
-        start = self.track.start
+        """(speed, x, y, yaw) as the T265 reports them: origin at the episode's start position."""
+        start = self._origin
         return (self.car.measured_speed(self.rng), self._pose.x - start.x,
                 self._pose.y - start.y, self._pose.heading)
 
