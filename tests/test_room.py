@@ -126,3 +126,12 @@ def test_start_jitter_is_on_for_the_room_and_off_for_the_clean_look():
 def test_unknown_look_is_one_clear_error():
     with pytest.raises(ValueError, match="SimConfig.look must be one of clean, room"):
         SimConfig(look="marble")
+
+
+def test_a_pinhole_camera_for_the_room_look_is_one_clear_error():
+    from donkey_l2d.sim.camera import CameraModel
+
+    with pytest.raises(ValueError, match="room look's camera is a FisheyeLens"):
+        SimWorld(SimConfig(look="room"), camera=CameraModel())
+    lens = FisheyeLens(tilt_deg=20.0)
+    assert SimWorld(SimConfig(look="room"), camera=lens).renderer.model is lens

@@ -15,6 +15,7 @@ import numpy as np
 
 from .camera import CameraModel, CameraRenderer
 from .car import CarModel, CarParams, ControlTiming
+from .lens import FisheyeLens
 from .room import RoomEffects
 from .room_camera import RoomRenderer
 from .tracks import DEFAULT_WIDTH_M, Pose, Track, load_track
@@ -107,7 +108,8 @@ class SimWorld:
     one control period; ``observe()`` reads the sensors."""
 
     def __init__(self, config: SimConfig | None = None, track: Track | None = None,
-                 params: CarParams | None = None, camera: CameraModel | None = None) -> None:
+                 params: CarParams | None = None,
+                 camera: CameraModel | FisheyeLens | None = None) -> None:
         self.config = config or SimConfig()
         self.track = track or load_track(self.config.track, width=self.config.track_width,
                                          seed=self.config.seed)
@@ -233,6 +235,9 @@ class SimWorld:
 
 def _renderer(config: SimConfig, track: Track, camera):
     if config.look == "room":
+        if camera is not None and not isinstance(camera, FisheyeLens):
+            raise ValueError("the room look's camera is a FisheyeLens (a CameraModel is the "
+                             "clean look's pinhole)")
         return RoomRenderer(track, camera, seed=config.seed,
                             lighting_variation=config.lighting_variation,
                             noise=config.sensor_noise, effects=config.room_effects)
