@@ -43,7 +43,6 @@ import numpy as np
 from .tracks import Track
 
 FLOOR_PX_PER_M = 200.0  #: 5 mm texels: the bottom rows see ~3 mm per pixel
-FLOOR_MARGIN_M = 2.6  #: floor texture beyond the track bounds (the farthest wall is nearer)
 WALL_PX_PER_M = 60.0
 WALL_HEIGHT_M = 2.5
 MIP_LEVELS = 4

@@ -186,7 +186,7 @@ class RoomRenderer:
         self._awb = np.asarray(lt.awb0, np.float32) if self.effects.auto_exposure \
             else np.ones(3, np.float32)
         self._frame_rng = np.random.default_rng(int(rng.integers(2**63)))
-        self._gains: np.ndarray | None = None  #: the gains _gain_img holds (rebuilt at 1 %)
+        self._gains: np.ndarray | None = None  #: the gains _gain_img holds (see GAIN_STEP)
         self._prev_heading: float | None = None
         sigma = np.float32(lt.noise_sigma)
         self._noise_pos = np.clip(np.rint(self._bank * sigma), 0, 255).astype(np.uint8)
@@ -223,16 +223,6 @@ class RoomRenderer:
         ty = (np.where(wys > 0, np.float32(r.y1 - y), np.float32(r.y0 - y))) / wys
         hit_x = tx < ty
         return np.where(hit_x, tx, ty), hit_x
-
-    def _perimeter(self, wx, wy, d, hit_x, x, y) -> np.ndarray:
-        """Wall-atlas column of wall hits (perimeter, counter-clockwise from (x0, y0))."""
-        r = self.room
-        w, h = r.x1 - r.x0, r.y1 - r.y0
-        yh = (y - r.y0) + d * wy  # from the y0 wall
-        xh = (x - r.x0) + d * wx
-        u_x = np.where(wx > 0, w + yh, (2 * w + 2 * h) - yh)
-        u_y = np.where(wy > 0, (2 * w + h) - xh, xh)
-        return np.where(hit_x, u_x, u_y) * np.float32(WALL_PX_PER_M)
 
     def render(self, x: float, y: float, heading: float, rng: np.random.Generator | None = None,
                speed: float = 0.0, yaw_rate: float | None = None) -> np.ndarray:
