@@ -117,6 +117,28 @@ def _add_bench(sub) -> None:
     d.add_argument("--json", action="store_true", help="print one JSON object")
     _add_fidelity(bsub)
     _add_fuzz_soak(bsub)
+    _add_compare(bsub)
+
+
+def _add_compare(bsub) -> None:
+    c = bsub.add_parser("compare", allow_abbrev=False,
+                        help="the real car's L2D numbers and orderings beside one results "
+                        "folder per sim look (Tasks 1-3; partly run folders show what they have)")
+    c.add_argument("--looks", default="room=results/room,clean=results",
+                   help="label=results-folder pairs, comma-separated, one per sim look "
+                   "(default room=results/room,clean=results)")
+    c.add_argument("--out", default="results/COMPARE.md",
+                   help="the Markdown page to write (default results/COMPARE.md)")
+    c.add_argument("--json", action="store_true", help="also print the comparison as one JSON "
+                   "object")
+
+
+def _cmd_compare(args) -> int:
+    from .bench.compare import parse_looks, write_compare
+
+    result = write_compare(parse_looks(args.looks), args.out)  # a bad --looks: exit 2
+    print(json.dumps(result) if args.json else f"compare: {result['out']}")
+    return 0
 
 
 def _add_fidelity(bsub) -> None:
@@ -575,8 +597,9 @@ def _cmd_bench(args) -> int:
         from .bench.startup import bench_startup
 
         return _print_result(bench_startup(args.agent, args.runs), args.json)
-    if args.bench in ("fuzz", "soak", "fidelity"):
-        return {"fuzz": _cmd_fuzz, "soak": _cmd_soak, "fidelity": _cmd_fidelity}[args.bench](args)
+    if args.bench in ("fuzz", "soak", "fidelity", "compare"):
+        return {"fuzz": _cmd_fuzz, "soak": _cmd_soak, "fidelity": _cmd_fidelity,
+                "compare": _cmd_compare}[args.bench](args)
     if args.bench == "detector":
         from .bench.detector import bench_detector
 

@@ -1,0 +1,468 @@
+"""``donkey-l2d bench compare``: the real car, and one or more simulator results folders (one
+per camera look), side by side. The question it answers: which sim look reproduces the real
+car's numbers and the paper's orderings better? Each folder's tables come from its run JSONs
+through the suites' own ``aggregate`` (run in a scratch folder, so the results folders, one of
+which a running benchmark may be filling, are only read). A folder that is only partly run
+shows what it has: "-" for a missing cell, "not run" for a missing task, "not yet" for an
+ordering whose cells are not all finished.
+"""
+
+from __future__ import annotations
+
+import json
+import tempfile
+from collections.abc import Callable
+from pathlib import Path
+
+from . import task1, task2, task3
+from .report import PAPER_TASK2
+from .suite import L2D_TRACKS
+
+#: L2D_FACTS "Results to beat" (issue #13's table): the real car's steps to the first full
+#: episode, median of REAL_RUNS runs per track, as (median, low, high, runs that never got there)
+REAL_STEPS = {"dreamer": {"1": (900, 500, 1700, 0), "2": (1500, 800, 2300, 0),
+                          "3": (1700, 1600, 3700, 0)},
+              "sac": {"1": (4400, 1900, 7700, 0), "2": (5100, 4000, 5400, 2),
+                      "3": (3900, 1600, 8300, 0)}}
+REAL_RUNS = 5
+#: the facts give Dreamer's episodes to the first full one only as a range over all tracks,
+#: and no disengagement counts (only "SAC+VAE needs about twice as many as Dreamer")
+REAL_EPISODES = {"dreamer": (9, 20)}
+#: PAPER_TASK2's (SAC+VAE, Dreamer) pairs: which of the two an agent is
+PAPER_AGENT = {"sac": 0, "dreamer": 1}
+METRICS = {"steps": "steps_to_first_full", "episodes": "episodes_to_first_full",
+           "disengagements": "disengagements_to_first_full"}
+#: the suites' agents (README's commands): always listed, so a look that lacks one says so
+AGENTS = ("dreamer", "sac", "sac-pixels")
+DRIVERS = ("expert", "imitation", "sac", "dreamer")
+REAL = "real"
+
+
+def parse_looks(spec: str) -> dict[str, Path]:
+    """``label=folder,...`` -> {label: folder}; a bad spec is one error naming ``--looks``
+    (the CLI turns it into one line and exit 2, before anything is read)."""
+    folders: dict[str, Path] = {}
+    for item in (s.strip() for s in str(spec).split(",")):
+        label, eq, folder = (p.strip() for p in item.partition("="))
+        if not eq or not label or not folder:
+            raise ValueError(f"--looks {spec!r}: give label=folder pairs, comma-separated "
+                             f"(e.g. room=results/room,clean=results); got {item!r}")
+        if label in folders or label == REAL:
+            raise ValueError(f"--looks {spec!r}: label {label!r} is used twice or reserved")
+        if not Path(folder).is_dir():
+            raise ValueError(f"--looks {spec!r}: {folder} (for {label}) is not a folder")
+        folders[label] = Path(folder)
+    return folders
+
+
+def _summary(folder: Path, suite) -> tuple[dict | None, str | None]:
+    """The suite's aggregate of the folder's run JSONs as they are now, computed in a scratch
+    folder (``aggregate`` also writes its JSON and figures); without run JSONs, the folder's
+    own aggregate file; neither: None. An unreadable file is a note, not a traceback."""
+    runs = folder / suite.TASK / "runs"
+    try:
+        if runs.is_dir() and any(runs.glob("*.json")):
+            with tempfile.TemporaryDirectory(prefix="l2d-compare-") as tmp:
+                (Path(tmp) / suite.TASK).mkdir()
+                (Path(tmp) / suite.TASK / "runs").symlink_to(runs.resolve())
+                return suite.aggregate(tmp), None
+        path = folder / suite.TASK / f"{suite.TASK}.json"
+        return (json.loads(path.read_text()) if path.is_file() else None), None
+    except (OSError, ValueError, KeyError, TypeError, IndexError) as e:
+        return None, f"{suite.TASK}: unreadable ({type(e).__name__}: {e})"
+
+
+def _looks_of(folder: Path) -> dict[str, int]:
+    """Runs per sim look in the folder; a run without the "look" key is from before the room
+    look existed, so it was the clean look."""
+    looks: dict[str, int] = {}
+    for p in sorted(folder.glob("task*/runs/*.json")):
+        try:
+            look = json.loads(p.read_text()).get("look", "clean")
+        except (OSError, ValueError, AttributeError):
+            look = "unreadable"
+        looks[look] = looks.get(look, 0) + 1
+    return looks
+
+
+def _expected_seeds(t1s: dict[str, dict | None]) -> dict[str, list[int]]:
+    """Per agent, every seed any folder ran on any track: what a finished cell has."""
+    seeds: dict[str, set[int]] = {}
+    for summary in t1s.values():
+        for c in (summary or {}).get("table", []):
+            seeds.setdefault(c["agent"], set()).update(c["seeds"])
+    return {a: sorted(s) for a, s in seeds.items()}
+
+
+def _num(v: float) -> str:
+    return f"{v:.0f}" if float(v).is_integer() else f"{v:.1f}"
+
+
+def _k(v: float) -> str:
+    return f"{v / 1000:.1f}k"
+
+
+def _look_cell(cell: dict | None, metric: str, seeds: list[int]) -> dict:
+    """One look's value for one agent, track and metric: the median over the seeds that got
+    there, each seed's value (">N": not within the N steps it drove; "-": not run yet)."""
+    if cell is None:
+        return {"median": None, "seeds_done": 0, "seeds": len(seeds),
+                "text": f"- (0 of {len(seeds)} seeds)"}
+    stats = cell[METRICS[metric]]
+    by_seed = dict(zip(cell["seeds"], zip(stats["values"], cell["driving_steps"])))
+    shown = []
+    for s in seeds:
+        if s not in by_seed:
+            shown.append("-")
+        elif by_seed[s][0] is None:
+            shown.append(f">{by_seed[s][1]}" if metric == "steps" else "never")
+        else:
+            shown.append(_num(by_seed[s][0]))
+    med = stats["median"]
+    done = len(set(cell["seeds"]) & set(seeds))
+    head = "never" if med is None else _num(med)
+    return {"median": med, "seeds_done": done, "seeds": len(seeds),
+            "text": f"{head} ({', '.join(shown)}; {done} of {len(seeds)} seeds)"}
+
+
+def _real_cell(agent: str, track: str, metric: str) -> dict:
+    """The real car's number from the facts file, as text, and what a ratio divides by: a
+    median, or a (low, high) range where the facts give only a range."""
+    if metric == "steps" and agent in REAL_STEPS:
+        med, lo, hi, never = REAL_STEPS[agent][track]
+        extra = f", {never} never" if never else ""
+        return {"median": med, "text": f"{_k(med)} ({_k(lo)}-{_k(hi)}; {REAL_RUNS} runs{extra})"}
+    if metric == "episodes" and agent in REAL_EPISODES:
+        lo, hi = REAL_EPISODES[agent]
+        return {"range": [lo, hi], "text": f"{lo}-{hi} (all tracks)"}
+    return {"text": "-" if agent in PAPER_AGENT else "not run on the real car"}
+
+
+def _ratio(look: dict, real: dict) -> str:
+    m = look["median"]
+    if m is None:
+        return "-"
+    if real.get("median"):
+        return f"{m / real['median']:.2f}×"
+    if real.get("range"):
+        lo, hi = real["range"]
+        return f"{m / hi:.2f}-{m / lo:.2f}×"
+    return "-"
+
+
+def task1_rows(t1s: dict[str, dict | None], seeds: dict[str, list[int]]) -> list[dict]:
+    """Per agent, track and metric: the real car's cell and each look's, with look/real."""
+    agents = sorted(set(AGENTS) | set(seeds))
+    cells = {label: {(c["agent"], c["track"]): c for c in s["table"]}
+             for label, s in t1s.items() if s}
+    rows = []
+    for metric in METRICS:
+        for agent in agents:
+            for track in L2D_TRACKS:
+                real = _real_cell(agent, track, metric)
+                looks = {}
+                for label in t1s:
+                    if label not in cells:
+                        looks[label] = {"median": None, "text": "not run", "ratio": "-"}
+                        continue
+                    got = _look_cell(cells[label].get((agent, track)), metric,
+                                     seeds.get(agent, []))
+                    looks[label] = got | {"ratio": _ratio(got, real)}
+                rows.append({"metric": metric, "agent": agent, "track": track, "real": real,
+                             "looks": looks})
+    return rows
+
+
+# --- the paper's orderings, as checks on a "view" of one source (the real car or a look) ---
+
+def _t1_view(summary: dict | None, seeds: dict[str, list[int]]) -> dict | None:
+    if not summary or not summary.get("table"):
+        return None
+    return {(c["agent"], c["track"]): {
+        "median": c["steps_to_first_full"]["median"],
+        "reached": c["steps_to_first_full"]["reached"],
+        "done": set(seeds.get(c["agent"], [])) <= set(c["seeds"])} for c in summary["table"]}
+
+
+def _t2_view(summary: dict | None, seeds: dict[str, list[int]]) -> dict | None:
+    if not summary or not summary.get("tables"):
+        return None
+    view = {}
+    for agent, rows in summary["tables"].items():
+        for train, cells in rows.items():
+            tests = {t: c for t, c in cells.items() if t != "extra_episodes"}
+            view[(agent, train)] = {
+                "pct": {t: c["mean_pct"] for t, c in tests.items()},
+                "done": set(tests) == set(L2D_TRACKS) and all(
+                    set(seeds.get(agent, [])) <= set(c["seeds"]) for c in tests.values())}
+    return view
+
+
+def _t3_view(summary: dict | None) -> dict | None:
+    if not summary or not summary.get("table"):
+        return None
+    return {row["driver"]: row["mean_lap_s"] for row in summary["table"]}
+
+
+def real_view() -> dict:
+    """The real car's numbers in the same shape as a look's, so one check reads both."""
+    t1 = {(a, t): {"median": med, "reached": REAL_RUNS - never, "done": True}
+          for a, tracks in REAL_STEPS.items() for t, (med, _, _, never) in tracks.items()}
+    t2 = {(a, train): {"pct": {t: pair[i] for t, pair in row.items()}, "done": True}
+          for a, i in PAPER_AGENT.items() for train, row in PAPER_TASK2.items()}
+    return {"t1": t1, "t2": t2, "t3": dict(task3.PAPER_LAPS)}
+
+
+def _inf(v: float | None) -> float:
+    return float("inf") if v is None else v
+
+
+def _dreamer_beats_sac(v: dict) -> tuple:
+    t1 = v["t1"] or {}
+    pairs = [(t, t1.get(("dreamer", t)), t1.get(("sac", t))) for t in L2D_TRACKS]
+    have = [(t, d, s) for t, d, s in pairs if d and s]
+    if not have:
+        return None, False, _so_far(t1, ("dreamer", "sac"))
+    holds = all(_inf(d["median"]) < _inf(s["median"]) for _, d, s in have)
+    complete = len(have) == len(L2D_TRACKS) and all(d["done"] and s["done"] for _, d, s in have)
+    return holds, complete, ", ".join(f"T{t} {_fmt(d['median'])} vs {_fmt(s['median'])}"
+                                      for t, d, s in have)
+
+
+def _so_far(t1: dict, agents: tuple[str, ...]) -> str:
+    """What there is of the agents' cells while a check cannot decide yet ("": nothing)."""
+    return ", ".join(f"{a} T{t} {_fmt(c['median'])}" for (a, t), c in sorted(t1.items())
+                     if a in agents)
+
+
+def _fmt(v: float | None) -> str:
+    return "never" if v is None else _num(v)
+
+
+def _track1_easiest(v: dict) -> tuple:
+    t1 = v["t1"] or {}
+    cells = {t: t1[("dreamer", t)] for t in L2D_TRACKS if ("dreamer", t) in t1}
+    if "1" not in cells or len(cells) < 2:
+        return None, False, _so_far(t1, ("dreamer",))
+    holds = all(_inf(cells["1"]["median"]) < _inf(c["median"])
+                for t, c in cells.items() if t != "1")
+    complete = len(cells) == len(L2D_TRACKS) and all(c["done"] for c in cells.values())
+    return holds, complete, ", ".join(f"T{t} {_fmt(c['median'])}" for t, c in cells.items())
+
+
+def _pixels_never_learn(v: dict) -> tuple:
+    """Definitive "no" as soon as one seed got there; "yes" only once every run is done."""
+    cells = {t: c for (a, t), c in (v["t1"] or {}).items() if a == "sac-pixels"}
+    if not cells:
+        return None, False, ""
+    learnt = sum(c["reached"] for c in cells.values())
+    complete = learnt > 0 or (len(cells) == len(L2D_TRACKS)
+                              and all(c["done"] for c in cells.values()))
+    return learnt == 0, complete, f"{learnt} run(s) reached a full episode"
+
+
+def _fails_off_track(v: dict) -> tuple:
+    """Per paper agent, its lowest % off its training track; holds when every one is < 50."""
+    t2 = v["t2"] or {}
+    lowest = {}
+    for agent in PAPER_AGENT:
+        off = [(pct, train, t) for (a, train), c in t2.items() if a == agent
+               for t, pct in c["pct"].items() if t != train]
+        if off:
+            lowest[agent] = min(off)
+    if not lowest:
+        return None, False, ""
+    complete = len(lowest) == len(PAPER_AGENT) and all(
+        (a, train) in t2 and t2[(a, train)]["done"] for a in PAPER_AGENT for train in L2D_TRACKS)
+    return (all(p < 50 for p, _, _ in lowest.values()), complete,
+            ", ".join(f"{a} {p:.0f} % (T{tr}→T{t})" for a, (p, tr, t) in lowest.items()))
+
+
+def _sac_then_dreamer(v: dict) -> tuple:
+    t3 = v["t3"]
+    if not t3:
+        return None, False, ""
+    order = sorted(t3, key=lambda d: (_inf(t3[d]), d))
+    holds = order[:2] == ["sac", "dreamer"]
+    return holds, set(DRIVERS) <= set(t3), " < ".join(
+        f"{d} {'no lap' if t3[d] is None else f'{t3[d]:.2f}'}" for d in order)
+
+
+#: (the paper's statement, its check, the real column where the check cannot read it)
+CHECKS: list[tuple[str, Callable[[dict], tuple], str | None]] = [
+    ("Task 1: Dreamer needs fewer steps than SAC+VAE on every track", _dreamer_beats_sac, None),
+    ("Task 1: Track 1 is the easiest for Dreamer (fewest steps)", _track1_easiest, None),
+    ("Task 1: SAC from pixels does not learn within the budget", _pixels_never_learn,
+     "yes (the paper's sim finding; not tried on the real car)"),
+    ("Task 2: a policy trained on one track fails on others (below 50 % somewhere off its "
+     "training track; SAC+VAE and Dreamer)", _fails_off_track, None),
+    ("Task 3: SAC+VAE is fastest, then Dreamer", _sac_then_dreamer, None),
+]
+
+
+def _verdict(result: tuple) -> str:
+    holds, complete, detail = result
+    if holds is None:  # nothing to read, or too little to decide
+        return f"not yet (so far {detail})" if detail else "not run"
+    word = "yes" if holds else "no"
+    return f"{word} ({detail})" if complete else f"not yet (so far {word}: {detail})"
+
+
+def checks(views: dict[str, dict]) -> list[dict]:
+    """Each ordering, per source (views: label -> view, the real car's included)."""
+    out = []
+    for claim, check, real_text in CHECKS:
+        row = {"claim": claim, REAL: real_text or _verdict(check(views[REAL])), "looks": {}}
+        for label, view in views.items():
+            if label != REAL:
+                row["looks"][label] = _verdict(check(view))
+        out.append(row)
+    return out
+
+
+def task2_rows(t2s: dict[str, dict | None], seeds: dict[str, list[int]]) -> list[dict]:
+    """Per agent and training track: % of max return driven on T1 / T2 / T3, per source."""
+    views = {label: _t2_view(s, seeds) for label, s in t2s.items()}
+    agents = sorted(set(AGENTS) | {a for v in views.values() if v for a, _ in v})
+    real = real_view()["t2"]
+    rows = []
+    for agent in agents:
+        for train in L2D_TRACKS:
+            looks = {label: _t2_text(v, agent, train, len(seeds.get(agent, [])))
+                     for label, v in views.items()}
+            r = real.get((agent, train))
+            rows.append({"agent": agent, "train": train, "looks": looks,
+                         REAL: " / ".join(f"{r['pct'][t]:g}" for t in L2D_TRACKS) if r
+                         else "not run on the real car"})
+    return rows
+
+
+def _t2_text(view: dict | None, agent: str, train: str, n_seeds: int) -> str:
+    if view is None:
+        return "not run"
+    cell = view.get((agent, train))
+    if cell is None:
+        return "-"
+    text = " / ".join(f"{cell['pct'][t]:.0f}" if t in cell["pct"] else "-" for t in L2D_TRACKS)
+    return text if cell["done"] else f"{text} (not all {n_seeds} seeds)"
+
+
+def task3_rows(t3s: dict[str, dict | None]) -> list[dict]:
+    """Per driver: the mean flying lap on Track 1, per source (paper's expert: a human)."""
+    tables = {label: {r["driver"]: r for r in s["table"]} if s and s.get("table") else None
+              for label, s in t3s.items()}
+    drivers = list(DRIVERS) + sorted({d for t in tables.values() if t for d in t} - set(DRIVERS))
+    rows = []
+    for d in drivers:
+        looks = {}
+        for label, table in tables.items():
+            row = (table or {}).get(d)
+            looks[label] = "not run" if table is None else _t3_text(row)
+        paper = task3.PAPER_LAPS.get(d)
+        rows.append({"driver": d, "looks": looks, REAL: "-" if paper is None else f"{paper:.2f}"})
+    return rows
+
+
+def _t3_text(row: dict | None) -> str:
+    if row is None:
+        return "-"
+    lap = "no lap" if row["mean_lap_s"] is None else f"{row['mean_lap_s']:.2f}"
+    return f"{lap} ({row['completed']} runs did all their laps)"
+
+
+def compare(folders: dict[str, Path]) -> dict:
+    """label -> results folder: every table and check of the comparison, as JSON-able data
+    (``render_compare`` writes it as Markdown)."""
+    folders = {label: Path(f) for label, f in folders.items()}
+    notes: dict[str, list[str]] = {label: [] for label in folders}
+    sums: dict[str, dict[str, dict | None]] = {}
+    for suite in (task1, task2, task3):
+        sums[suite.TASK] = {}
+        for label, folder in folders.items():
+            summary, note = _summary(folder, suite)
+            sums[suite.TASK][label] = summary
+            notes[label] += [note] if note else []
+    seeds = _expected_seeds(sums["task1"])
+    views = {REAL: real_view()} | {
+        label: {"t1": _t1_view(sums["task1"][label], seeds),
+                "t2": _t2_view(sums["task2"][label], seeds),
+                "t3": _t3_view(sums["task3"][label])} for label in folders}
+    sources = {label: {"folder": str(folder), "looks": _looks_of(folder), "notes": notes[label],
+                       "runs": {task: None if by[label] is None else by[label].get("runs", 0)
+                                for task, by in sums.items()}}
+               for label, folder in folders.items()}
+    return {"sources": sources, "seeds": seeds, "task1": task1_rows(sums["task1"], seeds),
+            "checks": checks(views), "task2": task2_rows(sums["task2"], seeds),
+            "task3": task3_rows(sums["task3"])}
+
+
+def _sources_text(result: dict) -> list[str]:
+    """Which look each folder is, read from its run JSONs (not from its label)."""
+    parts = []
+    for label, src in result["sources"].items():
+        looks = src["looks"]
+        look = ("no runs yet" if not looks else
+                ", ".join(f"{k} ({n} runs)" for k, n in sorted(looks.items())))
+        mixed = " (mixed looks!)" if len(looks) > 1 else ""
+        tasks = ", ".join(f"Task {t[-1]}: " + ("not run" if n is None else f"{n} runs")
+                          for t, n in src["runs"].items())
+        parts.append(f"**{label}** = `{src['folder']}`, sim look {look}{mixed}; {tasks}")
+    notes = [f"- {label}: {n}" for label, src in result["sources"].items()
+             for n in src["notes"]]
+    return ["The real car (the paper's public logs, L2D_FACTS \"Results to beat\": medians of "
+            f"{REAL_RUNS} runs per track) beside the simulator: " + "; ".join(parts) + ". "
+            "A run JSON without a \"look\" key is from before the room look existed, so it "
+            "drove the clean look.", "", *notes, *([""] if notes else [])]
+
+
+def _table(head: list[str], rows: list[list[str]]) -> list[str]:
+    return ["| " + " | ".join(head) + " |", "|" + "---|" * len(head),
+            *("| " + " | ".join(r) + " |" for r in rows), ""]
+
+
+def _task1_md(result: dict, labels: list[str]) -> list[str]:
+    lines = ["## Task 1: to the first full episode", "",
+             "Median over the seeds that got there (each seed in brackets: >N not within its "
+             "N driving steps, - not run yet); look / real: the look's median over the real "
+             "car's. The facts give no real-car disengagement counts (only: SAC+VAE needed "
+             "about twice as many as Dreamer) and Dreamer's episodes only as 9-20 over all "
+             "tracks.", ""]
+    head = ["agent", "track", "real car"] + [h for lb in labels for h in (lb, f"{lb} / real")]
+    for metric in METRICS:
+        rows = [[r["agent"], f"T{r['track']}", r["real"]["text"]]
+                + [x for lb in labels for x in (r["looks"][lb]["text"], r["looks"][lb]["ratio"])]
+                for r in result["task1"] if r["metric"] == metric]
+        lines += [f"### {metric} to the first full episode", "", *_table(head, rows)]
+    return lines
+
+
+def render_compare(result: dict) -> str:
+    """``compare``'s result as one Markdown page."""
+    labels = list(result["sources"])
+    checks_md = _table(["the paper's ordering", "real car", *labels],
+                       [[c["claim"], c[REAL], *(c["looks"][lb] for lb in labels)]
+                        for c in result["checks"]])
+    t2 = _table(["agent", "trained on", "real car (SAC+VAE or Dreamer)", *labels],
+                [[r["agent"], f"T{r['train']}", r[REAL], *(r["looks"][lb] for lb in labels)]
+                 for r in result["task2"]])
+    t3 = _table(["driver", "real car (expert: a human)", *labels],
+                [[r["driver"], r[REAL], *(r["looks"][lb] for lb in labels)]
+                 for r in result["task3"]])
+    return "\n".join(
+        ["# L2D: the real car and the sim looks side by side", "", *_sources_text(result),
+         "## The paper's orderings", "", "yes / no once every cell it reads is finished; "
+         "\"not yet\": some are still running (so far: what the finished ones say).", "",
+         *checks_md, *_task1_md(result, labels),
+         "## Task 2: % of the maximum return driven on T1 / T2 / T3", "",
+         "Mean over the episodes of all seeds; the real car: the paper's SAC+VAE row for sac, "
+         "Dreamer's for dreamer.", "", *t2,
+         "## Task 3: mean flying lap on Track 1, seconds", "", *t3])
+
+
+def write_compare(folders: dict[str, Path], out_md: str | Path) -> dict:
+    """Compare the folders and write the Markdown page to ``out_md``; returns the data."""
+    result = compare(folders)
+    out_md = Path(out_md)
+    out_md.parent.mkdir(parents=True, exist_ok=True)
+    out_md.write_text(render_compare(result))
+    return result | {"out": str(out_md)}
