@@ -565,8 +565,9 @@ class CameraRenderer:
 
     # --- frames -----------------------------------------------------------------------------
     def render(self, x: float, y: float, heading: float,
-               rng: np.random.Generator | None = None) -> np.ndarray:
+               rng: np.random.Generator | None = None, speed: float = 0.0) -> np.ndarray:
         """Frame (H, W, 3) RGB uint8 seen from pose (x, y, heading) (lens point on the floor).
+        ``speed`` is accepted for the room look's interface; this look has no motion blur.
 
         ``rng`` draws this frame's sensor noise; without it the renderer uses its own
         generator, seeded by the last :meth:`new_episode`.

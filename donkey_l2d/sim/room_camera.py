@@ -169,7 +169,8 @@ class RoomRenderer:
         return np.where(down, np.clip(lod, 0, MIP_LEVELS - 1), 0).astype(int)
 
     def _setup_camera(self, rng: np.random.Generator) -> None:
-        self._dir_table = _direction_constants(self.room)
+        self._dir_table = _direction_constants(
+            self.room, np.arange(AZIMUTH_BINS) * (math.tau / AZIMUTH_BINS))
         lens = self.model
         v, u = np.mgrid[0:lens.height, 0:lens.width].astype(np.float64)
         r2 = ((u - lens.cx) ** 2 + (v - lens.cy) ** 2) / (lens.cx ** 2 + lens.cy ** 2)
@@ -196,33 +197,14 @@ class RoomRenderer:
     # --- frames -----------------------------------------------------------------------------
     def wall_distance(self, x: float, y: float, heading: float) -> float:
         """Horizontal distance (m) from the lens to the wall straight ahead."""
-        d, _ = self._distance(np.float32([math.cos(heading)]), np.float32([math.sin(heading)]),
-                              x, y)
-        return float(d[0])
+        hits = _wall_hits(_direction_constants(self.room, np.array([heading])), self.room, x, y)
+        return float(hits[0, 0])
 
     def _azimuth_table(self, x: float, y: float) -> np.ndarray:
         """(AZIMUTH_BINS, 2): distance to the wall and its atlas column for world directions from
         (x, y): a pixel's direction is its lens azimuth plus the heading, so a frame looks
         its rays up here instead of intersecting each with the room."""
-        r, (inv_x, inv_y, kx, ky, px, qx, py, qy, wx, wy) = self.room, self._dir_table
-        tx = kx - np.float32(x) * inv_x  # (wall x - x) / wx, the wall the direction faces
-        ty = ky - np.float32(y) * inv_y
-        hit_x = tx < ty
-        d = np.minimum(tx, ty)
-        u_x = px + qx * (np.float32(y - r.y0) + d * wy)
-        u_y = py + qy * (np.float32(x - r.x0) + d * wx)
-        return np.stack([d, np.where(hit_x, u_x, u_y)], axis=1)
-
-    def _distance(self, wx: np.ndarray, wy: np.ndarray, x: float, y: float):
-        """Distance along horizontal directions to the box's walls, and whether it is an
-        x = const wall. Inside the room every direction meets one; |w| is floored at 1e-6."""
-        r = self.room
-        wxs = np.where(np.abs(wx) < 1e-6, np.float32(1e-6), wx)
-        wys = np.where(np.abs(wy) < 1e-6, np.float32(1e-6), wy)
-        tx = (np.where(wxs > 0, np.float32(r.x1 - x), np.float32(r.x0 - x))) / wxs
-        ty = (np.where(wys > 0, np.float32(r.y1 - y), np.float32(r.y0 - y))) / wys
-        hit_x = tx < ty
-        return np.where(hit_x, tx, ty), hit_x
+        return _wall_hits(self._dir_table, self.room, x, y)
 
     def render(self, x: float, y: float, heading: float, rng: np.random.Generator | None = None,
                speed: float = 0.0, yaw_rate: float | None = None) -> np.ndarray:
@@ -354,11 +336,10 @@ def _with_ceiling(walls: np.ndarray) -> np.ndarray:
     return np.ascontiguousarray(np.dstack([rgb, np.zeros(rgb.shape[:2], np.uint8)]))
 
 
-def _direction_constants(room) -> tuple[np.ndarray, ...]:
-    """Per tabulated world direction: 1/w and (wall coordinate)/w for the walls it faces, and
+def _direction_constants(room, angles: np.ndarray) -> tuple[np.ndarray, ...]:
+    """Per world direction (rad): 1/w and (wall coordinate)/w for the walls it faces, and
     the atlas-column offsets and signs of those walls (``RoomLayout.wall_start`` order)."""
-    a = np.arange(AZIMUTH_BINS) * (math.tau / AZIMUTH_BINS)
-    wx, wy = np.cos(a), np.sin(a)
+    wx, wy = np.cos(angles), np.sin(angles)
     wxs = np.where(np.abs(wx) < 1e-6, 1e-6, wx)
     wys = np.where(np.abs(wy) < 1e-6, 1e-6, wy)
     inv_x, inv_y = 1.0 / wxs, 1.0 / wys
@@ -370,3 +351,16 @@ def _direction_constants(room) -> tuple[np.ndarray, ...]:
     py = np.where(wys > 0, 2 * w + h, 0.0) * ppm  # wall 2 runs from x1 back; wall 0 from x0
     qy = np.where(wys > 0, -1.0, 1.0) * ppm
     return tuple(v.astype(np.float32) for v in (inv_x, inv_y, kx, ky, px, qx, py, qy, wx, wy))
+
+
+def _wall_hits(consts: tuple[np.ndarray, ...], room, x: float, y: float) -> np.ndarray:
+    """(N, 2): horizontal distance from (x, y) to the wall each direction of ``consts`` meets
+    (the room is a box: the nearer of the x and y walls it faces), and that point's atlas
+    column."""
+    inv_x, inv_y, kx, ky, px, qx, py, qy, wx, wy = consts
+    tx = kx - np.float32(x) * inv_x  # (wall x - x) / wx
+    ty = ky - np.float32(y) * inv_y
+    d = np.minimum(tx, ty)
+    u_x = px + qx * (np.float32(y - room.y0) + d * wy)
+    u_y = py + qy * (np.float32(x - room.x0) + d * wx)
+    return np.stack([d, np.where(tx < ty, u_x, u_y)], axis=1)

@@ -217,10 +217,7 @@ class SimWorld:
 
     def render(self) -> np.ndarray:
         cam = self.camera_pose()
-        if self.config.look == "room":  # its motion blur needs the speed
-            return self.renderer.render(cam.x, cam.y, cam.heading, self.rng,
-                                        speed=self.car.speed)
-        return self.renderer.render(cam.x, cam.y, cam.heading, self.rng)
+        return self.renderer.render(cam.x, cam.y, cam.heading, self.rng, speed=self.car.speed)
 
     def odometry(self) -> tuple[float, float, float, float]:
         """(speed, x, y, yaw) as the T265 reports them: origin at the episode's start position."""
