@@ -4,19 +4,23 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed-stamp
 
-.PHONY: setup test demo bench lint clean
+.PHONY: setup test demo bench lint typecheck clean
 
 setup: $(STAMP)
 
-$(STAMP): setup.cfg pyproject.toml
+$(STAMP): setup.cfg setup.py pyproject.toml
 	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	@$(BIN)/python -c 'import sys; v = sys.version_info[:2]; sys.exit(0 if v == (3, 11) else f"donkey-l2d needs Python 3.11 (donkeycar 5.3.0: <3.12), .venv has {v}; rm -rf .venv and run make PYTHON=/path/to/python3.11")'
 	$(BIN)/python -m pip install -q --upgrade pip
 	$(BIN)/python -m pip install -q -e '.[test]'
 	@touch $@
 
-lint: $(STAMP)
+lint: typecheck
 	$(BIN)/ruff check donkey_l2d tests templates
+
+# the contracts between car and trainer (agents, parts, protocol, trainer); [tool.mypy]
+typecheck: $(STAMP)
+	$(BIN)/python -m mypy
 
 test: lint
 	@command -v mosquitto >/dev/null || test -x /usr/sbin/mosquitto || echo "make test: no mosquitto here, so the tests against a real broker are skipped (apt-get install mosquitto; .ci/run installs it)"

@@ -19,11 +19,9 @@ import pwd
 import secrets
 from pathlib import Path
 
-from . import protocol
+from .protocol.framing import ProtocolError
+from .protocol.topics import CAR_READS, CAR_WRITES, TOPIC_ROOT, check_car_id
 
-#: topic levels under ``l2d/<car id>/`` that a car publishes to and subscribes to
-CAR_WRITES = ("episodes", "status")
-CAR_READS = ("episodes/ack", "weights")
 #: mosquitto_passwd's own default; the passwords written here are random (192 bits), so the
 #: iteration count is not what keeps them from being guessed
 HASH_ITERATIONS = 101
@@ -37,9 +35,9 @@ def allowed(user: str | None, topic: str, write: bool, trainer_user: str) -> boo
     if not user:
         return False
     if user == trainer_user:
-        return topic.split("/")[0] == protocol.TOPIC_ROOT
+        return topic.split("/")[0] == TOPIC_ROOT
     levels = CAR_WRITES if write else CAR_READS
-    return topic in {f"{protocol.TOPIC_ROOT}/{user}/{level}" for level in levels}
+    return topic in {f"{TOPIC_ROOT}/{user}/{level}" for level in levels}
 
 
 def mosquitto_password_hash(password: str, salt: bytes | None = None,
@@ -53,7 +51,7 @@ def mosquitto_password_hash(password: str, salt: bytes | None = None,
 
 
 def acl_text(trainer_user: str) -> str:
-    root = protocol.TOPIC_ROOT
+    root = TOPIC_ROOT
     lines = ["# a car's MQTT user name is its car id (L2D_BROKER_USERNAME = L2D_CAR_ID)"]
     lines += [f"pattern write {root}/%u/{level}" for level in CAR_WRITES]
     lines += [f"pattern read {root}/%u/{level}" for level in CAR_READS]
@@ -84,10 +82,10 @@ def _check_users(cars: list[str], trainer_user: str) -> None:
     """Car ids, as the topics need them; the trainer's name from the same characters, which
     also keeps ``:`` and spaces out of the password and ACL files."""
     for car in cars:
-        protocol.check_car_id(car)
+        check_car_id(car)
     try:
-        protocol.check_car_id(trainer_user)
-    except protocol.ProtocolError:
+        check_car_id(trainer_user)
+    except ProtocolError:
         raise ValueError(f"--trainer-user {trainer_user!r}: use 1-64 of A-Z a-z 0-9 _ . - "
                          "starting with a letter or digit") from None
     if len(set(cars)) != len(cars) or trainer_user in cars:

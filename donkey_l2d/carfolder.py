@@ -11,8 +11,10 @@ from __future__ import annotations
 import contextlib
 import io
 import os
+import types
 from importlib import resources
 from pathlib import Path
+from typing import Any
 
 from ._donkeycar import import_donkeycar
 
@@ -88,6 +90,24 @@ def create_car(path: str | os.PathLike, overwrite: bool = False, quiet: bool = F
         print(out.getvalue().rstrip())
     replace_donkeycar_train_py(car, quiet=quiet)
     return car
+
+
+def template_config(car: str | os.PathLike, **overrides: Any):
+    """The donkeycar config of a car made from the l2d template at ``car`` (its config.py,
+    read as it would be there, so its paths point into ``car``), with ``overrides`` set as
+    that car's myconfig.py would set them. Cars driven in-process (the benchmarks) run on
+    the template's real settings this way, not on a stand-in that could drift from them."""
+    import_donkeycar()
+    from donkeycar.config import Config
+
+    source = resources.files("donkey_l2d.templates").joinpath("cfg_l2d.py").read_text()
+    config_py = types.ModuleType("config")
+    config_py.__file__ = os.path.join(os.fspath(car), "config.py")
+    exec(compile(source, config_py.__file__, "exec"), config_py.__dict__)
+    cfg = Config()
+    cfg.from_object(config_py)
+    cfg.from_object(types.SimpleNamespace(**overrides))
+    return cfg
 
 
 def replace_donkeycar_train_py(car: str | os.PathLike, quiet: bool = False) -> bool:

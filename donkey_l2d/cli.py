@@ -457,7 +457,8 @@ def _cmd_demo(args) -> int:
 
 
 def _learning_demo(args) -> int:
-    from .demo import DemoError, run_demo
+    from .bench.loop import LoopError
+    from .demo import run_demo
 
     if args.budget_min <= 0 or args.max_steps < 1:
         raise SystemExit("donkey-l2d demo: --budget-min and --max-steps must be positive")
@@ -465,7 +466,7 @@ def _learning_demo(args) -> int:
         summary = run_demo(agent=args.agent, track=args.track, out=args.out, preset=args.preset,
                            seed=args.seed, budget_min=args.budget_min, max_steps=args.max_steps,
                            threads=args.threads)
-    except DemoError as e:
+    except LoopError as e:
         print(f"donkey-l2d demo: {e}", file=sys.stderr)
         return 1
     return 0 if summary["steps_to_first_full"] is not None else 1
@@ -523,7 +524,7 @@ def _cmd_loop(args) -> int:
     import time
     from pathlib import Path
 
-    from .runner import LoopConfig, run_loop
+    from .bench.loop import LoopConfig, run_loop
 
     tracks = tuple(t.strip() for t in args.tracks.split(",") if t.strip())
     out = Path(args.out or f"runs/loop-{args.agent}-{time.strftime('%Y%m%d-%H%M%S')}")
@@ -568,7 +569,7 @@ def _cmd_learn(args) -> int:
 
 def _cmd_bench(args) -> int:
     if args.bench in ("latency", "updates"):
-        from .bench.agents import bench_latency, bench_updates
+        from .bench.agent_speed import bench_latency, bench_updates
 
         if args.bench == "latency":
             return _print_result(bench_latency(args.agent, args.steps, args.preset), args.json)
@@ -608,7 +609,7 @@ def _cmd_bench(args) -> int:
                                 clean_episodes=args.clean_episodes, seed=args.seed,
                                 look=args.look)
         return _print_result(result, args.json)
-    from .bench.sim import bench_sim
+    from .bench.sim_speed import bench_sim
 
     if args.steps < 10:
         raise SystemExit("donkey-l2d bench sim: --steps must be >= 10")

@@ -18,37 +18,28 @@ from the car's camera, and ``summary.json``.
 from __future__ import annotations
 
 import json
-import os
-import signal
-import subprocess
-import sys
-import threading
 import time
 from pathlib import Path
 
 import numpy as np
 
 from . import channels as ch
-from ._donkeycar import import_donkeycar
 from .agents import get_agent
-from .bench.learn import CONTROL_HZ, first_full, plot_learning_curves
-from .brokers import EmbeddedBroker
+from .bench.loop import LoopConfig, ProcessCar, serve, stop_reason, trainer_core
+from .bench.task1 import CONTROL_HZ, first_full, plot_learning_curves
 from .carfolder import create_car
+from .embedded_broker import EmbeddedBroker
 from .sim.report import plot_trajectories, write_clip
 from .sim.tracks import load_track
-from .tasks import FULL_RETURN
 from .trainer.core import TrainerCore
-from .trainer.service import TrainerService
-
-
-class DemoError(RuntimeError):
-    pass
+from .tubs import read_tub
 
 
 def run_demo(agent: str = "dreamer", track: str = "1", out: str | Path = "runs",
              preset: str | None = None, seed: int = 0, budget_min: float = 30.0,
              max_steps: int = 20_000, echo=print, threads: int | None = None) -> dict:
-    """Run the loop until the first full episode or a budget; returns the summary."""
+    """Run the loop (``bench.loop``, with the car as its own process) until the first full
+    episode or a budget; returns the summary."""
     load_track(track)  # a bad track or agent fails here, before anything starts
     if get_agent(agent).make_learner is None:
         raise ValueError(f"agent {agent!r} does not learn; the demo needs one that does "
@@ -57,57 +48,24 @@ def run_demo(agent: str = "dreamer", track: str = "1", out: str | Path = "runs",
                           f"{time.strftime('%Y%m%d-%H%M%S')}"
     run_dir.mkdir(parents=True, exist_ok=True)
     car = create_car(run_dir / "mycar", quiet=True)
+    _write_myconfig(car, track, seed, preset)
+    cfg = LoopConfig(agent=agent, tracks=(track,), max_steps=max_steps,
+                     max_wall_s=budget_min * 60.0, seed=seed, preset=preset, threads=threads)
     broker = EmbeddedBroker().start()
-    core = TrainerCore(agent, run_dir / "trainer", task="steer", preset=preset, seed=seed,
-                       threads=threads)
-    service = TrainerService(core, broker.url, car_id=None, quiet=True)
+    core = trainer_core(cfg, run_dir)
+    echo(f"run folder: {run_dir}\ntrainer: {agent} (preset {preset or 'default'}), "
+         f"{broker.url}\ncar: {car}/manage.py drive --model {agent} --sim --track {track}")
+    process = ProcessCar(car, ["--model", agent, "--sim", "--track", track,
+                               "--broker", broker.url], run_dir / "car.log")
     t0 = time.monotonic()
-    outcome: dict = {}
-    driver = threading.Thread(target=_drive, args=(service, core, car, run_dir, track, seed,
-                                                   preset, agent, budget_min * 60.0, max_steps,
-                                                   echo, t0, outcome), daemon=True)
-    driver.start()
     try:
-        service.run()  # trains on this (main) thread: torch runs slower from other threads
-    except KeyboardInterrupt:  # Ctrl-C: stop the car cleanly and still write the report
-        outcome.setdefault("reason", "interrupted (Ctrl-C)")
+        reason = serve(core, broker.url, [process], lambda: stop_reason(cfg, core, t0),
+                       _episode_lines(core, t0, echo))
+    except KeyboardInterrupt:  # Ctrl-C: the car was stopped cleanly; still write the report
+        reason = "interrupted (Ctrl-C)"
     finally:
-        service.stopped.set()
-        driver.join(timeout=120)
         broker.stop()
-    if "error" in outcome:
-        raise outcome["error"]
-    wall = time.monotonic() - t0
-    return write_report(run_dir, car, core, track, agent, outcome.get("reason", "interrupted"),
-                        wall, echo)
-
-
-def _drive(service, core, car, run_dir, track, seed, preset, agent, budget_s, max_steps, echo,
-           t0, outcome) -> None:
-    """The car's side of the demo: start manage.py, watch the episodes, stop it; then stop the
-    trainer (whatever happened)."""
-    try:
-        if not service.connected.wait(15):
-            raise DemoError("the trainer cannot reach the embedded broker")
-        _write_myconfig(car, track, seed, preset)
-        echo(f"run folder: {run_dir}\ntrainer: {agent} (preset {preset or 'default'}), "
-             f"{service.url.host}:{service.url.port}\ncar: {car}/manage.py drive --model {agent} "
-             f"--sim --track {track}")
-        with open(run_dir / "car.log", "w") as log:
-            proc = subprocess.Popen(
-                [sys.executable, "manage.py", "drive", "--model", agent, "--sim", "--track",
-                 track, "--broker", f"mqtt://{service.url.host}:{service.url.port}"],
-                cwd=car, stdout=log, stderr=subprocess.STDOUT, start_new_session=True,
-                env={**os.environ, "PYTHONUNBUFFERED": "1"})  # Ctrl-C reaches us, not the car
-            try:
-                outcome["reason"] = _watch(core, proc, t0, budget_s, max_steps, echo, run_dir,
-                                           service.stopped)
-            finally:
-                stop_process(proc)
-    except Exception as e:  # re-raised by run_demo on the main thread
-        outcome["error"] = e
-    finally:
-        service.stopped.set()
+    return write_report(run_dir, car, core, track, agent, reason, time.monotonic() - t0, echo)
 
 
 def _write_myconfig(car: Path, track: str, seed: int, preset: str | None) -> None:
@@ -116,58 +74,29 @@ def _write_myconfig(car: Path, track: str, seed: int, preset: str | None) -> Non
                 f"SIM_SEED = {seed}\nL2D_MODEL_PRESET = {preset!r}\n")
 
 
-def _watch(core: TrainerCore, proc: subprocess.Popen, t0: float, budget_s: float,
-           max_steps: int, echo, run_dir: Path, stopped: threading.Event) -> str:
-    """Print each trained episode; return why the run stopped."""
+def _episode_lines(core: TrainerCore, t0: float, echo):
+    """The loop's tick: one line per episode the trainer has trained on."""
     shown = 0
-    while True:
+
+    def tick() -> None:
+        nonlocal shown
         for h in core.history[shown:]:
             shown += 1
             mins = core.total_steps / CONTROL_HZ / 60.0
             echo(f"episode {shown:3d}: return {h['return']:7.1f}  steps {h['steps']:4d} "
                  f"({h['steps'] / CONTROL_HZ:4.1f} s at 20 Hz)  training {h['train_s']:5.1f} s"
                  f"  | driven {mins:.1f} min, wall {(time.monotonic() - t0) / 60:.1f} min")
-            if h["return"] >= FULL_RETURN:
-                return "first full episode"
-        if core.total_steps >= max_steps:
-            return f"step budget ({max_steps} driving steps)"
-        if time.monotonic() - t0 > budget_s:
-            return f"wall-clock budget ({budget_s / 60:.0f} min)"
-        if stopped.is_set():
-            return "interrupted"
-        if proc.poll() is not None:
-            tail = (run_dir / "car.log").read_text()[-2000:]
-            raise DemoError(f"the car process exited with code {proc.returncode}:\n{tail}")
-        time.sleep(0.2)
 
-
-def stop_process(proc: subprocess.Popen) -> int:
-    """SIGTERM (a car finishes its loop cleanly and publishes no half-driven episode; a
-    trainer checkpoints), then SIGKILL after 60 s; the exit code."""
-    if proc.poll() is None:
-        proc.send_signal(signal.SIGTERM)
-        try:
-            proc.wait(timeout=60)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
-    return proc.returncode
+    return tick
 
 
 def _episode_paths(tub_dirs: list[Path], track) -> dict[str, dict]:
     """Per episode id: its (N, 2) path in track coordinates and, for the last, its frames.
     Odometry poses start at the episode's start point, which is the track's start pose."""
-    import_donkeycar()
-    from donkeycar.parts.tub_v2 import Tub
-
     out = {}
     for d in tub_dirs:
-        tub = Tub(str(d), read_only=True)
-        try:
-            records = list(tub)
-            eid = dict(tub.manifest.metadata).get("episode_id", d.name)
-        finally:
-            tub.close()
+        records, meta = read_tub(d)
+        eid = meta.get("episode_id", d.name)
         xy = np.array([[r[ch.POSE_X], r[ch.POSE_Y]] for r in records], float)
         out[eid] = {"xy": xy + [track.start.x, track.start.y], "dir": d, "records": records}
     return out

@@ -1,6 +1,6 @@
 """What an episode tub must hold before a learner sees it: the trainer's content checks.
 
-The wire protocol (``protocol.py``) proves a message is a well-formed tub; it says nothing
+The wire protocol (``protocol/``) proves a message is a well-formed tub; it says nothing
 about what the records hold. One NaN reward trained into the networks made every later
 weights message unpublishable, a record naming ``/dev/stdin`` as its image hung the trainer's
 only worker, and 20 records pointing at one 3000x3000 PNG took it from 338 MB to 1.4 GB. So
@@ -62,7 +62,7 @@ def setpoint_range(task: Task) -> tuple[float, float]:
 
 def check_episode(tub_dir: str | os.PathLike, records: list[dict], metadata: dict, task: Task,
                   agent: str | None = None) -> None:
-    """Raise :class:`BadEpisode` with the first problem of a tub read by ``episodes.read_tub``.
+    """Raise :class:`BadEpisode` with the first problem of a tub read by ``tubs.read_tub``.
     ``agent``: the agent the trainer trains; the manifest's ``model`` must name it."""
     if agent is not None and metadata.get("model") != agent:
         raise BadEpisode(f"the tub was recorded by model {_show(metadata.get('model'))}, this "
@@ -144,7 +144,7 @@ def frame_path(tub_dir: str | os.PathLike, name) -> Path:
 
 def _check_frame(tub_dir: str | os.PathLike, name) -> None:
     """The frame's header, read without decoding a pixel, must say a JPEG of the car's camera
-    size: decoding it later (``episodes.load_episode``) then costs one camera frame."""
+    size: decoding it later (``tubs.load_episode``) then costs one camera frame."""
     path = frame_path(tub_dir, name)
     try:
         with Image.open(path) as image:

@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from . import channels as ch
-from ._donkeycar import import_donkeycar
+from .tubs import read_tub, require_tub
 
 GREEN, BLUE, WHITE, GREY = (0, 200, 0), (255, 120, 0), (255, 255, 255), (90, 90, 90)  # BGR
 HUD_H = 44  #: pixels of text and bars under the frame, at any scale
@@ -60,17 +60,8 @@ def make_movie(tub: str | Path, out: str | Path | None = None, scale: int = 4, s
 
 
 def _records(tub: Path) -> tuple[list[dict], dict]:
-    if not (tub / "manifest.json").is_file():
-        raise ValueError(f"--tub {tub}: not a donkeycar tub (no manifest.json)")
-    import_donkeycar()
-    from donkeycar.parts.tub_v2 import Tub
-
-    t = Tub(str(tub), read_only=True)
-    try:
-        records = list(t)
-        meta = dict(t.manifest.metadata)
-    finally:
-        t.close()
+    require_tub(tub, f"--tub {tub}")
+    records, meta = read_tub(tub)
     if not records:
         raise ValueError(f"--tub {tub}: the tub holds no records")
     if ch.CAM_IMAGE not in records[0]:

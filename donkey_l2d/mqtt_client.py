@@ -5,8 +5,8 @@
   persistent session, reconnect backoff). The caller sets callbacks, subscribes in
   `on_connect` (so a reconnect re-subscribes), then calls `connect_async` + `loop_start`.
 
-Apart from the embedded broker (`brokers.py`, amqtt): the car connects to a broker and never
-runs one, so it must not import a broker server.
+Apart from the embedded broker (`embedded_broker.py`, amqtt): the car connects to a broker and
+never runs one, so it must not import a broker server.
 """
 
 from __future__ import annotations

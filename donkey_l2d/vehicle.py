@@ -1,7 +1,8 @@
 """The L2D vehicle: the one builder that reads the car's config and wires the parts.
 
 ``manage.py drive`` (from ``templates/l2d.py``) calls :func:`drive`; keeping the wiring here
-rather than in the car folder means a plugin upgrade reaches existing cars.
+rather than in the car folder means a plugin upgrade reaches existing cars. The car step itself
+(:func:`add_car_step`) is also what the sim demos, the benchmarks and the gymnasium env run.
 
 Loop order, the same for the real car and the sim:
 camera -> odometry -> buttons -> disengagement detector -> episode manager -> pilot ->
@@ -22,12 +23,13 @@ from typing import Any
 from . import channels as ch
 from .agents import PolicyContext, load_policy
 from .config import ConfigError, L2DSettings
+from .episode_state import State
 from .hardware import HardwareError
 from .parts.episode import EpisodeManager
 from .parts.pilot import PilotPart
 from .parts.recorder import RECORDER_INPUTS, EpisodeRecorder
 from .safe_stop import StopOnEvent, new_safe_vehicle, shutdown_all
-from .tasks import get_task
+from .tasks import Task, get_task
 
 logger = logging.getLogger(__name__)
 
@@ -108,20 +110,101 @@ def _one_torch_thread() -> None:
 
 def _assemble(s, cfg, episodes, car_path, quiet, started, stop_event=None) -> _Built:
     task = get_task(s.L2D_TASK)
-    veh = new_safe_vehicle()
-    world = None
-    if s.SIM:
-        from .sim.parts import SimActuator, SimCamera, SimOdometry
-        from .sim.world import SimConfig, SimWorld
-
-        world = SimWorld(SimConfig(track=s.SIM_TRACK, seed=s.SIM_SEED, look=s.SIM_LOOK))
+    world = sim_world(s) if s.SIM else None
     policy, agent = load_policy(s.L2D_MODEL, PolicyContext(task=task, seed=s.SIM_SEED,
                                                            world=world,
                                                            preset=s.L2D_MODEL_PRESET),
                                 models_dir=Path(car_path) / s.MODELS_PATH)
     _one_torch_thread()
+    pilot = PilotPart(policy, task)
+    veh = new_safe_vehicle()
+    # first: a link the settings rule out fails before any hardware has started
+    link = _add_link(veh, s, agent, policy, pilot, car_path, started, quiet)
+    recorder = EpisodeRecorder(
+        s.data_path(car_path),
+        metadata={"car_id": s.L2D_CAR_ID, "task": task.name, "model": agent,
+                  "world": f"sim {world.track.name}" if world else "real"})
+    step = add_car_step(veh, s, cfg, pilot, task, world=world, recorder=recorder,
+                        episodes=episodes, ready_check=link.ready if link else None,
+                        quiet=quiet, started=started)
+    _report_episodes(step.manager, recorder, veh, quiet, link)
+    if s.SIM and not s.SIM_REALTIME:
+        veh.add(_IdleWhileWaiting(), inputs=[ch.EPISODE_STATE])
+    if stop_event is not None:
+        veh.add(StopOnEvent(stop_event, veh))
+    return _Built(veh, step.manager, recorder, pilot, started, world,
+                  link.link if link else None, link)
 
-    if s.SIM:
+
+def sim_world(s: L2DSettings):
+    """The sim car's world, as ``SIM_TRACK``, ``SIM_SEED`` and ``SIM_LOOK`` set it."""
+    from .sim.world import SimConfig, SimWorld
+
+    return SimWorld(SimConfig(track=s.SIM_TRACK, seed=s.SIM_SEED, look=s.SIM_LOOK))
+
+
+@dataclass
+class CarStep:
+    """The parts of one car step in a vehicle. The drive loop reports from them and the
+    gymnasium env reads its transitions from them: one wiring, so the two cannot drift."""
+
+    vehicle: Any
+    manager: EpisodeManager
+    detector: Any
+    driver: Any  #: what acts where the pilot does (the pilot part, or the env's action)
+    pd: Any
+    gate: Any
+    world: Any = None  #: the sim's world; None on the real car
+    recorder: EpisodeRecorder | None = None
+
+
+def add_car_step(veh, s: L2DSettings, cfg: Any, driver, task: Task, *, world=None,
+                 recorder: EpisodeRecorder | None = None, episodes: int | None = None,
+                 ready_check=None, quiet: bool = True, started: list | None = None
+                 ) -> CarStep:
+    """Add the car step to ``veh`` in the loop order of the module docstring.
+
+    The one wiring of the car step: the car, the sim demos, the benchmarks and the gymnasium
+    env all add it here, so every one of them detects, pays, gates and actuates the same way.
+    With ``world`` the sim stands in for the camera, odometry and motors (and episodes start
+    on their own); else ``cfg`` names the hardware. ``driver`` acts where the pilot does
+    (``run(image, speed, driving) -> (angle, speed set-point, policy version)``);
+    ``recorder`` (None: no tubs) closes the loop. ``started`` collects the parts to shut
+    down should a later one fail to start.
+    """
+    started = [] if started is None else started
+    odometry = _add_sources(veh, s, cfg, world, started)
+    pd, gate, detector = s.control_parts()
+    manager = EpisodeManager(task, max_steps=s.L2D_MAX_EPISODE_STEPS,
+                             warmup_steps=s.L2D_WARMUP_STEPS, auto_start=world is not None,
+                             max_episodes=episodes, on_reset=_on_reset(world, odometry,
+                                                                        detector, pd),
+                             ready_check=ready_check,
+                             min_dark_fraction=detector.min_dark_fraction,
+                             odometry_lost_steps=s.L2D_ODOMETRY_LOST_STEPS,
+                             not_moving_steps=s.L2D_NOT_MOVING_STEPS,
+                             on_refuse=None if quiet else lambda line: print(line, flush=True))
+    veh.add(detector, inputs=[ch.CAM_IMAGE, ch.USER_STOP],
+            outputs=[ch.DISENGAGED, ch.DARK_FRACTION])
+    veh.add(manager, inputs=[ch.DISENGAGED, ch.SPEED, ch.USER_START, ch.USER_STOP,
+                             ch.CONFIDENCE, ch.DARK_FRACTION], outputs=ch.EPISODE)
+    veh.add(driver, inputs=[ch.CAM_IMAGE, ch.SPEED, ch.EPISODE_DRIVING],
+            outputs=[ch.PILOT_ANGLE, ch.PILOT_SPEED, ch.POLICY_VERSION])
+    veh.add(pd, inputs=[ch.PILOT_SPEED, ch.SPEED], outputs=[ch.PILOT_THROTTLE])
+    veh.add(gate, inputs=[ch.PILOT_ANGLE, ch.PILOT_THROTTLE, ch.EPISODE_DRIVING, ch.SPEED],
+            outputs=[ch.ANGLE, ch.THROTTLE])
+    _add_actuators(veh, cfg, world, started)
+    if recorder is not None:
+        manager.on_end = recorder.episode_ended  # the tub says why its episode ended
+        veh.add(recorder, inputs=RECORDER_INPUTS)
+    return CarStep(veh, manager, detector, driver, pd, gate, world, recorder)
+
+
+def _add_sources(veh, s: L2DSettings, cfg: Any, world, started: list):
+    """Camera and odometry (and the real car's buttons); returns the odometry part."""
+    if world is not None:
+        from .sim.parts import SimCamera, SimOdometry
+
         sensors = [(SimCamera(world), [], [ch.CAM_IMAGE], False),
                    (SimOdometry(world), [], ch.ODOMETRY, False)]
     else:
@@ -134,15 +217,16 @@ def _assemble(s, cfg, episodes, car_path, quiet, started, stop_event=None) -> _B
         sensors = [*camera_parts, *odometry_parts]
     for part, inputs, outputs, threaded in sensors:
         veh.add(part, inputs=inputs, outputs=outputs, threaded=threaded)
-    odometry = sensors[-1][0]
-    if not s.SIM:
+    if world is None:
         from .hardware import add_buttons
 
         add_buttons(veh, cfg, s, started)
+    return sensors[-1][0]
 
-    pd, gate, detector = s.control_parts()
-    pilot = PilotPart(policy, task)
 
+def _on_reset(world, odometry, detector, pd):
+    """What a new episode (or a redrawn start) begins from: the sim's world reset (the real
+    car's odometry re-zeroed), the detector's latch and the PD's memory cleared."""
     def on_reset() -> None:
         if world is not None:
             world.reset()
@@ -151,30 +235,13 @@ def _assemble(s, cfg, episodes, car_path, quiet, started, stop_event=None) -> _B
         detector.reset()
         pd.reset()
 
-    link = _add_link(veh, s, agent, policy, pilot, car_path, started, quiet)
-    manager = EpisodeManager(task, max_steps=s.L2D_MAX_EPISODE_STEPS,
-                             warmup_steps=s.L2D_WARMUP_STEPS, auto_start=s.SIM,
-                             max_episodes=episodes, on_reset=on_reset,
-                             ready_check=link.ready if link else None,
-                             min_dark_fraction=detector.min_dark_fraction,
-                             odometry_lost_steps=s.L2D_ODOMETRY_LOST_STEPS,
-                             not_moving_steps=s.L2D_NOT_MOVING_STEPS,
-                             on_refuse=None if quiet else lambda line: print(line, flush=True))
-    recorder = EpisodeRecorder(
-        s.data_path(car_path),
-        metadata={"car_id": s.L2D_CAR_ID, "task": task.name, "model": agent,
-                  "world": f"sim {world.track.name}" if world else "real"})
-    veh.add(detector, inputs=[ch.CAM_IMAGE, ch.USER_STOP],
-            outputs=[ch.DISENGAGED, ch.DARK_FRACTION])
-    manager.on_end = recorder.episode_ended  # the tub says why its episode ended
-    veh.add(manager, inputs=[ch.DISENGAGED, ch.SPEED, ch.USER_START, ch.USER_STOP,
-                             ch.CONFIDENCE, ch.DARK_FRACTION], outputs=ch.EPISODE)
-    veh.add(pilot, inputs=[ch.CAM_IMAGE, ch.SPEED, ch.EPISODE_DRIVING],
-            outputs=[ch.PILOT_ANGLE, ch.PILOT_SPEED, ch.POLICY_VERSION])
-    veh.add(pd, inputs=[ch.PILOT_SPEED, ch.SPEED], outputs=[ch.PILOT_THROTTLE])
-    veh.add(gate, inputs=[ch.PILOT_ANGLE, ch.PILOT_THROTTLE, ch.EPISODE_DRIVING, ch.SPEED],
-            outputs=[ch.ANGLE, ch.THROTTLE])
-    if s.SIM:
+    return on_reset
+
+
+def _add_actuators(veh, cfg: Any, world, started: list) -> None:
+    if world is not None:
+        from .sim.parts import SimActuator
+
         actuators = [(SimActuator(world), [ch.ANGLE, ch.THROTTLE], False)]
     else:
         from .hardware import make_actuators
@@ -185,21 +252,13 @@ def _assemble(s, cfg, episodes, car_path, quiet, started, stop_event=None) -> _B
         # pulse written by the loop cannot race the neutral pulse of a stop
         started.append(part)
         veh.add_motor(part, inputs=inputs)
-    veh.add(recorder, inputs=RECORDER_INPUTS)
-    _report_episodes(manager, recorder, veh, quiet, link)
-    if s.SIM and not s.SIM_REALTIME:
-        veh.add(_IdleWhileWaiting(), inputs=[ch.EPISODE_STATE])
-    if stop_event is not None:
-        veh.add(StopOnEvent(stop_event, veh))
-    return _Built(veh, manager, recorder, pilot, started, world, link.link if link else None,
-                  link)
 
 
 class _IdleWhileWaiting:
     """Part (fast sim only): a sim car waiting for weights need not spin at full speed, rendering
     frames nobody uses and taking the trainer's CPU; it idles 20 ms per loop instead."""
 
-    WAITING = ("waiting_weights", "uploading")
+    WAITING = (State.WAITING_WEIGHTS, State.UPLOADING)
 
     def run(self, state) -> None:
         if state in self.WAITING:
@@ -309,9 +368,9 @@ class _LinkGate:
 
 
 def _limits(mib: int):
-    from . import protocol
+    from .protocol.framing import Limits
 
-    return protocol.Limits(max_episode_bytes=mib * 2**20, max_weights_bytes=mib * 2**20)
+    return Limits(max_episode_bytes=mib * 2**20, max_weights_bytes=mib * 2**20)
 
 
 def _add_link(veh, s: L2DSettings, agent: str, policy, pilot: PilotPart, car_path: Path,

@@ -8,7 +8,7 @@ Task 1: the env is the car's MDP (``donkey_l2d.envs.L2DEnv``: the car's parts, 2
 step, -10 for driving off, 1000-step episodes, 20 warm-up steps standing still); the agent sees
 the 40x40 grayscale view and the measured speed and steers (Task 1 holds 0.5 m/s). Every
 training episode is logged, so the L2D count "driving steps before the first full episode"
-comes out as for ``donkey-l2d bench task1`` (``bench.learn.first_full``).
+comes out as for ``donkey-l2d bench task1`` (``bench.task1.first_full``).
 
 Task 2: the trained model, deterministic, drives 5 episodes on each track through
 ``bench.evaluate.evaluate_returns``, the function ``bench task2`` uses, with the same seeds.
@@ -28,8 +28,8 @@ import gymnasium as gym
 import numpy as np
 
 from donkey_l2d.bench.evaluate import WARMUP_STEPS, evaluate_returns
-from donkey_l2d.bench.learn import first_full
 from donkey_l2d.bench.meta import run_meta, write_json
+from donkey_l2d.bench.task1 import first_full
 from donkey_l2d.envs import L2DEnv
 from donkey_l2d.tasks import Preprocess
 
@@ -67,20 +67,22 @@ class SteerOnly(gym.Wrapper):
 
 
 class SB3Driver:
-    """The car's policy interface (``reset``, ``act(image, speed)``) around an SB3 model, so
-    the benchmark's evaluation drives it like any of our policies."""
+    """The car's policy interface (``initial_state``, ``act(image, speed, state)``) around an
+    SB3 model, so the benchmark's evaluation drives it like any of our policies. SB3's SAC
+    is not recurrent: its state is None."""
 
     def __init__(self, model) -> None:
         self.model = model
         self.pre = Preprocess()
 
-    def reset(self) -> None:
-        pass
+    def initial_state(self) -> None:
+        return None
 
-    def act(self, image: np.ndarray, speed: float) -> tuple[float, float]:
+    def act(self, image: np.ndarray, speed: float, state: None
+            ) -> tuple[tuple[float, float], None]:
         obs = {"view": self.pre(image)[None], "speed": np.array([speed], np.float32)}
         action, _ = self.model.predict(obs, deterministic=True)
-        return float(action[0]), 0.0
+        return (float(action[0]), 0.0), None
 
 
 def train(env: SteerOnly, steps: int, seed: int, learning_starts: int):

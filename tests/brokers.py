@@ -3,7 +3,7 @@
 - `Mosquitto`: one private `mosquitto` process per instance, on a free loopback port, with
   on-disk persistence (a `restart()` keeps persistent sessions, queued QoS 1 and retained
   messages), optional password auth and optional TLS.
-- `Peer`: a paho client from `donkey_l2d.brokers.make_client` that subscribes in `on_connect`
+- `Peer`: a paho client from `donkey_l2d.mqtt_client.make_client` that subscribes in `on_connect`
   (so it re-subscribes after every reconnect) and records what it receives, with waits that
   all take a timeout.
 - `connack`: the broker's answer to one CONNECT, without a loop thread or reconnect backoff.

@@ -38,8 +38,8 @@ def mosquitto_auth(tmp_path):
 
 @pytest.fixture
 def embedded_broker():
-    """The in-process amqtt broker (donkey_l2d.brokers.EmbeddedBroker), anonymous access."""
-    from donkey_l2d.brokers import EmbeddedBroker
+    """The in-process amqtt broker (donkey_l2d.embedded_broker.EmbeddedBroker), anonymous access."""
+    from donkey_l2d.embedded_broker import EmbeddedBroker
 
     with EmbeddedBroker() as broker:
         yield broker
@@ -48,7 +48,7 @@ def embedded_broker():
 @pytest.fixture
 def embedded_broker_auth():
     """The in-process amqtt broker accepting only car1/pw-car1 and trainer/pw-trainer."""
-    from donkey_l2d.brokers import EmbeddedBroker
+    from donkey_l2d.embedded_broker import EmbeddedBroker
 
     with EmbeddedBroker(users=MQTT_USERS) as broker:
         yield broker

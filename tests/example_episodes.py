@@ -1,7 +1,7 @@
 """Short episodes of the `example` agent in the sim, and their wire messages: what the
 trainer tests feed a TrainerCore."""
 
-from donkey_l2d import protocol
+from donkey_l2d.protocol.episode_archive import pack_episode
 from donkey_l2d.vehicle import drive
 
 
@@ -17,4 +17,4 @@ def drive_tubs(car, episodes=3):
 
 
 def episode_message(tub, version=0):
-    return protocol.pack_episode(tub, car_id="car1", agent="example", policy_version=version)
+    return pack_episode(tub, car_id="car1", agent="example", policy_version=version)

@@ -14,8 +14,8 @@ import torch
 from donkey_l2d.agents import make_learner
 from donkey_l2d.bench import report, task1, task2, task3
 from donkey_l2d.bench.evaluate import expert, lap_times
+from donkey_l2d.bench.loop import converged
 from donkey_l2d.bench.suite import Claim, RunKey
-from donkey_l2d.runner import converged
 from donkey_l2d.tasks import get_task
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -122,7 +122,7 @@ def test_the_readme_shows_the_committed_results():
 
 
 def test_expert_tubs_for_imitation_come_from_the_car_loop(tmp_path):
-    from donkey_l2d.episodes import load_episode
+    from donkey_l2d.tubs import load_episode
 
     tubs = task3.record_expert_tubs(tmp_path / "car", episodes=1)
     episode = load_episode(tubs[0], get_task("speed"))
@@ -161,9 +161,9 @@ def test_task3_learner_starts_from_task1_weights_with_the_speed_action_added(age
 
 
 def test_lap_times_from_a_flying_start_and_a_glare_start_redrawn():
-    # the clean look's glare (3 % of its episodes) fools the detector at seed 2000's start
-    got = lap_times(expert("speed"), "1", laps=2, seed=2000, look="clean")
-    assert got["restarts"] == 1 and got["seed"] != 2000
+    # the clean look's glare (3 % of its episodes) fools the detector at seed 64's start
+    got = lap_times(expert("speed"), "1", laps=2, seed=64, look="clean")
+    assert got["restarts"] == 1 and got["seed"] == 64
     assert got["flying_laps"] == 2 and not got["left_track"]
     assert 4.5 < got["mean_lap_s"] < 7.0 and got["first_lap_s"] > got["mean_lap_s"]
     assert np.isclose(np.mean(got["lap_times_s"]), got["mean_lap_s"], atol=1e-3)

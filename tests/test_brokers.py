@@ -1,4 +1,4 @@
-"""donkey_l2d.brokers against real brokers (mosquitto, the embedded amqtt) and real paho clients.
+"""Real brokers (mosquitto, the embedded amqtt of donkey_l2d.embedded_broker) and real paho clients.
 
 Every wait has a timeout; each test gets fresh brokers on free loopback ports.
 """
@@ -13,14 +13,23 @@ import time
 import pytest
 from brokers import Mosquitto, Peer, connack, find_binary, free_port, mosquitto_with_config
 
-from donkey_l2d import protocol
 from donkey_l2d.broker_config import write_broker_config
-from donkey_l2d.brokers import EmbeddedBroker
+from donkey_l2d.embedded_broker import EmbeddedBroker
 from donkey_l2d.mqtt_client import (
     CREDENTIALS_ERROR,
     BrokerURL,
     make_client,
     parse_broker_url,
+)
+from donkey_l2d.protocol.messages import Ack
+from donkey_l2d.protocol.topics import (
+    EPISODES_WILDCARD,
+    STATUS_WILDCARD,
+    WEIGHTS_WILDCARD,
+    ack_topic,
+    episodes_topic,
+    status_topic,
+    weights_topic,
 )
 
 WEIGHTS = "l2d/car1/weights"
@@ -232,51 +241,51 @@ def test_acl_logins_and_each_cars_own_topics(acl_broker, peers):
     assert not connack(url, "ok", "car1", pw["car1"]).is_failure
     assert str(connack(url, "anon")) == "Not authorized"
     assert connack(url, "wrong", "car1", pw["car2"]).is_failure
-    car1 = acl_broker.peer(peers, "car1", [protocol.weights_topic("car1"),
-                                           protocol.ack_topic("car1")])
-    car2 = acl_broker.peer(peers, "car2", [protocol.weights_topic("car2")])
-    trainer = acl_broker.peer(peers, "trainer", [protocol.EPISODES_WILDCARD,
-                                                 protocol.STATUS_WILDCARD])
-    trainer.publish(protocol.weights_topic("car1"), b"w-car1", retain=True)
-    trainer.publish(protocol.ack_topic("car1"), b"ack-car1")
-    trainer.publish(protocol.weights_topic("car2"), b"w-car2", retain=True)
+    car1 = acl_broker.peer(peers, "car1", [weights_topic("car1"),
+                                           ack_topic("car1")])
+    car2 = acl_broker.peer(peers, "car2", [weights_topic("car2")])
+    trainer = acl_broker.peer(peers, "trainer", [EPISODES_WILDCARD,
+                                                 STATUS_WILDCARD])
+    trainer.publish(weights_topic("car1"), b"w-car1", retain=True)
+    trainer.publish(ack_topic("car1"), b"ack-car1")
+    trainer.publish(weights_topic("car2"), b"w-car2", retain=True)
     assert {(m.topic, m.payload) for m in car1.get_n(2)} == {
-        (protocol.weights_topic("car1"), b"w-car1"), (protocol.ack_topic("car1"), b"ack-car1")}
+        (weights_topic("car1"), b"w-car1"), (ack_topic("car1"), b"ack-car1")}
     assert car2.get().payload == b"w-car2"
-    car1.publish(protocol.episodes_topic("car1"), b"episode-car1")
-    car1.publish(protocol.status_topic("car1"), b"online", retain=True)
+    car1.publish(episodes_topic("car1"), b"episode-car1")
+    car1.publish(status_topic("car1"), b"online", retain=True)
     assert {(m.topic, m.payload) for m in trainer.get_n(2)} == {
-        (protocol.episodes_topic("car1"), b"episode-car1"),
-        (protocol.status_topic("car1"), b"online")}
+        (episodes_topic("car1"), b"episode-car1"),
+        (status_topic("car1"), b"online")}
     car1.assert_quiet()
     car2.assert_quiet()
 
 
 def test_acl_car2_cannot_write_car1s_weights_acks_or_episodes(acl_broker, peers):
-    car1 = acl_broker.peer(peers, "car1", [protocol.weights_topic("car1"),
-                                           protocol.ack_topic("car1")])
-    trainer = acl_broker.peer(peers, "trainer", [protocol.EPISODES_WILDCARD])
+    car1 = acl_broker.peer(peers, "car1", [weights_topic("car1"),
+                                           ack_topic("car1")])
+    trainer = acl_broker.peer(peers, "trainer", [EPISODES_WILDCARD])
     car2 = acl_broker.peer(peers, "car2")
-    stored = protocol.Ack(episode_id="0" * 32, status="stored").encode()
-    for topic, payload in [(protocol.weights_topic("car1"), b"forged weights"),
-                           (protocol.ack_topic("car1"), stored),
-                           (protocol.episodes_topic("car1"), b"forged episode")]:
+    stored = Ack(episode_id="0" * 32, status="stored").encode()
+    for topic, payload in [(weights_topic("car1"), b"forged weights"),
+                           (ack_topic("car1"), stored),
+                           (episodes_topic("car1"), b"forged episode")]:
         car2.publish(topic, payload)  # acknowledged, and dropped by the broker
-    car2.publish(protocol.episodes_topic("car2"), b"own episode")
+    car2.publish(episodes_topic("car2"), b"own episode")
     got = trainer.get()  # in order after the forged one: had that passed, it would come first
-    assert (got.topic, got.payload) == (protocol.episodes_topic("car2"), b"own episode")
+    assert (got.topic, got.payload) == (episodes_topic("car2"), b"own episode")
     trainer.assert_quiet()
     car1.assert_quiet(wait=0.5)
 
 
 def test_acl_car2_cannot_read_car1s_weights(acl_broker, peers):
-    car1 = acl_broker.peer(peers, "car1", [protocol.weights_topic("car1")])
+    car1 = acl_broker.peer(peers, "car1", [weights_topic("car1")])
     trainer = acl_broker.peer(peers, "trainer")
-    trainer.publish(protocol.weights_topic("car1"), b"w1", retain=True)
+    trainer.publish(weights_topic("car1"), b"w1", retain=True)
     assert car1.get().payload == b"w1"
     car2 = acl_broker.peer(peers, "car2")  # amqtt alone would hand it car1's retained weights
-    _subscribe(car2, [protocol.weights_topic("car1"), protocol.WEIGHTS_WILDCARD, "#"])
-    trainer.publish(protocol.weights_topic("car1"), b"w2", retain=True)
+    _subscribe(car2, [weights_topic("car1"), WEIGHTS_WILDCARD, "#"])
+    trainer.publish(weights_topic("car1"), b"w2", retain=True)
     assert car1.get().payload == b"w2"
     time.sleep(0.3)
     assert car2.messages.empty() and car2.unexpected.empty(), list(car2.unexpected.queue)

@@ -13,8 +13,10 @@ from donkey_l2d.bench.startup import car_process
 from donkey_l2d.cli import main
 from donkey_l2d.tasks import get_task
 
-#: the trainer, the benchmarks, the learners and their replays, imitation's offline trainer
-TRAINING = re.compile(r"donkey_l2d\.(trainer|bench|agents\.\w+\.(learner|replay)"
+#: the trainer, the benchmarks, the learners (their base too) and their replays, imitation's
+#: offline trainer
+TRAINING = re.compile(r"donkey_l2d\.(trainer|bench|agents\.torch_learner"
+                      r"|agents\.\w+\.(learner|replay)"
                       r"|agents\.imitation\.(train|data|config|cli))(\.|$)")
 #: a broker server, training logs and plots, progress bars
 THIRD_PARTY = ("amqtt", "tensorboard", "matplotlib", "tqdm")

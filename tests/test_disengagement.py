@@ -12,6 +12,7 @@ import pytest
 
 from donkey_l2d import channels as ch
 from donkey_l2d._donkeycar import import_donkeycar, new_vehicle
+from donkey_l2d.agents.simple import ExpertPolicy
 from donkey_l2d.bench.detector import bench_detector
 from donkey_l2d.parts.disengagement import (
     DisengagementDetector,
@@ -19,10 +20,12 @@ from donkey_l2d.parts.disengagement import (
     dark_fraction,
     suggest_min_dark_fraction,
 )
+from donkey_l2d.parts.pilot import PilotPart
 from donkey_l2d.parts.speed_controller import PDSpeedController
 from donkey_l2d.sim.expert import ExpertDriver
-from donkey_l2d.sim.parts import ExpertPilot, SimActuator, SimCamera, SimOdometry, SimTruth
+from donkey_l2d.sim.parts import SimActuator, SimCamera, SimOdometry, SimTruth
 from donkey_l2d.sim.world import SimConfig, SimWorld
+from donkey_l2d.tasks import get_task
 
 DARK, LIGHT = 30, 180
 
@@ -241,7 +244,11 @@ def _vehicle(world, button_at=10_000, swerve_at=10_000):
     veh.add(det, inputs=[ch.CAM_IMAGE, ch.USER_STOP],
             outputs=[ch.DISENGAGED, ch.DARK_FRACTION])
     veh.add(SimOdometry(world), outputs=ch.ODOMETRY)
-    veh.add(ExpertPilot(world), inputs=[ch.SPEED], outputs=[ch.PILOT_ANGLE, ch.PILOT_SPEED])
+    task = get_task("steer")
+    veh.mem[ch.EPISODE_DRIVING] = True  # no episode manager here: the pilot always drives
+    veh.add(PilotPart(ExpertPolicy(world, task), task),
+            inputs=[ch.CAM_IMAGE, ch.SPEED, ch.EPISODE_DRIVING],
+            outputs=[ch.PILOT_ANGLE, ch.PILOT_SPEED, ch.POLICY_VERSION])
     veh.add(_Swerve(swerve_at), inputs=[ch.PILOT_ANGLE], outputs=[ch.PILOT_ANGLE])
     veh.add(PDSpeedController(), inputs=[ch.PILOT_SPEED, ch.SPEED], outputs=[ch.PILOT_THROTTLE])
     veh.add(SimActuator(world), inputs=[ch.PILOT_ANGLE, ch.PILOT_THROTTLE])

@@ -10,7 +10,7 @@ from donkey_l2d.agents import PolicyContext, make_learner, make_policy
 from donkey_l2d.agents.dreamer import DreamerConfig, DreamerPolicy
 from donkey_l2d.agents.dreamer.learner import DreamerLearner, gaussian_kl, lambda_returns
 from donkey_l2d.agents.dreamer.replay import SequenceReplay
-from donkey_l2d.bench.agents import synthetic_episode
+from donkey_l2d.bench.agent_speed import synthetic_episode
 from donkey_l2d.tasks import get_task
 
 TINY = dict(depth=4, embed=32, hidden=32, deter=24, stoch=6, batch_size=4, seq_len=8,
@@ -19,6 +19,15 @@ TINY = dict(depth=4, embed=32, hidden=32, deter=24, stoch=6, batch_size=4, seq_l
 
 def tiny(preset: str = "cpu", **kw) -> DreamerLearner:
     return DreamerLearner(DreamerConfig.preset(preset, **{**TINY, **kw}), task="steer", seed=3)
+
+
+def drive(policy, images, speed: float = 0.5) -> list:
+    """The actions of one episode from the policy's initial state, its state fed back."""
+    state, actions = policy.initial_state(), []
+    for img in images:
+        action, state = policy.act(img, speed, state)
+        actions.append(action)
+    return actions
 
 
 @pytest.fixture(scope="module")
@@ -131,11 +140,10 @@ def test_policy_round_trip_matches_the_learner(episode):
     for p in (a, b):
         p.load_weights({k: v.copy() for k, v in weights.items()}, lr.policy_version)
         assert not p.random_actions and p.noise == pytest.approx(0.3)
-    acts_a = [a.act(img, 0.5) for img in episode.images[:10]]
-    acts_b = [b.act(img, 0.5) for img in episode.images[:10]]
-    assert acts_a == acts_b
+    acts_a = drive(a, episode.images[:10])
+    assert acts_a == drive(b, episode.images[:10])
+    assert drive(a, episode.images[:10]) == acts_a  # a new episode starts afresh
     # the car's filter is the learner's: same first action from the same frame
-    a.reset()
     from donkey_l2d.agents.dreamer.policy import PREPROCESS
     view = torch.from_numpy(PREPROCESS(episode.images[0]).astype(np.float32) / 255 - 0.5)
     with torch.no_grad():
@@ -143,7 +151,7 @@ def test_policy_round_trip_matches_the_learner(episode):
         h = lr.rssm.deter_step(torch.zeros(1, 6), torch.zeros(1, 1), torch.zeros(1, 24))
         z = lr.rssm.posterior(h, obs)[0]
         want = float(torch.tanh(lr.actor(torch.cat([z, h], 1))[0]))
-    assert a.act(episode.images[0], 0.5)[0] == pytest.approx(want, abs=1e-5)
+    assert acts_a[0][0] == pytest.approx(want, abs=1e-5)
 
 
 def test_random_exploration_then_noisy_actor(episode):
@@ -155,7 +163,7 @@ def test_random_exploration_then_noisy_actor(episode):
     lr.add_episode(episode)
     pol.load_weights(lr.policy_weights(), 2)
     assert not pol.random_actions
-    steer = np.array([pol.act(img, 0.5)[0] for img in episode.images[:30]])
+    steer = np.array([s for s, _ in drive(pol, episode.images[:30])])
     assert np.all(np.abs(steer) <= 1.0) and steer.std() > 0.05  # noise 0.3 on the mode
 
 

@@ -1,5 +1,6 @@
 """The gymnasium env: API conformance, seeding, the car's MDP (rewards, termination by the
-image detector, truncation), loud errors, and the same parts in the car's order."""
+image detector, truncation) and loud errors. That its step is the car's step, transition for
+tub record, is tests/test_car_step_equivalence.py."""
 
 import math
 import warnings
@@ -11,10 +12,8 @@ from gymnasium.utils.env_checker import check_env
 
 import donkey_l2d.envs as l2d_envs
 from donkey_l2d.bench.detector import CATCH_STEPS, LEAD_WINDOW
-from donkey_l2d.config import L2DSettings
 from donkey_l2d.envs import L2DEnv
 from donkey_l2d.sim.expert import ExpertDriver
-from donkey_l2d.sim.world import SimConfig, SimWorld
 from donkey_l2d.tasks import Preprocess, get_task
 
 RIGHT_LOCK = np.array([1.0, 0.0], dtype=np.float32)
@@ -228,28 +227,6 @@ def test_warmup_stands_still_before_the_first_action():
     assert not env.detector.disengaged
     _, _, _, _, info = env.step(np.zeros(2, np.float32))
     assert info["l2d/step"] == 0 and env.world.truth.step == 21
-
-
-def test_env_step_is_the_car_parts_in_the_car_order():
-    """The env's step equals the parts composed by hand in vehicle.py's order."""
-    actions = np.random.default_rng(3).uniform(-0.4, 0.4, (30, 2))
-    env = L2DEnv(track="3", task="speed")
-    env.reset(seed=11)
-    got = _run(env, actions)
-    task = get_task("speed")
-    world = SimWorld(SimConfig(track="3"))
-    pd, gate, detector = L2DSettings().control_parts()
-    obs = world.reset(seed=11)
-    for (steering, speed_action), (e_obs, e_reward, e_term, _, e_info) in zip(actions, got):
-        setpoint = task.speed_setpoint(speed_action)
-        angle, throttle = gate.run(steering, pd.run(setpoint, obs.speed), True, obs.speed)
-        world.step(angle, throttle)
-        obs = world.observe()
-        disengaged, _ = detector.run(obs.image)
-        np.testing.assert_array_equal(e_obs["image"], obs.image)
-        assert e_obs["speed"][0] == np.float32(obs.speed)
-        assert (e_reward, e_term) == (task.reward(obs.speed, disengaged), disengaged)
-        assert (e_info["angle"], e_info["throttle"]) == (angle, throttle)
 
 
 # --- observations, rendering, errors ---------------------------------------------------------

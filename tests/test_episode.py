@@ -2,7 +2,8 @@
 
 import pytest
 
-from donkey_l2d.parts.episode import EpisodeManager, State
+from donkey_l2d.episode_state import State
+from donkey_l2d.parts.episode import EpisodeManager
 from donkey_l2d.tasks import get_task
 
 

@@ -10,12 +10,12 @@ import pytest
 from donkey_l2d import channels as ch
 from donkey_l2d.config import ConfigError, L2DSettings
 from donkey_l2d.envs import L2DEnv
-from donkey_l2d.episodes import load_episode, read_tub
-from donkey_l2d.parts.episode import START_DRAWS, EpisodeManager, MotionGuard, State
+from donkey_l2d.episode_state import State
+from donkey_l2d.parts.episode import START_DRAWS, EpisodeManager, MotionGuard
 from donkey_l2d.parts.recorder import EpisodeRecorder
-from donkey_l2d.parts.safety import SafetyGate
 from donkey_l2d.sim.world import SimConfig
 from donkey_l2d.tasks import get_task
+from donkey_l2d.tubs import load_episode, read_tub
 
 NAN = math.nan
 IMG = np.full((120, 160, 3), 40, np.uint8)
@@ -201,7 +201,7 @@ def test_the_tub_says_why_the_episode_ended_and_reads_like_any_other(tmp_path):
 def test_env_truncates_a_car_that_does_not_move():
     env = L2DEnv(track="1")
     env.reset(seed=0)
-    env.gate = SafetyGate(max_throttle=0.0)  # the ESC is off
+    env.car.gate.max_throttle = 0.0  # the ESC is off
     rewards, truncated = [], False
     for _ in range(1000):
         _, reward, terminated, truncated, _ = env.step(np.zeros(2, np.float32))
@@ -214,7 +214,7 @@ def test_env_truncates_a_car_that_does_not_move():
 
 def test_env_redraws_a_glare_start_like_the_car():
     env = L2DEnv(track="1", task="speed", warmup_steps=20, sim_config=SimConfig(look="clean"))
-    obs, info = env.reset(seed=2000)  # the clean look's glare: the start pose reads off track
+    obs, info = env.reset(seed=64)  # the clean look's glare: the start pose reads off track
     assert info["start_redraws"] == 1 and env.world.renderer.lighting.regime != "glare"
     assert info["l2d/dark_fraction"] >= env.detector.min_dark_fraction
     assert not env.detector.disengaged

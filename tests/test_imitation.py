@@ -11,12 +11,11 @@ import numpy as np
 import pytest
 
 from donkey_l2d import channels as ch
-from donkey_l2d import protocol
 from donkey_l2d._donkeycar import import_donkeycar
 from donkey_l2d.agents import PolicyContext, load_policy, make_learner, policy_names
 from donkey_l2d.agents.imitation import cli
 from donkey_l2d.agents.imitation.config import ImitationConfig
-from donkey_l2d.agents.imitation.data import find_tubs, load_demonstrations
+from donkey_l2d.agents.imitation.data import load_demonstrations
 from donkey_l2d.agents.imitation.network import (
     STEERING_BINS,
     THROTTLE_BINS,
@@ -29,8 +28,9 @@ from donkey_l2d.agents.imitation.network import (
 from donkey_l2d.agents.imitation.policy import ImitationPolicy
 from donkey_l2d.agents.imitation.train import train_imitation
 from donkey_l2d.carfolder import create_car
-from donkey_l2d.episodes import read_image, read_tub
+from donkey_l2d.protocol.weights import pack_weights, read_weights_header, unpack_weights
 from donkey_l2d.tasks import get_task
+from donkey_l2d.tubs import find_tubs, read_image, read_tub
 from donkey_l2d.vehicle import drive
 
 SPEED, STEER = get_task("speed"), get_task("steer")
@@ -109,15 +109,15 @@ def test_training_on_an_expert_tub_lowers_the_loss_and_writes_its_files(trained,
     assert saved["config"]["task"] == "speed" and saved["best_epoch"] == summary["best_epoch"]
     assert saved["tub_tasks"] == {"speed": 1} and saved["tub_models"] == {"expert": 1}
     assert out.with_suffix(".png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-    assert protocol.read_weights_header(out.read_bytes()).agent == "imitation"
+    assert read_weights_header(out.read_bytes()).agent == "imitation"
 
 
 def test_weights_round_trip_into_the_car_side_policy(trained):
     _, out = trained
     policy, agent = load_policy(str(out), PolicyContext(task=SPEED))
     assert agent == "imitation" and isinstance(policy, ImitationPolicy) and policy.version == 1
-    _, tensors = protocol.unpack_weights(out.read_bytes(), expected_agent="imitation",
-                                         expected_spec=ImitationPolicy().spec())
+    _, tensors = unpack_weights(out.read_bytes(), expected_agent="imitation",
+                                expected_spec=ImitationPolicy().spec())
     state = policy.net.state_dict()
     assert all(np.array_equal(state[k[len("net."):]].numpy(), v) for k, v in tensors.items())
     fresh = ImitationPolicy(task=SPEED)
@@ -126,11 +126,11 @@ def test_weights_round_trip_into_the_car_side_policy(trained):
 
 
 def test_weights_that_do_not_fit_are_refused_by_name(trained, tmp_path):
-    _, tensors = protocol.unpack_weights(trained[1].read_bytes())
+    _, tensors = unpack_weights(trained[1].read_bytes())
     tensors["net.steering.weight"] = np.zeros((9, 50), np.float32)
     bad = tmp_path / "bad.l2dw"
-    bad.write_bytes(protocol.pack_weights(tensors, agent="imitation", policy_version=1,
-                                          config_hash="t"))
+    bad.write_bytes(pack_weights(tensors, agent="imitation", policy_version=1,
+                                 config_hash="t"))
     with pytest.raises(ValueError, match="net.steering.weight"):
         load_policy(str(bad), PolicyContext(task=SPEED))
 
@@ -139,17 +139,17 @@ def test_act_returns_bin_centres_that_follow_the_expert(trained, expert_tub):
     policy, _ = load_policy(str(trained[1]), PolicyContext(task=SPEED))
     records, _ = read_tub(expert_tub)
     frames = _frames(expert_tub, len(records))
-    actions = np.array([policy.act(f, 0.5) for f in frames])
+    actions = np.array([policy.act(f, 0.5, policy.initial_state())[0] for f in frames])
     assert set(actions[:, 0]) <= set(bin_centres(15)) and set(actions[:, 1]) <= set(bin_centres(20))
     assert np.all(np.abs(actions) <= 1.0)
     expert = np.array([r[ch.PILOT_ANGLE] for r in records])
     # better than the best constant steering: it reads the track from the image
     assert np.abs(actions[:, 0] - expert).mean() < np.abs(expert - np.median(expert)).mean()
     steer_only = ImitationPolicy(task=STEER)
-    steer_only.load_weights(protocol.unpack_weights(trained[1].read_bytes())[1], 1)
-    assert steer_only.act(frames[0], 0.5)[1] == 0.0
+    steer_only.load_weights(unpack_weights(trained[1].read_bytes())[1], 1)
+    assert steer_only.act(frames[0], 0.5, steer_only.initial_state())[0][1] == 0.0
     with pytest.raises(ValueError, match="120x160"):
-        policy.act(np.zeros((60, 80, 3), np.uint8), 0.5)
+        policy.act(np.zeros((60, 80, 3), np.uint8), 0.5, policy.initial_state())
 
 
 # --- clear errors ----------------------------------------------------------------------------
@@ -271,7 +271,3 @@ def test_cli_trains_into_out_and_reports_errors_in_one_line(expert_tub, tmp_path
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith("donkey-l2d train-imitation: error:")
 
-
-def test_setup_cfg_ships_the_subpackage():
-    setup = (Path(__file__).resolve().parents[1] / "setup.cfg").read_text()
-    assert "    donkey_l2d.agents.imitation\n" in setup

@@ -17,13 +17,14 @@ from PIL import Image, ImageFile
 from safetensors.numpy import load_file, save_file
 
 from donkey_l2d import channels as ch
-from donkey_l2d import protocol
 from donkey_l2d._donkeycar import import_donkeycar
 from donkey_l2d.episode_checks import BadEpisode
-from donkey_l2d.episodes import read_image, read_tub
 from donkey_l2d.parts.recorder import TUB_SCHEMA
+from donkey_l2d.protocol.episode_archive import read_episode_header
+from donkey_l2d.protocol.weights import read_weights_header, unpack_weights
 from donkey_l2d.trainer.core import TrainerCore
 from donkey_l2d.trainer.service import TrainerService
+from donkey_l2d.tubs import episode_id_of, read_image, read_tub
 
 _msg = episode_message
 
@@ -234,11 +235,11 @@ def test_diverged_training_is_quarantined_and_rolled_back(tubs, tmp_path, where,
     assert (data / "quarantine" / tubs[1].name / "manifest.json").exists()
     assert _stored(tmp_path) == [tubs[0].name] and len(core.index) == 1
     assert core.weights_message() == good  # what the cars get is still the last good policy
-    header, tensors = protocol.unpack_weights(core.weights_message(), expected_agent="example")
+    header, tensors = unpack_weights(core.weights_message(), expected_agent="example")
     assert header.policy_version == 1 and all(np.isfinite(t).all() for t in tensors.values())
     out = core.handle_episode(_msg(tubs[2]), car_id="car1")  # the next one trains normally
     assert out.ack.status == "stored" and core.policy_version == 2
-    assert protocol.unpack_weights(out.weights)[0].policy_version == 2
+    assert unpack_weights(out.weights)[0].policy_version == 2
     again = TrainerCore("example", data)
     assert again.policy_version == 2 and again.index == core.index
     assert again.total_steps == core.total_steps
@@ -294,7 +295,7 @@ def test_restart_on_a_checkpoint_with_nan_weights_starts(tubs, tmp_path, caplog)
     core = TrainerCore("example", data)
     for tub in tubs[:2]:
         core.handle_episode(_msg(tub), car_id="car1")
-    run = protocol.read_weights_header(core.weights_message()).run_id
+    run = read_weights_header(core.weights_message()).run_id
     weights_file = data / "checkpoint" / "learner" / "example.safetensors"
     weights = load_file(str(weights_file))
     weights["W"][0, 0] = np.nan
@@ -305,7 +306,7 @@ def test_restart_on_a_checkpoint_with_nan_weights_starts(tubs, tmp_path, caplog)
         f"{data}: checkpoint of policy v2 is unusable (policy tensor W holds NaN or inf): "
         "starting from an untrained learner on its 2 episodes"]
     assert again.index == core.index and again.policy_version == 0
-    header, _ = protocol.unpack_weights(again.weights_message())  # finite: a car takes it
+    header, _ = unpack_weights(again.weights_message())  # finite: a car takes it
     assert header.run_id != run  # a new run: cars holding v2 take its v0
     caplog.clear()
     with caplog.at_level(logging.WARNING, logger="donkey_l2d"):
@@ -323,7 +324,7 @@ def test_restart_quarantines_a_stored_tub_that_fails_the_checks(tubs, tmp_path):
     bad = _forge(tubs[1], data / "episodes", _setter(ch.REWARD, math.nan))
     state_file = data / "checkpoint" / "state.json"
     state = json.loads(state_file.read_text())
-    bad_id = protocol.episode_id_of(bad)
+    bad_id = episode_id_of(bad)
     state["index"].append(bad_id)
     state["tubs"][bad_id] = bad.name
     state_file.write_text(json.dumps(state))
@@ -368,7 +369,7 @@ def test_a_full_inbox_leaves_episodes_unacked_and_says_so(tubs, tmp_path, caplog
     with caplog.at_level(logging.WARNING, logger="donkey_l2d"):
         _arrive(service, second)
     assert service.inbox.qsize() == 1
-    eid = protocol.read_episode_header(second).episode_id
+    eid = read_episode_header(second).episode_id
     assert [r.getMessage() for r in caplog.records] == [
         f"inbox full (1 messages, 0 MiB): episode {eid[:8]} from car1 left unacked; the car "
         "sends it again"]

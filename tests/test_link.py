@@ -12,9 +12,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from donkey_l2d import protocol
 from donkey_l2d.carfolder import create_car
 from donkey_l2d.parts.link import ACKED, CarLink
+from donkey_l2d.protocol.messages import Ack
+from donkey_l2d.protocol.topics import ack_topic, episodes_topic, weights_topic
+from donkey_l2d.protocol.weights import pack_weights, read_weights_header
+from donkey_l2d.tubs import episode_id_of, policy_version_of
 
 BIN = Path(sys.executable).parent
 FAST = "L2D_WARMUP_STEPS = 2\nL2D_MAX_EPISODE_STEPS = 60\nL2D_RESEND_AFTER_S = 3.0\n"
@@ -64,12 +67,12 @@ def test_five_episodes_and_five_weight_versions(mosquitto, tmp_path):
         assert _files(mine) == _files(theirs)
         match, mismatch, errors = filecmp.cmpfiles(mine, theirs, _files(mine), shallow=False)
         assert not mismatch and not errors
-    versions = sorted(protocol.policy_version_of(t) for t in car_tubs)
+    versions = sorted(policy_version_of(t) for t in car_tubs)
     assert versions == [0, 1, 2, 3, 4]  # each episode drove with the weights of the one before
     assert _state(tmp_path / "trainer")["policy_version"] == 5
     assert t_out.count("-> policy v") == 5
     kept = car / "models" / "example-latest.l2dw"  # the newest weights, to drive offline
-    assert protocol.read_weights_header(kept.read_bytes()).policy_version == 5
+    assert read_weights_header(kept.read_bytes()).policy_version == 5
 
 
 def test_broker_outage_loses_and_duplicates_nothing(mosquitto, tmp_path):
@@ -86,7 +89,7 @@ def test_broker_outage_loses_and_duplicates_nothing(mosquitto, tmp_path):
     assert run.returncode == 0, err
     trainer.communicate(timeout=60)
     index = _state(tmp_path / "trainer")["index"]
-    car_ids = [protocol.episode_id_of(t) for t in sorted((car / "data").glob("episode-*"))]
+    car_ids = [episode_id_of(t) for t in sorted((car / "data").glob("episode-*"))]
     assert len(index) == len(set(index)) == 4
     assert sorted(index) == sorted(car_ids)
 
@@ -116,8 +119,8 @@ def test_trainer_killed_and_restarted_resumes(mosquitto, tmp_path):
 
 def _weights(version, W=None):
     W = np.zeros((2, 102), np.float32) if W is None else W
-    return protocol.pack_weights({"W": W, "log_std": np.zeros(2, np.float32)}, agent="example",
-                                 policy_version=version, config_hash="x")
+    return pack_weights({"W": W, "log_std": np.zeros(2, np.float32)}, agent="example",
+                        policy_version=version, config_hash="x")
 
 
 def test_malformed_weights_are_refused_and_the_old_policy_keeps_driving(mosquitto, tmp_path):
@@ -131,22 +134,22 @@ def test_malformed_weights_are_refused_and_the_old_policy_keeps_driving(mosquitt
     bad_nan = np.zeros((2, 102), np.float32)
     bad_nan[0, 3] = np.nan
     bad = [b"garbage", b"", __import__("pickle").dumps({"W": 1}),
-           protocol.pack_weights({"W": np.zeros((3, 102), np.float32),
-                                  "log_std": np.zeros(2, np.float32)}, "example", 1, "x"),
-           protocol.pack_weights({"W": np.zeros((2, 102), np.float64),
-                                  "log_std": np.zeros(2, np.float32)}, "example", 1, "x"),
-           protocol.pack_weights({"V": np.zeros((2, 102), np.float32),
-                                  "log_std": np.zeros(2, np.float32)}, "example", 1, "x"),
-           _weights(1)[:-5], protocol.pack_weights({"W": np.zeros((2, 102), np.float32),
+           pack_weights({"W": np.zeros((3, 102), np.float32),
+                         "log_std": np.zeros(2, np.float32)}, "example", 1, "x"),
+           pack_weights({"W": np.zeros((2, 102), np.float64),
+                         "log_std": np.zeros(2, np.float32)}, "example", 1, "x"),
+           pack_weights({"V": np.zeros((2, 102), np.float32),
+                         "log_std": np.zeros(2, np.float32)}, "example", 1, "x"),
+           _weights(1)[:-5], pack_weights({"W": np.zeros((2, 102), np.float32),
                                                    "log_std": np.zeros(2, np.float32)},
                                                   "sac", 1, "x")]
     with Peer(mosquitto.url, "evil", ()) as peer:
         for msg in bad:
-            peer.publish(protocol.weights_topic("car1"), msg)
+            peer.publish(weights_topic("car1"), msg)
         deadline = time.monotonic() + 10
         while link.rejected_weights < len(bad) - 1 and time.monotonic() < deadline:
             time.sleep(0.02)
-        peer.publish(protocol.weights_topic("car1"), _weights(3))
+        peer.publish(weights_topic("car1"), _weights(3))
         deadline = time.monotonic() + 10
         while not got and time.monotonic() < deadline:
             time.sleep(0.02)
@@ -159,12 +162,12 @@ def test_malformed_episodes_are_rejected_and_the_trainer_keeps_serving(mosquitto
     from brokers import Peer
 
     trainer = _trainer(mosquitto.url, tmp_path / "trainer", "--max-episodes", "1")
-    with Peer(mosquitto.url, "evil", [protocol.weights_topic("car1")]) as watcher:
+    with Peer(mosquitto.url, "evil", [weights_topic("car1")]) as watcher:
         watcher.get(timeout=60)  # the trainer's first weights: it is subscribed by now
-    with Peer(mosquitto.url, "evil", [protocol.ack_topic("car1")]) as peer:
+    with Peer(mosquitto.url, "evil", [ack_topic("car1")]) as peer:
         for msg in (b"garbage", __import__("pickle").dumps([1, 2]), b"L2DE\x00\x00\x00\x02{}"):
-            peer.publish(protocol.episodes_topic("car1"), msg)
-        acks = [protocol.Ack.decode(r.payload) for r in peer.get_n(3, timeout=15)]
+            peer.publish(episodes_topic("car1"), msg)
+        acks = [Ack.decode(r.payload) for r in peer.get_n(3, timeout=15)]
     assert [a.status for a in acks] == ["rejected"] * 3 and all(a.reason for a in acks)
     car = _car(tmp_path)
     run = _drive(car, mosquitto.url, 1)
@@ -197,7 +200,7 @@ def test_auth_keeps_strangers_out(mosquitto_auth, tmp_path):
     from brokers import Peer
 
     with pytest.raises(AssertionError):  # anonymous: cannot even connect
-        Peer(url, "anon", [protocol.weights_topic("car1")]).start(timeout=2)
+        Peer(url, "anon", [weights_topic("car1")]).start(timeout=2)
     run = _drive(car, url, 1)
     _, err = run.communicate(timeout=120)
     assert run.returncode == 0, err

@@ -582,18 +582,11 @@ def test_wheel_odometry_after_donkeycars_odometer_in_a_vehicle():
 
 
 def test_factory():
-    from donkey_l2d.sim.parts import SimOdometry
-    from donkey_l2d.sim.world import SimConfig, SimWorld
-
     rs = FakeRealsense()
     t265 = make_odometry("t265", rs_module=rs, stale_after_s=0.5)
     assert isinstance(t265, T265Odometry) and t265.stale_after_s == 0.5
     t265.shutdown()
     wheel = make_odometry("Wheel", wheelbase=0.2)  # as donkey_l2d.hardware calls it
     assert isinstance(wheel, WheelOdometry) and wheel.wheelbase == 0.2
-    world = SimWorld(SimConfig(track="1", seed=0))
-    assert isinstance(make_odometry("sim", world=world), SimOdometry)
-    with pytest.raises(ValueError, match="world="):
-        make_odometry("sim")
-    with pytest.raises(ValueError, match="t265, wheel, sim"):
+    with pytest.raises(ValueError, match="t265, wheel"):
         make_odometry("gps")

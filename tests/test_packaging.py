@@ -43,3 +43,26 @@ def test_no_extra_installs_a_pyrealsense2_without_t265_support():
     extras = cfg["options.extras_require"]
     assert not [name for name in extras if "pyrealsense2" in extras[name]]
     assert "Adafruit_PCA9685" in extras["pi"]
+
+
+def test_every_package_under_donkey_l2d_and_the_templates_are_installed(monkeypatch):
+    """A new subpackage ships without being listed anywhere (setup.py's find_packages); the
+    top-level templates/ folder ships as donkey_l2d.templates (carfolder reads it there)."""
+    import configparser
+    import runpy
+
+    import setuptools
+
+    calls = []
+    monkeypatch.setattr(setuptools, "setup", lambda **kwargs: calls.append(kwargs))
+    monkeypatch.chdir(ROOT)
+    runpy.run_path(str(ROOT / "setup.py"))
+    (kwargs,) = calls
+    found = {".".join(p.parent.relative_to(ROOT).parts)
+             for p in (ROOT / "donkey_l2d").rglob("__init__.py")}
+    assert {"donkey_l2d", "donkey_l2d.agents.imitation", "donkey_l2d.protocol"} <= found
+    assert sorted(kwargs["packages"]) == sorted([*found, "donkey_l2d.templates"])
+    cfg = configparser.ConfigParser()
+    cfg.read(ROOT / "setup.cfg")
+    assert "donkey_l2d.templates = templates" in cfg["options"]["package_dir"]
+    assert (ROOT / "templates" / "__init__.py").is_file()

@@ -16,14 +16,19 @@ IMG = np.zeros((120, 160, 3), np.uint8)
 
 
 class _Const:
+    """Counts its steps in its state, and the episodes the pilot starts."""
+
     def __init__(self, steer, version):
-        self.name, self.version, self.steer, self.resets = "const", version, steer, 0
+        self.name, self.version, self.steer, self.episodes = "const", version, steer, 0
+        self.states = []
 
-    def reset(self):
-        self.resets += 1
+    def initial_state(self):
+        self.episodes += 1
+        return 0
 
-    def act(self, image, speed):
-        return self.steer, 0.3
+    def act(self, image, speed, state):
+        self.states.append(state)
+        return (self.steer, 0.3), state + 1
 
 
 def test_policy_swaps_only_at_the_next_episode_start():
@@ -34,7 +39,15 @@ def test_policy_swaps_only_at_the_next_episode_start():
     assert pilot.run(IMG, 0.5, True) == (0.1, 0.5, 1)  # mid-episode: keep driving the old one
     assert pilot.run(IMG, 0.5, False) == (0.0, 0.0, 1)  # between episodes: stopped
     assert pilot.run(IMG, 0.5, True) == (-0.4, 0.5, 2)
-    assert old.resets == 1 and new.resets == 1
+    assert old.episodes == 1 and new.episodes == 1
+
+
+def test_the_pilot_holds_the_policy_state_and_starts_it_fresh_each_episode():
+    policy = _Const(0.1, 1)
+    pilot = PilotPart(policy, get_task("steer"))
+    for driving in (True, True, True, False, True, True):
+        pilot.run(IMG, 0.5, driving)
+    assert policy.states == [0, 1, 2, 0, 1] and policy.episodes == 2
 
 
 def test_task3_speed_mapping_and_nonfinite_policy_output():
@@ -64,7 +77,7 @@ def test_safety_gate():
 def test_builtin_policies():
     ctx = PolicyContext(task=get_task("steer"), seed=1)
     p = make_policy("random", ctx)
-    acts = np.array([p.act(IMG, 0.0) for _ in range(500)])
+    acts = np.array([p.act(IMG, 0.0, None)[0] for _ in range(500)])
     assert acts.min() >= -1 and acts.max() <= 1 and acts.std(axis=0).min() > 0.4
     with pytest.raises(ValueError, match="--sim"):
         make_policy("expert", ctx)

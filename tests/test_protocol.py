@@ -15,10 +15,33 @@ import pytest
 import safetensors.numpy
 import torch
 
-from donkey_l2d import protocol as P
 from donkey_l2d._donkeycar import import_donkeycar
-from donkey_l2d.parts.episode import EpisodeManager, State
+from donkey_l2d.episode_state import State
+from donkey_l2d.parts.episode import EpisodeManager
 from donkey_l2d.parts.recorder import EpisodeRecorder
+from donkey_l2d.protocol.episode_archive import (
+    INCOMING_PREFIX,
+    DuplicateEpisode,
+    pack_episode,
+    read_episode_header,
+    remove_stale_incoming,
+    unpack_episode,
+)
+from donkey_l2d.protocol.framing import Limits, ProtocolError
+from donkey_l2d.protocol.messages import STATUS_STATES, Ack, Status
+from donkey_l2d.protocol.topics import (
+    EPISODES_WILDCARD,
+    STATUS_WILDCARD,
+    ack_topic,
+    car_id_from_topic,
+    check_car_id,
+    episodes_topic,
+    status_topic,
+    weights_topic,
+)
+from donkey_l2d.protocol.weights import pack_weights, read_weights_header, unpack_weights
+from donkey_l2d.tensor_spec import spec_of
+from donkey_l2d.tubs import episode_id_of, policy_version_of
 
 import_donkeycar()
 from donkeycar.parts.tub_v2 import Tub  # noqa: E402
@@ -49,7 +72,7 @@ def tub(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def msg(tub):
-    return P.pack_episode(tub, "car7", "sac", policy_version=3)
+    return pack_episode(tub, "car7", "sac", policy_version=3)
 
 
 @pytest.fixture
@@ -107,7 +130,7 @@ def _member(name, kind=tarfile.REGTYPE, data=b"x", linkname=""):
 
 
 def _rejected(fn, reason_part):
-    with pytest.raises(P.ProtocolError) as e:
+    with pytest.raises(ProtocolError) as e:
         fn()
     assert reason_part in e.value.reason, e.value.reason
     assert "\n" not in e.value.reason and len(e.value.reason) < 200
@@ -130,39 +153,39 @@ class Evil:
 
 # --- topics and names -------------------------------------------------------------------------
 def test_topics_and_car_ids():
-    assert P.episodes_topic("car7") == "l2d/car7/episodes"
-    assert P.ack_topic("car7") == "l2d/car7/episodes/ack"
-    assert P.weights_topic("car7") == "l2d/car7/weights"
-    assert P.status_topic("car7") == "l2d/car7/status"
-    assert P.EPISODES_WILDCARD == "l2d/+/episodes" and P.STATUS_WILDCARD == "l2d/+/status"
-    for make in (P.episodes_topic, P.ack_topic, P.weights_topic, P.status_topic):
-        assert P.car_id_from_topic(make("Car_7.a-b")) == "Car_7.a-b"
+    assert episodes_topic("car7") == "l2d/car7/episodes"
+    assert ack_topic("car7") == "l2d/car7/episodes/ack"
+    assert weights_topic("car7") == "l2d/car7/weights"
+    assert status_topic("car7") == "l2d/car7/status"
+    assert EPISODES_WILDCARD == "l2d/+/episodes" and STATUS_WILDCARD == "l2d/+/status"
+    for make in (episodes_topic, ack_topic, weights_topic, status_topic):
+        assert car_id_from_topic(make("Car_7.a-b")) == "Car_7.a-b"
     for bad in ("", ".", "..", "-x", "a/b", "car+", "car#", "x" * 65, "caf\u00e9", " car",
                 "car\n", None, 7):
-        _rejected(lambda bad=bad: P.check_car_id(bad), "invalid car id")
-        _rejected(lambda bad=bad: P.episodes_topic(bad), "invalid car id")
-    assert P.check_car_id("x" * 64) == "x" * 64
+        _rejected(lambda bad=bad: check_car_id(bad), "invalid car id")
+        _rejected(lambda bad=bad: episodes_topic(bad), "invalid car id")
+    assert check_car_id("x" * 64) == "x" * 64
     for topic in ("l2d/car7/other", "foo/car7/episodes", "l2d/car7", "l2d/car7/episodes/x",
                   "l2d//episodes/ack/x", None):
-        _rejected(lambda topic=topic: P.car_id_from_topic(topic), "not an l2d topic")
-    _rejected(lambda: P.car_id_from_topic(P.EPISODES_WILDCARD), "invalid car id")
-    _rejected(lambda: P.car_id_from_topic("l2d//status"), "invalid car id")
+        _rejected(lambda topic=topic: car_id_from_topic(topic), "not an l2d topic")
+    _rejected(lambda: car_id_from_topic(EPISODES_WILDCARD), "invalid car id")
+    _rejected(lambda: car_id_from_topic("l2d//status"), "invalid car id")
 
 
 def test_limits_are_checked():
-    assert P.Limits().max_episode_bytes == 64 * 1024 * 1024
+    assert Limits().max_episode_bytes == 64 * 1024 * 1024
     with pytest.raises(ValueError, match="max_file_bytes"):
-        P.Limits(max_file_bytes=0)
+        Limits(max_file_bytes=0)
 
 
 # --- episodes: round trip ---------------------------------------------------------------------
 def test_episode_round_trip_is_byte_identical(tub, msg, dest):
-    header = P.read_episode_header(msg, expected_car_id="car7")
+    header = read_episode_header(msg, expected_car_id="car7")
     meta = json.loads((tub / "manifest.json").read_text().splitlines()[2])
     assert header.episode_id == meta["episode_id"] and header.steps == STEPS
     assert (header.car_id, header.agent, header.policy_version) == ("car7", "sac", 3)
-    assert msg[:4] == b"L2DE" and P.pack_episode(tub, "car7", "sac", 3) == msg  # deterministic
-    got, path = P.unpack_episode(msg, dest, expected_car_id="car7")
+    assert msg[:4] == b"L2DE" and pack_episode(tub, "car7", "sac", 3) == msg  # deterministic
+    got, path = unpack_episode(msg, dest, expected_car_id="car7")
     assert got == header and path == dest / tub.name
     assert _files(path) == _files(tub)
     assert [p.name for p in dest.iterdir()] == [tub.name]  # no temporary folder left
@@ -175,22 +198,22 @@ def test_a_tar_made_by_tarfile_add_is_accepted(tub, msg, dest):
     buf = io.BytesIO()
     with tarfile.open(fileobj=buf, mode="w") as tar:  # PAX format, real owners and times
         tar.add(tub, arcname=tub.name)
-    _, path = P.unpack_episode(_edit(msg, payload=buf.getvalue()), dest)
+    _, path = unpack_episode(_edit(msg, payload=buf.getvalue()), dest)
     assert _files(path) == _files(tub)
 
 
 def test_duplicate_is_signalled_and_changes_nothing(msg, dest):
-    _, path = P.unpack_episode(msg, dest)
+    _, path = unpack_episode(msg, dest)
     before = _files(path)
-    e = _rejected(lambda: P.unpack_episode(msg, dest), "duplicate")
-    assert isinstance(e, P.DuplicateEpisode) and e.reason == "duplicate" and e.path == path
+    e = _rejected(lambda: unpack_episode(msg, dest), "duplicate")
+    assert isinstance(e, DuplicateEpisode) and e.reason == "duplicate" and e.path == path
     assert _files(path) == before and [p.name for p in dest.iterdir()] == [path.name]
 
 
 def test_a_folder_name_taken_by_another_episode_is_not_a_duplicate(msg, dest):
     (dest / _tub_name(msg)).mkdir()
-    e = _rejected(lambda: P.unpack_episode(msg, dest), "already holds another episode")
-    assert not isinstance(e, P.DuplicateEpisode)
+    e = _rejected(lambda: unpack_episode(msg, dest), "already holds another episode")
+    assert not isinstance(e, DuplicateEpisode)
     assert [p.name for p in dest.iterdir()] == [_tub_name(msg)]
 
 
@@ -202,7 +225,7 @@ def test_duplicate_arriving_during_the_write_is_caught(msg, dest, monkeypatch):
         rename(src, dst)
 
     monkeypatch.setattr(os, "rename", racing_rename)
-    _rejected(lambda: P.unpack_episode(msg, dest), "duplicate")
+    _rejected(lambda: unpack_episode(msg, dest), "duplicate")
     assert [p.name for p in dest.iterdir()] == [_tub_name(msg)]
 
 
@@ -217,24 +240,24 @@ def test_a_failed_write_leaves_nothing(msg, dest, monkeypatch):
 
     monkeypatch.setattr(os, "rename", full_disk)
     with pytest.raises(OSError, match="No space"):
-        P.unpack_episode(msg, dest)
+        unpack_episode(msg, dest)
     _assert_empty(dest)
 
 
 def test_local_tub_helpers_and_hidden_markers(tub, msg, tmp_path):
-    header = P.read_episode_header(msg)
-    assert P.episode_id_of(tub) == header.episode_id and P.policy_version_of(tub) == 3
-    _rejected(lambda: P.episode_id_of(tmp_path), "cannot read the tub manifest")
+    header = read_episode_header(msg)
+    assert episode_id_of(tub) == header.episode_id and policy_version_of(tub) == 3
+    _rejected(lambda: episode_id_of(tmp_path), "cannot read the tub manifest")
     copy = tmp_path / tub.name
     shutil.copytree(tub, copy)
     (copy / ".l2d_acked").touch()  # the link's markers are local, not part of the episode
-    assert P.pack_episode(copy, "car7", "sac", 3) == msg
+    assert pack_episode(copy, "car7", "sac", 3) == msg
 
 
 def test_remove_stale_incoming(dest):
-    (dest / f"{P.INCOMING_PREFIX}abc").mkdir()
+    (dest / f"{INCOMING_PREFIX}abc").mkdir()
     (dest / "episode-x").mkdir()
-    assert P.remove_stale_incoming(dest) == [f"{P.INCOMING_PREFIX}abc"]
+    assert remove_stale_incoming(dest) == [f"{INCOMING_PREFIX}abc"]
     assert [p.name for p in dest.iterdir()] == ["episode-x"]
 
 
@@ -282,32 +305,32 @@ def _frame_cases(msg):
 @pytest.mark.parametrize("case", list(_frame_cases(_join(b"L2DE", {}, b""))))
 def test_malformed_episode_frames_are_rejected(case, msg, dest):
     bad, reason = _frame_cases(msg)[case]
-    _rejected(lambda: P.read_episode_header(bad), reason)
-    _rejected(lambda: P.unpack_episode(bad, dest), reason)
+    _rejected(lambda: read_episode_header(bad), reason)
+    _rejected(lambda: unpack_episode(bad, dest), reason)
     _assert_empty(dest)
 
 
 def test_checks_that_need_the_payload(msg, dest, tmp_path):
     magic, header, payload = _split(msg)
     corrupt = _join(magic, header, payload[:-1] + bytes([payload[-1] ^ 1]))
-    _rejected(lambda: P.unpack_episode(corrupt, dest), "sha256 mismatch")
+    _rejected(lambda: unpack_episode(corrupt, dest), "sha256 mismatch")
     pickled = pickle.dumps(Evil(tmp_path / "pwned"))
-    _rejected(lambda: P.unpack_episode(_edit(msg, payload=pickled), dest), "not a valid tar")
-    _rejected(lambda: P.unpack_episode(pickled, dest), "bad magic")
+    _rejected(lambda: unpack_episode(_edit(msg, payload=pickled), dest), "not a valid tar")
+    _rejected(lambda: unpack_episode(pickled, dest), "bad magic")
     assert not (tmp_path / "pwned").exists()
-    _rejected(lambda: P.unpack_episode(_edit(msg, payload=b""), dest), "not a valid tar")
-    _rejected(lambda: P.read_episode_header(msg, expected_car_id="car8"), "of the topic")
+    _rejected(lambda: unpack_episode(_edit(msg, payload=b""), dest), "not a valid tar")
+    _rejected(lambda: read_episode_header(msg, expected_car_id="car8"), "of the topic")
     _assert_empty(dest)
 
 
 def test_size_limits(msg, dest):
-    _rejected(lambda: P.read_episode_header(msg, P.Limits(max_episode_bytes=1000)),
+    _rejected(lambda: read_episode_header(msg, Limits(max_episode_bytes=1000)),
               "message too large")
-    _rejected(lambda: P.unpack_episode(msg, dest, P.Limits(max_file_bytes=100)),
+    _rejected(lambda: unpack_episode(msg, dest, Limits(max_file_bytes=100)),
               "tar member too large")
-    _rejected(lambda: P.unpack_episode(msg, dest, P.Limits(max_episode_files=5)),
+    _rejected(lambda: unpack_episode(msg, dest, Limits(max_episode_files=5)),
               "too many files")
-    _rejected(lambda: P.unpack_episode(msg, dest, P.Limits(max_header_bytes=100)),
+    _rejected(lambda: unpack_episode(msg, dest, Limits(max_header_bytes=100)),
               "header too large")
     _assert_empty(dest)
 
@@ -340,35 +363,35 @@ _TAR_CASES = {
 def test_unsafe_or_broken_tars_are_rejected(case, msg, dest):
     members, reason = _TAR_CASES[case]
     bad = _edit(msg, payload=_tar(*members))
-    _rejected(lambda: P.unpack_episode(bad, dest), reason)
+    _rejected(lambda: unpack_episode(bad, dest), reason)
     _assert_empty(dest)
     assert not (dest.parent / "evil").exists()
 
 
 def test_the_tub_must_match_the_header(msg, dest):
-    _rejected(lambda: P.unpack_episode(_edit(msg, episode_id="0" * 32), dest),
+    _rejected(lambda: unpack_episode(_edit(msg, episode_id="0" * 32), dest),
               "tub episode_id")
-    _rejected(lambda: P.unpack_episode(_edit(msg, steps=STEPS + 1), dest),
+    _rejected(lambda: unpack_episode(_edit(msg, steps=STEPS + 1), dest),
               f"tub has {STEPS} records, header says {STEPS + 1} steps")
-    _rejected(lambda: P.unpack_episode(_edit(msg, car_id="car8"), dest), "tub car_id")
+    _rejected(lambda: unpack_episode(_edit(msg, car_id="car8"), dest), "tub car_id")
     _assert_empty(dest)
 
 
 def test_pack_refuses_what_the_trainer_would_reject(tub, tmp_path):
-    _rejected(lambda: P.pack_episode(tub, "car8", "sac", 0), "recorded by car 'car7', not 'car8'")
-    _rejected(lambda: P.pack_episode(tub, "a/b", "sac", 0), "field 'car_id'")
-    _rejected(lambda: P.pack_episode(tub, "car7", "sac", -1), "field 'policy_version'")
-    _rejected(lambda: P.pack_episode(tub, "car7", "sac", 0, P.Limits(max_episode_files=5)),
+    _rejected(lambda: pack_episode(tub, "car8", "sac", 0), "recorded by car 'car7', not 'car8'")
+    _rejected(lambda: pack_episode(tub, "a/b", "sac", 0), "field 'car_id'")
+    _rejected(lambda: pack_episode(tub, "car7", "sac", -1), "field 'policy_version'")
+    _rejected(lambda: pack_episode(tub, "car7", "sac", 0, Limits(max_episode_files=5)),
               "too many files")
-    _rejected(lambda: P.pack_episode(tmp_path / "nope", "car7", "sac", 0), "no tub folder")
+    _rejected(lambda: pack_episode(tmp_path / "nope", "car7", "sac", 0), "no tub folder")
     copy = tmp_path / tub.name
     shutil.copytree(tub, copy)
     (copy / "images" / "link.jpg").symlink_to("/etc/passwd")
-    _rejected(lambda: P.pack_episode(copy, "car7", "sac", 0), "not a regular file")
+    _rejected(lambda: pack_episode(copy, "car7", "sac", 0), "not a regular file")
     (copy / "images" / "link.jpg").unlink()
     with open(copy / "catalog_0.catalog", "a") as f:
         f.write('{"extra": 1}\n')
-    _rejected(lambda: P.pack_episode(copy, "car7", "sac", 0),
+    _rejected(lambda: pack_episode(copy, "car7", "sac", 0),
               f"catalogs hold {STEPS + 1} records, its manifest {STEPS}")
 
 
@@ -383,9 +406,9 @@ def test_a_step_count_tampered_tub_is_rejected(tub, msg, dest, tmp_path):
     catalogs["current_index"] = STEPS - 1
     manifest[4] = json.dumps(catalogs)
     (copy / "manifest.json").write_text("\n".join(manifest) + "\n")
-    short = P.pack_episode(copy, "car7", "sac", 3)
-    assert P.read_episode_header(short).steps == STEPS - 1
-    _rejected(lambda: P.unpack_episode(_edit(short, steps=STEPS), dest), "header says")
+    short = pack_episode(copy, "car7", "sac", 3)
+    assert read_episode_header(short).steps == STEPS - 1
+    _rejected(lambda: unpack_episode(_edit(short, steps=STEPS), dest), "header says")
     _assert_empty(dest)
 
 
@@ -399,11 +422,11 @@ def _weights():
 
 def test_weights_round_trip():
     tensors = _weights()
-    msg = P.pack_weights(tensors, agent="sac", policy_version=4, config_hash="ab12")
-    header, arrays = P.unpack_weights(msg, expected_agent="sac", expected_spec=P.spec_of(tensors))
+    msg = pack_weights(tensors, agent="sac", policy_version=4, config_hash="ab12")
+    header, arrays = unpack_weights(msg, expected_agent="sac", expected_spec=spec_of(tensors))
     assert (header.agent, header.policy_version, header.config_hash) == ("sac", 4, "ab12")
-    assert header.tensors == P.spec_of(tensors) and header.tensors["log_alpha"] == ("float32", ())
-    assert P.read_weights_header(msg) == header
+    assert header.tensors == spec_of(tensors) and header.tensors["log_alpha"] == ("float32", ())
+    assert read_weights_header(msg) == header
     assert set(arrays) == set(tensors)
     for name, value in tensors.items():
         want = value.numpy() if isinstance(value, torch.Tensor) else value
@@ -419,13 +442,13 @@ def test_nothing_is_ever_unpickled(monkeypatch, msg, dest):
 
     for module, name in ((pickle, "loads"), (pickle, "load"), (torch, "load"), (np, "load")):
         monkeypatch.setattr(module, name, forbidden)
-    P.unpack_weights(P.pack_weights(_weights(), "sac", 1, "h"))
-    P.unpack_episode(msg, dest)
+    unpack_weights(pack_weights(_weights(), "sac", 1, "h"))
+    unpack_episode(msg, dest)
 
 
 def _weights_msg(**kwargs):
-    return P.pack_weights({"w": np.ones((2, 3), np.float32), "b": np.zeros(3, np.float32)},
-                          agent="sac", policy_version=1, config_hash="h", **kwargs)
+    return pack_weights({"w": np.ones((2, 3), np.float32), "b": np.zeros(3, np.float32)},
+                        agent="sac", policy_version=1, config_hash="h", **kwargs)
 
 
 @pytest.mark.parametrize("expected, reason", [
@@ -436,7 +459,7 @@ def _weights_msg(**kwargs):
     ({"w": ("float32", [2, 3]), "b": ("float64", [3])}, "tensor 'b': dtype float32 != expected"),
 ])
 def test_weights_must_match_the_expected_spec(expected, reason):
-    _rejected(lambda: P.unpack_weights(_weights_msg(), expected_spec=expected), reason)
+    _rejected(lambda: unpack_weights(_weights_msg(), expected_spec=expected), reason)
 
 
 def _crafted_weights(arrays, **header_changes):
@@ -478,80 +501,80 @@ def test_malformed_weights_are_rejected(tmp_path):
                 "tensor 'z' holds NaN or inf"),
     }
     for case, (bad, reason) in cases.items():
-        with pytest.raises(P.ProtocolError) as e:
-            P.unpack_weights(bad)
+        with pytest.raises(ProtocolError) as e:
+            unpack_weights(bad)
         assert reason in e.value.reason, (case, e.value.reason)
     assert not (tmp_path / "pwned").exists()
-    _rejected(lambda: P.unpack_weights(good, expected_agent="dreamer"),
+    _rejected(lambda: unpack_weights(good, expected_agent="dreamer"),
               "weights of agent 'sac', expected 'dreamer'")
-    _rejected(lambda: P.unpack_weights(good, limits=P.Limits(max_weights_bytes=100)),
+    _rejected(lambda: unpack_weights(good, limits=Limits(max_weights_bytes=100)),
               "message too large")
 
 
 def test_pack_weights_refuses_bad_tensors():
-    _rejected(lambda: P.pack_weights({"w": torch.tensor([float("nan")])}, "sac", 0, "h"),
+    _rejected(lambda: pack_weights({"w": torch.tensor([float("nan")])}, "sac", 0, "h"),
               "tensor 'w' holds NaN or inf")
-    _rejected(lambda: P.pack_weights({"w": torch.ones(2, dtype=torch.bfloat16)}, "sac", 0, "h"),
+    _rejected(lambda: pack_weights({"w": torch.ones(2, dtype=torch.bfloat16)}, "sac", 0, "h"),
               "bfloat16")
-    _rejected(lambda: P.pack_weights({"w": [1.0]}, "sac", 0, "h"), "need a torch.Tensor")
-    _rejected(lambda: P.pack_weights({"w": np.ones(2, np.complex64)}, "sac", 0, "h"),
+    _rejected(lambda: pack_weights({"w": [1.0]}, "sac", 0, "h"), "need a torch.Tensor")
+    _rejected(lambda: pack_weights({"w": np.ones(2, np.complex64)}, "sac", 0, "h"),
               "unsupported dtype")
-    _rejected(lambda: P.pack_weights({"a b": np.ones(2)}, "sac", 0, "h"), "invalid tensor name")
-    _rejected(lambda: P.pack_weights({}, "sac", 0, "h"), "non-empty")
-    _rejected(lambda: P.pack_weights({"w": np.ones(2)}, "sac/x", 0, "h"), "field 'agent'")
-    _rejected(lambda: P.pack_weights({"w": np.ones(2)}, "sac", 0, ""), "field 'config_hash'")
+    _rejected(lambda: pack_weights({"a b": np.ones(2)}, "sac", 0, "h"), "invalid tensor name")
+    _rejected(lambda: pack_weights({}, "sac", 0, "h"), "non-empty")
+    _rejected(lambda: pack_weights({"w": np.ones(2)}, "sac/x", 0, "h"), "field 'agent'")
+    _rejected(lambda: pack_weights({"w": np.ones(2)}, "sac", 0, ""), "field 'config_hash'")
     big_endian = np.arange(3, dtype=">f4")
-    _, arrays = P.unpack_weights(P.pack_weights({"w": big_endian}, "sac", 0, "h"))
+    _, arrays = unpack_weights(pack_weights({"w": big_endian}, "sac", 0, "h"))
     assert np.array_equal(arrays["w"], big_endian)
 
 
 # --- Ack and Status ---------------------------------------------------------------------------
 def test_ack_and_status_round_trip():
     eid = "ab" * 16
-    for message in (P.Ack(eid, "stored"), P.Ack(eid, "duplicate"),
-                    P.Ack(eid, "rejected", "sha256 mismatch"), P.Ack("", "rejected", "bad magic"),
-                    P.Status("car", "online", "car7", policy_version=3),
-                    P.Status("car", "offline", "car7"),
-                    P.Status("trainer", "training", "car7", 0, "episode 4")):
+    for message in (Ack(eid, "stored"), Ack(eid, "duplicate"),
+                    Ack(eid, "rejected", "sha256 mismatch"), Ack("", "rejected", "bad magic"),
+                    Status("car", "online", "car7", policy_version=3),
+                    Status("car", "offline", "car7"),
+                    Status("trainer", "training", "car7", 0, "episode 4")):
         assert type(message).decode(message.encode()) == message
-    assert json.loads(P.Status("car", "offline", "car7").encode())["protocol"] == 1
-    assert {s.value for s in State} <= P.STATUS_STATES
+    assert json.loads(Status("car", "offline", "car7").encode())["protocol"] == 1
+    assert {s.value for s in State} <= STATUS_STATES
 
 
 def test_malformed_small_messages_are_rejected():
     eid = "ab" * 16
-    ack = json.loads(P.Ack(eid, "stored").encode())
-    status = json.loads(P.Status("car", "online", "car7").encode())
+    ack = json.loads(Ack(eid, "stored").encode())
+    status = json.loads(Status("car", "online", "car7").encode())
 
     def enc(obj, **changes):
         return json.dumps({**obj, **changes}).encode()
 
     cases = [
-        (P.Ack, b"", "empty message"),
-        (P.Ack, b"\x80\x04garbage", "not UTF-8"),
-        (P.Ack, b"{nope", "not JSON"),
-        (P.Ack, b"[]", "not a JSON object"),
-        (P.Ack, pickle.dumps({"status": "stored"}), "not UTF-8"),
-        (P.Ack, b" " * 5000, "message too large"),
-        (P.Ack, enc(ack, protocol=2), "unsupported protocol version 2"),
-        (P.Ack, enc(status), "wrong kind 'status', expected 'ack'"),
-        (P.Ack, enc(ack, status="ok"), "field 'status' must be one of"),
-        (P.Ack, enc(ack, episode_id="123"), "field 'episode_id'"),
-        (P.Ack, enc(ack, episode_id=""), "field 'episode_id'"),  # "" only for "rejected"
-        (P.Ack, enc(ack, reason=5), "field 'reason'"),
-        (P.Ack, enc(ack, reason="x" * 501), "field 'reason'"),
-        (P.Ack, enc(ack, extra=1), "unknown field 'extra'"),
-        (P.Ack, enc({k: v for k, v in ack.items() if k != "status"}), "missing field 'status'"),
-        (P.Status, enc(status, role="robot"), "field 'role'"),
-        (P.Status, enc(status, state="dancing"), "unknown state"),
-        (P.Status, enc(status, state=["online"]), "unknown state"),
-        (P.Status, enc(status, role=["car"]), "field 'role'"),
-        (P.Ack, enc(ack, status=["stored"]), "field 'status'"),
-        (P.Status, enc(status, car_id="a/+"), "field 'car_id'"),
-        (P.Status, enc(status, policy_version=True), "field 'policy_version'"),
-        (P.Status, enc(status, detail=None), "field 'detail'"),
+        (Ack, b"", "empty message"),
+        (Ack, b"\x80\x04garbage", "not UTF-8"),
+        (Ack, b"{nope", "not JSON"),
+        (Ack, b"[]", "not a JSON object"),
+        (Ack, pickle.dumps({"status": "stored"}), "not UTF-8"),
+        (Ack, b" " * 5000, "message too large"),
+        (Ack, enc(ack, protocol=2), "unsupported protocol version 2"),
+        (Ack, enc(status), "wrong kind 'status', expected 'ack'"),
+        (Ack, enc(ack, status="ok"), "field 'status' must be one of"),
+        (Ack, enc(ack, episode_id="123"), "field 'episode_id'"),
+        (Ack, enc(ack, episode_id=""), "field 'episode_id'"),  # "" only for "rejected"
+        (Ack, enc(ack, reason=5), "field 'reason'"),
+        (Ack, enc(ack, reason="x" * 501), "field 'reason'"),
+        (Ack, enc(ack, extra=1), "unknown field 'extra'"),
+        (Ack, enc({k: v for k, v in ack.items() if k != "status"}), "missing field 'status'"),
+        (Status, enc(status, role="robot"), "field 'role'"),
+        (Status, enc(status, state="dancing"), "unknown state"),
+        (Status, enc(status, state=["online"]), "unknown state"),
+        (Status, enc(status, role=["car"]), "field 'role'"),
+        (Ack, enc(ack, status=["stored"]), "field 'status'"),
+        (Status, enc(status, car_id="a/+"), "field 'car_id'"),
+        (Status, enc(status, policy_version=True), "field 'policy_version'"),
+        (Status, enc(status, detail=None), "field 'detail'"),
     ]
     for cls, data, reason in cases:
-        with pytest.raises(P.ProtocolError) as e:
+        with pytest.raises(ProtocolError) as e:
             cls.decode(data)
         assert reason in e.value.reason, (data[:60], e.value.reason)

@@ -144,15 +144,14 @@ class _FailsWhileDriving:
     def spec(self):
         return {}
 
-    def reset(self):
-        self.steps = 0
+    def initial_state(self):
+        return 0
 
-    def act(self, image, speed):
-        self.steps += 1
-        if self.steps > 20:
+    def act(self, image, speed, steps):
+        if steps + 1 > 20:
             _FailsWhileDriving.failed_at.append(time.monotonic())
             raise RuntimeError("policy bug")
-        return 0.0, 0.0
+        return (0.0, 0.0), steps + 1
 
 
 @pytest.fixture

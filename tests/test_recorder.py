@@ -91,7 +91,7 @@ def test_a_finished_episode_tub_is_not_kept_in_memory(tmp_path):
     import gc
     import weakref
 
-    from donkey_l2d.episodes import read_tub
+    from donkey_l2d.tubs import read_tub
 
     rec = EpisodeRecorder(tmp_path)
     img = np.zeros((120, 160, 3), np.uint8)

@@ -6,14 +6,14 @@ import numpy as np
 import pytest
 import torch
 
-from donkey_l2d import protocol
 from donkey_l2d.agents import PolicyContext, make_learner, make_policy
 from donkey_l2d.agents.base import Episode
-from donkey_l2d.agents.sac import SACConfig, SACPolicy, preset_names
+from donkey_l2d.agents.sac import SACConfig, SACPolicy
 from donkey_l2d.agents.sac.learner import SACLearner
-from donkey_l2d.agents.sac.networks import Actor, Decoder, Encoder, Sizes, TwinCritic
+from donkey_l2d.agents.sac.networks import Actor, Decoder, Encoder, TwinCritic
 from donkey_l2d.agents.sac.policy import RANDOM_FLAG
 from donkey_l2d.agents.sac.replay import Replay, control_history
+from donkey_l2d.protocol.weights import pack_weights, unpack_weights
 from donkey_l2d.tasks import get_task, to_unit
 
 STEER, SPEED = get_task("steer"), get_task("speed")
@@ -43,25 +43,37 @@ def _params(module) -> list[torch.Tensor]:
     return [p.detach().clone() for p in module.parameters()]
 
 
+def _drive(policy, images, speeds, state=None) -> tuple[list, list]:
+    """Actions and the state each step was given, from ``state`` (None: an episode start)."""
+    state = policy.initial_state() if state is None else state
+    actions, states = [], []
+    for img, v in zip(images, speeds):
+        states.append(state)
+        action, state = policy.act(img, float(v), state)
+        actions.append(action)
+    return actions, states
+
+
 # --- networks ------------------------------------------------------------------------------------
 def test_shapes():
-    sizes = Sizes(action_dim=2)
+    sizes = SACConfig().sizes(action_dim=2)
     assert sizes.state_dim == 20 + 1 + 15
     x = torch.rand(3, 1, 40, 40)
-    mean, log_var = Encoder()(x)
+    mean, log_var = Encoder(sizes.latent)(x)
     assert mean.shape == log_var.shape == (3, 20)
-    assert Decoder()(mean).shape == (3, 1, 40, 40)
+    assert Decoder(sizes.latent)(mean).shape == (3, 1, 40, 40)
     action, logp = Actor(sizes).sample(torch.rand(3, sizes.state_dim))
     assert action.shape == (3, 2) and logp.shape == (3,) and action.abs().max() < 1
     q1, q2 = TwinCritic(sizes)(torch.rand(3, sizes.state_dim), action)
     assert q1.shape == q2.shape == (3,)
-    encoder = Encoder()
+    encoder = Encoder(sizes.latent)
     assert torch.equal(encoder.mean(x), encoder(x)[0])
 
 
 def test_tanh_gaussian_log_prob_matches_change_of_variables():
-    actor = Actor(Sizes(action_dim=1))
-    state = torch.rand(5, Sizes().state_dim)
+    sizes = SACConfig().sizes(action_dim=1)
+    actor = Actor(sizes)
+    state = torch.rand(5, sizes.state_dim)
     torch.manual_seed(3)
     a, logp = actor.sample(state)
     mean, log_std = actor(state)
@@ -102,7 +114,7 @@ def test_policy_acts_randomly_until_told_otherwise():
     policy = SACPolicy(task=STEER, seed=1)
     assert policy.version == 0 and policy.random_actions
     ep = _episode(5)
-    steer = [policy.act(img, 0.5) for img in ep.images]
+    steer, _ = _drive(policy, ep.images, [0.5] * 5)
     assert all(-1 <= s <= 1 and v == 0.0 for s, v in steer)
     learner = _learner(random_episodes=1)
     assert learner.policy_weights()[RANDOM_FLAG][0] == 1.0
@@ -110,28 +122,25 @@ def test_policy_acts_randomly_until_told_otherwise():
     assert learner.policy_weights()[RANDOM_FLAG][0] == 0.0
     policy.load_weights(learner.policy_weights(), 1)
     assert not policy.random_actions and policy.version == 1
-    sampled = {policy.act(ep.images[0], 0.5)[0] for _ in range(5)}
+    start = policy.initial_state()
+    sampled = {policy.act(ep.images[0], 0.5, start)[0][0] for _ in range(5)}
     assert len(sampled) == 5  # stochastic tanh-Gaussian
     det = SACPolicy(task=STEER, deterministic=True)
     det.load_weights(learner.policy_weights(), 1)
-    det.reset()
-    first = det.act(ep.images[0], 0.5)
-    det.reset()
-    assert det.act(ep.images[0], 0.5) == first
+    first, after = det.act(ep.images[0], 0.5, det.initial_state())
+    assert det.act(ep.images[0], 0.5, det.initial_state())[0] == first
+    assert det.act(ep.images[0], 0.5, after)[0] != first  # the history is an input
 
 
 def test_policy_history_is_the_one_the_learner_rebuilds():
     """The car's state at every step equals what the learner builds from the episode."""
     policy = SACPolicy(task=SPEED, seed=2)
     ep = _episode(12, seed=2)
-    policy.reset()
-    tails = []
-    for t, img in enumerate(ep.images):
-        policy._tail[0, 0] = ep.speeds[t]
-        tails.append(policy._tail[0].copy())
-        ep.actions[t] = policy.act(img, float(ep.speeds[t]))
+    actions, states = _drive(policy, ep.images, ep.speeds)
+    ep.actions[:] = actions
     hist = control_history(ep.actions, ep.speeds)
-    assert np.allclose(np.stack(tails)[:, 1:], hist, atol=1e-6)
+    assert np.array_equal(np.stack(states).reshape(12, -1), hist)
+    assert not hist[0].any() and hist[-1, -3:].tolist() == [*ep.actions[-2], ep.speeds[-2]]
 
 
 def test_policy_weights_round_trip_gives_the_learners_actions():
@@ -142,8 +151,7 @@ def test_policy_weights_round_trip_gives_the_learners_actions():
     policy.load_weights(learner.policy_weights(), learner.policy_version)
     ep = _episode(4, seed=9)
     for img, v in zip(ep.images, ep.speeds):
-        policy.reset()
-        got = policy.act(img, float(v))
+        got, _ = policy.act(img, float(v), policy.initial_state())
         x = torch.from_numpy(to_unit(learner.pre(img)))[None, None]
         tail = torch.zeros(1, 16)
         tail[0, 0] = float(v)
@@ -159,9 +167,9 @@ def test_weights_spec_equals_policy_spec(agent, task):
     learner = make_learner(agent, task)
     policy = make_policy(agent, PolicyContext(task=task))
     assert learner.policy_spec() == policy.spec()
-    msg = protocol.pack_weights(learner.policy_weights(), agent=agent, policy_version=0,
-                                config_hash=learner.config_hash())
-    _, tensors = protocol.unpack_weights(msg, expected_agent=agent, expected_spec=policy.spec())
+    msg = pack_weights(learner.policy_weights(), agent=agent, policy_version=0,
+                       config_hash=learner.config_hash())
+    _, tensors = unpack_weights(msg, expected_agent=agent, expected_spec=policy.spec())
     policy.load_weights(tensors, 0)
     assert all(v.dtype == np.float32 for v in learner.policy_weights().values())
     with pytest.raises(ValueError, match="do not fit"):
@@ -283,7 +291,7 @@ def test_presets():
     paper = SACConfig()
     assert (paper.lr, paper.batch_size, paper.updates_per_episode, paper.gamma, paper.tau) == (
         1e-4, 128, 600, 0.99, 0.005)
-    assert {"paper", "fast"} <= set(preset_names())
+    assert {"paper", "fast"} <= set(SACConfig.preset_names())
     fast = SACConfig.preset("fast")
     assert (fast.latent, fast.hidden, fast.layers) == (paper.latent, paper.hidden, paper.layers)
     assert SACConfig.preset("paper", batch_size=4).batch_size == 4
@@ -317,7 +325,7 @@ class _Cfg:
 
 
 def test_learns_from_a_real_sim_episode(tmp_path):
-    from donkey_l2d.episodes import load_episode
+    from donkey_l2d.tubs import load_episode
     from donkey_l2d.vehicle import drive
 
     result = drive(_Cfg(), model="sac", episodes=1, car_path=tmp_path, quiet=True)

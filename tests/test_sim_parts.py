@@ -6,19 +6,25 @@ import numpy as np
 
 from donkey_l2d import channels as ch
 from donkey_l2d._donkeycar import new_vehicle
+from donkey_l2d.agents.simple import ExpertPolicy
 from donkey_l2d.cli import main
+from donkey_l2d.parts.pilot import PilotPart
 from donkey_l2d.parts.speed_controller import PDSpeedController
-from donkey_l2d.sim.parts import ExpertPilot, SimActuator, SimCamera, SimOdometry, SimTruth
+from donkey_l2d.sim.parts import SimActuator, SimCamera, SimOdometry, SimTruth
 from donkey_l2d.sim.world import SimConfig, SimWorld
+from donkey_l2d.tasks import get_task
 
 
 def test_sim_parts_in_a_donkeycar_vehicle():
-    world = SimWorld(SimConfig(track="1", seed=3))
+    world, task = SimWorld(SimConfig(track="1", seed=3)), get_task("steer")
     veh = new_vehicle()
+    veh.mem[ch.EPISODE_DRIVING] = True  # no episode manager here: the pilot always drives
     veh.add(SimCamera(world), outputs=[ch.CAM_IMAGE])
     veh.add(SimOdometry(world), outputs=ch.ODOMETRY)
     veh.add(SimTruth(world), outputs=ch.SIM_TRUTH)
-    veh.add(ExpertPilot(world), inputs=[ch.SPEED], outputs=[ch.PILOT_ANGLE, ch.PILOT_SPEED])
+    veh.add(PilotPart(ExpertPolicy(world, task), task), inputs=[ch.CAM_IMAGE, ch.SPEED,
+                                                                ch.EPISODE_DRIVING],
+            outputs=[ch.PILOT_ANGLE, ch.PILOT_SPEED, ch.POLICY_VERSION])
     veh.add(PDSpeedController(), inputs=[ch.PILOT_SPEED, ch.SPEED], outputs=[ch.PILOT_THROTTLE])
     veh.add(SimActuator(world), inputs=[ch.PILOT_ANGLE, ch.PILOT_THROTTLE])
     loops, _ = veh.start(rate_hz=100_000, max_loop_count=200)

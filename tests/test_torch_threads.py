@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from donkey_l2d import torch_threads
-from donkey_l2d.bench.agents import sim_car_beside
+from donkey_l2d.bench.agent_speed import sim_car_beside
 from donkey_l2d.trainer import service
 from donkey_l2d.trainer.core import TrainerCore
 

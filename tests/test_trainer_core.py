@@ -5,8 +5,9 @@ import shutil
 import pytest
 from example_episodes import drive_tubs, episode_message
 
-from donkey_l2d import protocol
 from donkey_l2d.agents import PolicyContext, make_policy
+from donkey_l2d.protocol.episode_archive import pack_episode
+from donkey_l2d.protocol.weights import unpack_weights
 from donkey_l2d.tasks import get_task
 from donkey_l2d.trainer.core import TrainerCore
 
@@ -20,14 +21,14 @@ def tubs(tmp_path_factory):
 
 def test_episode_in_weights_out(tubs, tmp_path):
     core = TrainerCore("example", tmp_path)
-    first = protocol.unpack_weights(core.weights_message(), expected_agent="example")[0]
+    first = unpack_weights(core.weights_message(), expected_agent="example")[0]
     assert first.policy_version == 0
     out = core.handle_episode(_msg(tubs[0]), car_id="car1")
     assert out.ack.status == "stored" and out.weights is not None
-    header, tensors = protocol.unpack_weights(out.weights, expected_agent="example")
+    header, tensors = unpack_weights(out.weights, expected_agent="example")
     assert header.policy_version == 1
     policy = make_policy("example", PolicyContext(task=get_task("steer")))
-    protocol.unpack_weights(out.weights, expected_spec=policy.spec())  # the car accepts them
+    unpack_weights(out.weights, expected_spec=policy.spec())  # the car accepts them
     assert (tmp_path / "episodes" / tubs[0].name / "manifest.json").exists()
     assert core.handle_episode(_msg(tubs[0]), car_id="car1").ack.status == "duplicate"
     assert core.policy_version == 1  # a duplicate trains nothing
@@ -39,7 +40,7 @@ def test_bad_messages_change_nothing(tubs, tmp_path):
     for bad in (b"garbage", b"", _msg(tubs[0])[:-10]):
         out = core.handle_episode(bad)
         assert out.ack.status == "rejected" and out.weights is None and out.ack.reason
-    wrong_agent = protocol.pack_episode(tubs[0], car_id="car1", agent="sac", policy_version=0)
+    wrong_agent = pack_episode(tubs[0], car_id="car1", agent="sac", policy_version=0)
     assert "agent" in core.handle_episode(wrong_agent).ack.reason
     assert core.handle_episode(_msg(tubs[0]), car_id="car2").ack.status == "rejected"
     assert sorted(p.name for p in (tmp_path / "episodes").iterdir()) == before
@@ -96,7 +97,7 @@ def test_a_stop_request_ends_training_within_one_update(tubs, tmp_path):
 @pytest.mark.parametrize("agent", ["sac", "dreamer"])
 def test_the_learners_stop_between_updates(tubs, agent):
     from donkey_l2d.agents import make_learner
-    from donkey_l2d.episodes import load_episode
+    from donkey_l2d.tubs import load_episode
 
     learner = make_learner(agent, get_task("steer"))
     learner.add_episode(load_episode(tubs[0], get_task("steer")))

@@ -196,14 +196,14 @@ class _Exploding:
     def __init__(self):
         self.calls = 0
 
-    def reset(self):
-        pass
+    def initial_state(self):
+        return None
 
-    def act(self, image, speed):
+    def act(self, image, speed, state):
         self.calls += 1
         if self.calls > 30:
             raise RuntimeError("boom")
-        return 0.0, 0.0
+        return (0.0, 0.0), None
 
 
 def test_a_part_exception_stops_the_car_and_is_an_error(tmp_path, capfd):
@@ -224,12 +224,12 @@ def test_drive_in_process_returns_the_episodes(tmp_path):
 def test_drive_a_weights_file_without_a_trainer(car, tmp_path):
     import numpy as np
 
-    from donkey_l2d import protocol
+    from donkey_l2d.protocol.weights import pack_weights
 
     tensors = {"W": np.zeros((2, 102), np.float32), "log_std": np.full(2, -2.0, np.float32)}
     good = tmp_path / "example-v7.l2dw"
-    good.write_bytes(protocol.pack_weights(tensors, agent="example", policy_version=7,
-                                           config_hash="t"))
+    good.write_bytes(pack_weights(tensors, agent="example", policy_version=7,
+                                  config_hash="t"))
     _clear(car)
     res = _manage(car, f"--model={good}", "--sim", "--episodes=1")
     assert res.returncode == 0, res.stderr

@@ -16,13 +16,17 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from donkey_l2d import protocol
 from donkey_l2d.agents import PolicyContext, make_learner, make_policy
 from donkey_l2d.agents.canary import WeightsCanaryError, check_weights
 from donkey_l2d.parts.link import ACKED, REJECTED, CarLink
 from donkey_l2d.parts.pilot import PilotPart
+from donkey_l2d.protocol.episode_archive import read_episode_header
+from donkey_l2d.protocol.framing import ProtocolError
+from donkey_l2d.protocol.topics import episodes_topic, weights_topic
+from donkey_l2d.protocol.weights import pack_weights, read_weights_header, unpack_weights
 from donkey_l2d.tasks import get_task
 from donkey_l2d.trainer.core import TrainerCore
+from donkey_l2d.tubs import episode_id_of, model_of
 from donkey_l2d.vehicle import VehicleError, _LinkGate, drive, main_drive
 
 STEER = get_task("steer")
@@ -44,8 +48,8 @@ def _overflowing(agent: str) -> dict[str, np.ndarray]:
 
 
 def _example(version: int, run_id: str) -> bytes:
-    return protocol.pack_weights({"W": np.zeros((2, 102), np.float32),
-                                  "log_std": np.zeros(2, np.float32)}, agent="example",
+    return pack_weights({"W": np.zeros((2, 102), np.float32),
+                         "log_std": np.zeros(2, np.float32)}, agent="example",
                                  policy_version=version, config_hash="x", run_id=run_id)
 
 
@@ -73,24 +77,24 @@ def test_the_car_refuses_weights_that_overflow_into_nan_actions(mosquitto, tmp_p
     try:
         assert link.connected.wait(10)
         with Peer(mosquitto.url, "trainer") as trainer:
-            trainer.publish(protocol.weights_topic("car1"),
-                            protocol.pack_weights(bad, "dreamer", 1, "x", run_id="a"))
+            trainer.publish(weights_topic("car1"),
+                            pack_weights(bad, "dreamer", 1, "x", run_id="a"))
             _wait(lambda: link.rejected_weights == 1)
             assert got == [] and not (tmp_path / "models").exists()
             good = make_learner("dreamer", STEER).policy_weights()
-            trainer.publish(protocol.weights_topic("car1"),
-                            protocol.pack_weights(good, "dreamer", 2, "x", run_id="a"))
+            trainer.publish(weights_topic("car1"),
+                            pack_weights(good, "dreamer", 2, "x", run_id="a"))
             _wait(lambda: got)
     finally:
         link.shutdown()
     assert got == [2] and link.rejected_weights == 1 and link.weights_version == 2
     kept = (tmp_path / "models" / "dreamer-latest.l2dw").read_bytes()
-    assert protocol.read_weights_header(kept).policy_version == 2
+    assert read_weights_header(kept).policy_version == 2
 
 
 def test_the_trainer_publishes_no_weights_that_fail_the_canary(tmp_path, monkeypatch):
     core = TrainerCore("sac", tmp_path)
-    assert protocol.read_weights_header(core.weights_message()).policy_version == 0
+    assert read_weights_header(core.weights_message()).policy_version == 0
     monkeypatch.setattr(core.learner, "policy_weights", lambda: _overflowing("sac"))
     with pytest.raises(WeightsCanaryError, match="not finite in"):
         core.weights_message()
@@ -99,7 +103,7 @@ def test_the_trainer_publishes_no_weights_that_fail_the_canary(tmp_path, monkeyp
 def test_a_weights_file_failing_the_canary_is_one_clear_error_at_start(tmp_path, capsys):
     path = tmp_path / "models" / "dreamer-latest.l2dw"
     path.parent.mkdir()
-    path.write_bytes(protocol.pack_weights(_overflowing("dreamer"), "dreamer", 7, "x"))
+    path.write_bytes(pack_weights(_overflowing("dreamer"), "dreamer", 7, "x"))
     cfg = SimpleNamespace(SIM=True, L2D_WARMUP_STEPS=0, CAR_PATH=str(tmp_path))
     assert main_drive(cfg, {"--model": str(path), "--episodes": "1"}) == 2
     (line,) = capsys.readouterr().err.strip().splitlines()
@@ -110,7 +114,7 @@ def test_a_weights_file_failing_the_canary_is_one_clear_error_at_start(tmp_path,
 
 # --- finding 5: trainer runs ------------------------------------------------------------------
 def _run_of(core: TrainerCore) -> str:
-    return protocol.read_weights_header(core.weights_message()).run_id
+    return read_weights_header(core.weights_message()).run_id
 
 
 def test_a_trainer_run_keeps_its_id_and_a_new_data_dir_gets_another(tmp_path):
@@ -127,8 +131,8 @@ def test_weights_from_before_run_ids_read_as_run_empty():
     del header["run_id"]
     head = json.dumps(header).encode()
     old = msg[:4] + struct.pack(">I", len(head)) + head + msg[8 + head_len:]
-    assert protocol.unpack_weights(old)[0].run_id == ""
-    with pytest.raises(protocol.ProtocolError, match="run_id"):
+    assert unpack_weights(old)[0].run_id == ""
+    with pytest.raises(ProtocolError, match="run_id"):
         _example(1, "no spaces")
 
 
@@ -145,7 +149,7 @@ def test_the_car_takes_a_new_run_at_any_version_and_orders_versions_within_a_run
                 Peer(mosquitto.url, "trainer") as trainer:
             for run, version in [("A", 5), ("A", 3), ("A", 5), ("B", 1), ("B", 2**62),
                                  ("C", 0)]:
-                trainer.publish(protocol.weights_topic("car1"), _example(version, run))
+                trainer.publish(weights_topic("car1"), _example(version, run))
             _wait(lambda: len(got) == 4)
     finally:
         link.shutdown()
@@ -169,7 +173,7 @@ class _Link:
 
     def submit(self, tub, version) -> str:
         self.submitted.append(version)
-        return protocol.episode_id_of(tub)
+        return episode_id_of(tub)
 
 
 def _tub(path: Path, episode_id: str) -> Path:
@@ -262,14 +266,14 @@ def car_data(tmp_path_factory):
 def test_the_car_sends_a_trainer_only_the_tubs_its_agent_drove(mosquitto, car_data, caplog):
     from brokers import Peer
 
-    tubs = {protocol.episode_id_of(t): t for t in car_data.glob("episode-*")}
-    (dreamer_id,) = [e for e, t in tubs.items() if protocol.model_of(t) == "dreamer"]
-    with Peer(mosquitto.url, "trainer", [protocol.episodes_topic("car1")]) as trainer:
+    tubs = {episode_id_of(t): t for t in car_data.glob("episode-*")}
+    (dreamer_id,) = [e for e, t in tubs.items() if model_of(t) == "dreamer"]
+    with Peer(mosquitto.url, "trainer", [episodes_topic("car1")]) as trainer:
         with caplog.at_level(logging.WARNING, logger=LINK_LOG):
             link = CarLink(mosquitto.url, "car1", car_data, agent="dreamer",
                            spec=make_policy("dreamer", CONTEXT).spec(), flush_timeout_s=0.1)
         try:
-            sent = protocol.read_episode_header(trainer.get(timeout=10).payload)
+            sent = read_episode_header(trainer.get(timeout=10).payload)
             trainer.assert_quiet(0.5)
         finally:
             link.shutdown()

@@ -100,6 +100,24 @@ def test_seeded_worlds_are_reproducible_and_seeds_differ():
     assert a != c
 
 
+@pytest.mark.parametrize("look", ["clean", "room"])
+def test_an_episode_does_not_depend_on_how_long_the_car_waited(look):
+    """A car waiting for weights keeps rendering and stepping (the room's auto-exposure
+    adapting meanwhile) for as long as the trainer takes: the next episode must not care."""
+    def next_episode(waiting_loops):
+        w = SimWorld(SimConfig(track="1", seed=3, look=look))
+        for _ in range(waiting_loops):
+            w.observe()
+            w.step(0.0, 0.0)
+        w.reset()
+        for _ in range(30):
+            w.step(0.1, 0.3)
+        return w.truth, w.observe().image
+
+    (a, ia), (b, ib) = next_episode(0), next_episode(7)
+    assert a.progress > 0.1 and a == b and np.array_equal(ia, ib)
+
+
 def test_camera_sees_a_slightly_older_pose():
     world = SimWorld(SimConfig(track="1", seed=0, obs_latency_ms=(25.0, 25.0),
                                timing_jitter=False))

@@ -12,24 +12,11 @@ from __future__ import annotations
 
 import os
 from collections.abc import Callable
-from dataclasses import dataclass
 from typing import Any
 
-from .base import AgentSpec, Learner, Policy
+from .base import AgentSpec, Learner, Policy, PolicyContext, TrainablePolicy
 
 _REGISTRY: dict[str, AgentSpec] = {}
-
-
-@dataclass(frozen=True)
-class PolicyContext:
-    """What a policy factory may use: the task, a seed, the agent's preset (its network sizes
-    must be the trainer's), whether to act without exploration, and (sim only) the world."""
-
-    task: Any
-    seed: int = 0
-    world: Any = None
-    preset: str | None = None
-    deterministic: bool = False  #: no exploration: evaluation (benchmark Tasks 2 and 3)
 
 
 def register_agent(spec: AgentSpec) -> None:
@@ -90,7 +77,8 @@ def load_policy(model: str, context: PolicyContext,
     model = _offline_weights(model, Path(models_dir))
     if not model.endswith(WEIGHTS_SUFFIX) and not Path(model).is_file():
         return make_policy(model, context), model
-    from .. import protocol
+    from ..protocol.framing import ProtocolError
+    from ..protocol.weights import read_weights_header, unpack_weights
     from .canary import WeightsCanaryError, check_weights
 
     path = Path(model).expanduser()
@@ -99,12 +87,14 @@ def load_policy(model: str, context: PolicyContext,
     except OSError as e:
         raise ValueError(f"cannot read the weights file {path}: {e.strerror}") from e
     try:
-        agent = protocol.read_weights_header(message).agent
+        agent = read_weights_header(message).agent
         policy = make_policy(agent, context)
-        header, tensors = protocol.unpack_weights(message, expected_agent=agent,
-                                                  expected_spec=policy.spec())
+        if not isinstance(policy, TrainablePolicy):
+            raise ValueError(f"weights file {path}: agent {agent!r} takes no weights")
+        header, tensors = unpack_weights(message, expected_agent=agent,
+                                         expected_spec=policy.spec())
         check_weights(agent, context, tensors, header.policy_version)
-    except (protocol.ProtocolError, WeightsCanaryError) as e:
+    except (ProtocolError, WeightsCanaryError) as e:
         raise ValueError(f"weights file {path}: {e.reason}") from e
     policy.load_weights(tensors, header.policy_version)
     return policy, agent

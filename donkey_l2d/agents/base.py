@@ -3,46 +3,74 @@
 An agent is one module under ``donkey_l2d/agents/`` that registers an :class:`AgentSpec`.
 The car imports only the policy half (CPU, no replay, no optimiser); the trainer builds the
 learner, feeds it episodes, trains it and exports the policy's weights in the wire format
-(safetensors tensors + their spec), which the car validates before swapping them in.
-``agents/example.py`` is the documented template.
+(safetensors tensors + their spec, ``tensor_spec.py``), which the car validates before
+swapping them in. ``agents/example.py`` is the documented template.
+
+A policy holds no episode in itself: its recurrent state (SAC's control history, Dreamer's
+RSSM state) goes in and out of ``act``, and whoever drives it (the pilot part, the
+evaluator, the canary) keeps it, as DreamerV3 passes its carry and Stable-Baselines3's
+``predict(obs, state)`` returns it. So a new episode is a fresh ``initial_state()``, and
+nothing that drives a policy can leave the last episode's state behind by forgetting a reset.
 """
 
 from __future__ import annotations
 
 import abc
+import hashlib
+import json
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass, fields, replace
 from pathlib import Path
-from typing import Any, Protocol
+from typing import TYPE_CHECKING, Any, ClassVar, Protocol, Self, runtime_checkable
 
 import numpy as np
 
-#: tensor name -> (dtype name as numpy spells it, shape)
-TensorSpec = dict[str, tuple[str, tuple[int, ...]]]
+from ..tensor_spec import TensorSpec, spec_of
+
+if TYPE_CHECKING:
+    from ..sim.world import SimWorld
+    from ..tasks import Task
+
+#: (steering, speed action), both in [-1, 1]
+Action = tuple[float, float]
+#: a policy's recurrent state between two steps of an episode; only the policy reads it
+#: (None for a policy without one)
+PolicyState = Any
 
 
-def action_dim_of(task) -> int:
+def action_dim_of(task: Task | None) -> int:
     """Policies act on steering (Task 1) or steering + speed (a task that controls speed)."""
     return 2 if task is not None and task.controls_speed else 1
 
 
-def spec_of(tensors: dict[str, np.ndarray]) -> TensorSpec:
-    return {k: (str(np.asarray(v).dtype), tuple(np.asarray(v).shape)) for k, v in tensors.items()}
+@dataclass(frozen=True)
+class PolicyContext:
+    """What a policy factory may use: the task, a seed, the agent's preset (its network sizes
+    must be the trainer's), whether to act without exploration, and (sim only) the world."""
+
+    task: Task
+    seed: int = 0
+    world: SimWorld | None = None
+    preset: str | None = None
+    deterministic: bool = False  #: no exploration: evaluation (benchmark Tasks 2 and 3)
 
 
 class Policy(Protocol):
-    """Car side. ``act`` gets the raw camera frame and the measured speed and returns
-    ``(steering, speed_action)`` in [-1, 1]; the policy keeps its own recurrent state and
-    action history, cleared by ``reset()`` at each episode start."""
+    """Car side. ``act`` gets the raw camera frame, the measured speed and the state the
+    previous step returned (``initial_state()`` at an episode's first step), and returns the
+    action with the state for the next step. Random generators (exploration) live in the
+    policy: they run on across episodes, as they did on the car."""
 
     name: str
     version: int  #: weights version it drives with (0: untrained)
 
-    def reset(self) -> None: ...
+    def initial_state(self) -> PolicyState: ...
 
-    def act(self, image: np.ndarray, speed: float) -> tuple[float, float]: ...
+    def act(self, image: np.ndarray, speed: float, state: PolicyState
+            ) -> tuple[Action, PolicyState]: ...
 
 
+@runtime_checkable
 class TrainablePolicy(Policy, Protocol):
     """A policy whose weights come from a learner."""
 
@@ -106,6 +134,8 @@ class Learner(abc.ABC):
         raise NotImplementedError
 
     def policy_spec(self) -> TensorSpec:
+        """What the car's policy of the same task and preset must expect (tests hold the
+        two equal for every agent, preset and task)."""
         return spec_of(self.policy_weights())
 
     def config_hash(self) -> str:
@@ -124,10 +154,52 @@ class Learner(abc.ABC):
 
 
 @dataclass(frozen=True)
+class AgentConfig:
+    """Base of every agent's frozen config dataclass: the trainer records ``to_dict()`` and
+    ``hash()`` (a car can refuse weights of another config), and ``preset(name)`` builds a
+    named preset with checked overrides. Numpy/torch-free, so a config reads anywhere.
+    A subclass names its presets (field overrides on the defaults) and the default one."""
+
+    PRESETS: ClassVar[dict[str, dict[str, Any]]] = {"default": {}}
+    DEFAULT_PRESET: ClassVar[str] = "default"
+    LABEL: ClassVar[str] = "agent"  #: the agent, as errors name it
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+    def hash(self) -> str:
+        """16 hex digits of the sorted JSON of the fields."""
+        text = json.dumps(self.to_dict(), sort_keys=True)
+        return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+    @classmethod
+    def preset(cls, name: str | None = None, **overrides: Any) -> Self:
+        """Preset ``name`` (None: ``DEFAULT_PRESET``), then ``overrides``; one clear error
+        for an unknown preset or field."""
+        key = name or cls.DEFAULT_PRESET
+        if key not in cls.PRESETS:
+            raise ValueError(f"unknown {cls.LABEL} preset {name!r}; choose one of: "
+                             f"{', '.join(cls.preset_names())}")
+        bad = sorted(set(overrides) - {f.name for f in fields(cls)})
+        if bad:
+            raise ValueError(f"{cls.__name__} has no field(s) {', '.join(bad)}")
+        return replace(cls(**cls.PRESETS[key]), **overrides)
+
+    @classmethod
+    def preset_names(cls) -> list[str]:
+        return sorted(cls.PRESETS)
+
+
+class LearnerFactory(Protocol):
+    def __call__(self, task: Any = None, preset: str | None = None,
+                 seed: int = 0) -> Learner: ...
+
+
+@dataclass(frozen=True)
 class AgentSpec:
     name: str
-    make_policy: Callable[[Any], Policy]  #: PolicyContext -> policy
-    make_learner: Callable[..., Learner] | None = None  #: (task, preset, seed) -> learner
+    make_policy: Callable[[PolicyContext], Policy]
+    make_learner: LearnerFactory | None = None
     description: str = ""
     #: a policy trained offline (no learner; ``imitation``): ``--model <name>`` drives this
     #: weights file of the car's models folder, and refuses to drive untrained without it

@@ -1,15 +1,15 @@
 """The weights canary: drive new weights on a probe frame before anyone may use them.
 
-The wire checks (``protocol.unpack_weights``) prove that weights are well-formed and finite,
+The wire checks (``protocol.weights.unpack_weights``) prove that weights are well-formed and finite,
 not that they drive: finite weights of +-3e38 overflow inside the networks, the policy then
 returns a NaN action, the pilot stops the car, and the car crash-looped at every restart on
 the retained message or the saved ``models/`` file (issue #12, finding 4). So the car (on
 every weights message and on a ``--model`` file) and the trainer (before it publishes) run
 the policy on a fixed synthetic frame first and refuse weights whose actions are not finite
 numbers in [-1, 1], the range every policy promises (``agents.base.Policy``) after its own
-squashing. It runs on throwaway policies, never the live one, whose recurrent state and
-random generators a probe would disturb; a few steps, so that a recurrent policy (Dreamer)
-feeds its own state back at least once. Both modes run: the one the car collects data with
+squashing. It runs on throwaway policies, never the live one, whose random generators a
+probe would disturb; a few steps, so that a recurrent policy (Dreamer) feeds its own state
+back at least once. Both modes run: the one the car collects data with
 (exploration noise, or random actions while the trainer says so) and the deterministic one,
 so broken networks hidden behind random actions are caught before they are driven.
 
@@ -20,11 +20,11 @@ from __future__ import annotations
 
 import math
 from dataclasses import replace
-from typing import Any
 
 import numpy as np
 
 from ..channels import FRAME_SHAPE
+from .base import Policy, PolicyContext, TrainablePolicy
 
 PROBE_SPEED = 0.5  #: m/s, Task 1's speed
 PROBE_STEPS = 4  #: a recurrent policy's state goes round three times
@@ -46,15 +46,16 @@ def probe_frame() -> np.ndarray:
     return frame
 
 
-def check_policy(policy: Any) -> None:
-    """Reset ``policy`` and act on the probe frame; WeightsCanaryError if an action is not a
-    finite number in [-1, 1] or the policy raises."""
+def check_policy(policy: Policy) -> None:
+    """Act on the probe frame from the policy's initial state, feeding its state back;
+    WeightsCanaryError if an action is not a finite number in [-1, 1] or the policy raises."""
     frame = probe_frame()
-    policy.reset()
+    state = policy.initial_state()
     for step in range(1, PROBE_STEPS + 1):
         try:
             with np.errstate(all="ignore"):  # the overflow is the finding, not a warning
-                action = tuple(float(a) for a in policy.act(frame.copy(), PROBE_SPEED))
+                raw, state = policy.act(frame.copy(), PROBE_SPEED, state)
+                action = tuple(float(a) for a in raw)
         except Exception as e:  # anything a broken policy raises must not reach the caller
             raise WeightsCanaryError(f"the policy raised {type(e).__name__} on the probe "
                                      f"frame: {e}") from None
@@ -63,7 +64,7 @@ def check_policy(policy: Any) -> None:
                                      f"is {action}, not finite in [-1, 1]")
 
 
-def check_weights(agent: str, context: Any, tensors: dict[str, np.ndarray],
+def check_weights(agent: str, context: PolicyContext, tensors: dict[str, np.ndarray],
                   version: int) -> None:
     """Load ``tensors`` into fresh policies of ``agent`` built from ``context`` (a
     ``PolicyContext``: task and preset as the car drives them), exploring and deterministic,
@@ -72,6 +73,8 @@ def check_weights(agent: str, context: Any, tensors: dict[str, np.ndarray],
 
     for deterministic in (False, True):
         policy = make_policy(agent, replace(context, deterministic=deterministic))
+        if not isinstance(policy, TrainablePolicy):
+            raise WeightsCanaryError(f"agent {agent!r} takes no weights")
         try:
             policy.load_weights(tensors, version)
         except ValueError as e:

@@ -18,18 +18,18 @@ when called, as ``dreamer/`` and ``sac/`` do: the car imports this module to reg
 
 from __future__ import annotations
 
-import hashlib
 import json
 import math
 from collections.abc import Callable
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from ..tasks import Preprocess
-from . import PolicyContext, register_agent
-from .base import AgentSpec, Episode, Learner, TensorSpec, spec_of
+from ..tensor_spec import TensorSpec, spec_of
+from . import register_agent
+from .base import Action, AgentConfig, AgentSpec, Episode, Learner, PolicyContext
 
 POOL = 4  #: 40x40 view -> 10x10 features
 N_FEATURES = (40 // POOL) ** 2 + 2  #: pooled pixels + speed + bias
@@ -47,7 +47,9 @@ def initial_weights() -> dict[str, np.ndarray]:
 
 
 class ExamplePolicy:
-    """Inference only: numpy, no replay, no optimiser."""
+    """Inference only: numpy, no replay, no optimiser. It looks at the current frame only,
+    so it has no recurrent state: ``initial_state()`` is None and ``act`` passes it on (a
+    recurrent policy returns the state its next step needs, see ``sac/policy.py``)."""
 
     name = "example"
 
@@ -65,19 +67,23 @@ class ExamplePolicy:
         self.weights = {k: np.asarray(v, np.float32) for k, v in tensors.items()}
         self.version = version
 
-    def reset(self) -> None:
-        pass
+    def initial_state(self) -> None:
+        return None
 
-    def act(self, image: np.ndarray, speed: float) -> tuple[float, float]:
+    def act(self, image: np.ndarray, speed: float, state: None) -> tuple[Action, None]:
         mean = np.tanh(self.weights["W"] @ features(self.pre(image), speed))
         if self.explore:
             mean = mean + np.exp(self.weights["log_std"]) * self.rng.standard_normal(2)
         a = np.clip(mean, -1.0, 1.0)
-        return float(a[0]), float(a[1])
+        return (float(a[0]), float(a[1])), None
 
 
 @dataclass(frozen=True)
-class ExampleConfig:
+class ExampleConfig(AgentConfig):
+    """One preset, ``default``: ``AgentConfig`` gives it ``preset``, ``to_dict`` and ``hash``."""
+
+    LABEL = "example"
+
     gamma: float = 0.95  #: return-to-go discount: ~20 steps (1 s) of looking ahead
     temperature: float = 1.0  #: RWR temperature, in units of the advantage's std
     ridge: float = 1.0  #: L2 penalty of the regression
@@ -106,8 +112,7 @@ class ExampleLearner(Learner):
         return self._version
 
     def config_hash(self) -> str:
-        return hashlib.sha256(json.dumps(asdict(self.config), sort_keys=True).encode()
-                              ).hexdigest()[:16]
+        return self.config.hash()
 
     def add_episode(self, episode: Episode) -> None:
         X = np.stack([features(self.pre(img), float(v))
@@ -156,7 +161,7 @@ class ExampleLearner(Learner):
         folder.mkdir(parents=True, exist_ok=True)
         save_file(self.weights, str(folder / "example.safetensors"))
         (folder / "example.json").write_text(json.dumps(
-            {"version": self._version, "config": asdict(self.config)}))
+            {"version": self._version, "config": self.config.to_dict()}))
 
     def load(self, folder: Path) -> None:
         from safetensors.numpy import load_file
@@ -171,9 +176,7 @@ def _policy(ctx: PolicyContext) -> ExamplePolicy:
 
 
 def _learner(task=None, preset: str | None = None, seed: int = 0) -> ExampleLearner:
-    if preset not in (None, "default"):
-        raise ValueError(f"agent 'example' has one preset, 'default'; got {preset!r}")
-    return ExampleLearner(seed=seed)
+    return ExampleLearner(ExampleConfig.preset(preset), seed=seed)
 
 
 register_agent(AgentSpec("example", make_policy=_policy, make_learner=_learner,

@@ -5,7 +5,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from . import PolicyContext, register_policy
+from . import register_policy
+from .base import Action, PolicyContext
 
 
 class RandomPolicy:
@@ -17,12 +18,12 @@ class RandomPolicy:
     def __init__(self, seed: int = 0) -> None:
         self.rng = np.random.default_rng(seed)
 
-    def reset(self) -> None:
-        pass
+    def initial_state(self) -> None:
+        return None
 
-    def act(self, image: np.ndarray, speed: float) -> tuple[float, float]:
+    def act(self, image: np.ndarray, speed: float, state: None) -> tuple[Action, None]:
         a = self.rng.uniform(-1.0, 1.0, size=2)
-        return float(a[0]), float(a[1])
+        return (float(a[0]), float(a[1])), None
 
 
 class ExpertPolicy:
@@ -41,13 +42,13 @@ class ExpertPolicy:
         self.driver = ExpertDriver(world.track, world.car.p, speed=speed,
                                    lateral_accel=2.5 if task.controls_speed else None)
 
-    def reset(self) -> None:
-        pass
+    def initial_state(self) -> None:
+        return None
 
-    def act(self, image: np.ndarray, speed: float) -> tuple[float, float]:
+    def act(self, image: np.ndarray, speed: float, state: None) -> tuple[Action, None]:
         t = self.world.truth
         steering, setpoint = self.driver.act(t.x, t.y, t.heading, speed)
-        return steering, self.task.speed_action(setpoint)
+        return (steering, self.task.speed_action(setpoint)), None
 
 
 def _expert(ctx: PolicyContext) -> ExpertPolicy:

@@ -14,6 +14,8 @@ from typing import Any
 import numpy as np
 import torch
 
+from ..tensor_spec import TensorSpec
+
 
 def flatten_optimizer(prefix: str, optimizer: torch.optim.Optimizer
                       ) -> tuple[dict[str, torch.Tensor], dict[str, Any]]:
@@ -63,6 +65,14 @@ def cpu_has_bf16() -> bool:
     return "avx512_bf16" in flags or "amx_bf16" in flags
 
 
+def linear_at(net: torch.nn.Sequential, index: int) -> torch.nn.Linear:
+    """The Linear layer ``net[index]`` of an :func:`mlp` (0: the first, -1: the head)."""
+    layer = net[index]
+    if not isinstance(layer, torch.nn.Linear):
+        raise TypeError(f"layer {index} of the MLP is a {type(layer).__name__}, not a Linear")
+    return layer
+
+
 def mlp(n_in: int, n_out: int, hidden: int, layers: int,
         activation: type[torch.nn.Module]) -> torch.nn.Sequential:
     """``layers`` hidden layers of ``hidden`` units, each followed by ``activation``."""
@@ -81,7 +91,7 @@ def module_arrays(modules: dict[str, torch.nn.Module]) -> dict[str, np.ndarray]:
 
 
 def load_module_arrays(modules: dict[str, torch.nn.Module], tensors: dict[str, np.ndarray],
-                       spec: dict[str, tuple[str, tuple[int, ...]]], label: str,
+                       spec: TensorSpec, label: str,
                        hint: str = "") -> None:
     """Check ``tensors`` against the policy's ``spec`` (names, then shapes; ValueError naming
     the first mismatch, ``hint`` appended to a shape error), then copy them into
@@ -199,29 +209,3 @@ def set_head_action(head: torch.nn.Linear, index: int, pre_tanh: float) -> None:
     with torch.no_grad():
         head.weight[index].zero_()
         head.bias[index] = pre_tanh
-
-
-def init_learner_from(learner, folder, stem: str, head: torch.nn.Linear) -> tuple[dict, bool]:
-    """Start ``learner`` from a checkpoint of the same agent on a task with the same or a
-    narrower action (Task 3 from Task 1): weights widened (:func:`widen_from_checkpoint`), the
-    new speed action starting at the old task's fixed speed, fresh optimisers, an empty
-    replay and no random seed episodes (the policy already drives). Returns the checkpoint's
-    tensors and whether the action was widened."""
-    import math
-    from pathlib import Path
-
-    if not (Path(folder) / f"{stem}.json").is_file():
-        raise ValueError(f"{folder}: not a {learner.name} checkpoint (no {stem}.json)")
-    meta = read_checkpoint_meta(folder, stem)
-    if meta.get("agent") != learner.name:
-        raise ValueError(f"{folder}: a checkpoint of {meta.get('agent')!r}, not {learner.name!r}")
-    if meta["action_dim"] > learner.action_dim:
-        raise ValueError(f"{folder}: its action has {meta['action_dim']} dimensions, this "
-                         f"task's {learner.action_dim}")
-    tensors = widen_from_checkpoint(folder, stem, learner._modules())
-    widened = meta["action_dim"] < learner.action_dim
-    if widened:
-        task = learner.task
-        set_head_action(head, 1, math.atanh(task.speed_action(task.fixed_speed)))
-    learner.pretrained = True
-    return tensors, widened

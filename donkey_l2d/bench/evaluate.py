@@ -1,10 +1,12 @@
 """The evaluation protocol of the benchmark, for any policy: ours from a weights file, the sim
 expert, or a user's own (a Stable-Baselines3 model, see ``examples/``).
 
-A policy here is anything with ``reset()`` and ``act(image, speed) -> (steering, speed)``
-(the car's interface). Episodes run on :class:`~donkey_l2d.envs.L2DEnv`, the same parts the car
-runs, with the car's 20 warm-up steps standing still; episode ``e`` of an evaluation is seeded
-``seed + e`` (lighting, trim, friction, noise), so two methods meet the same conditions.
+A policy here is anything with ``initial_state()`` and ``act(image, speed, state) ->
+((steering, speed), state)`` (the car's interface, ``agents.base.Policy``); the evaluator
+holds the state, fresh at each episode's start. Episodes run on
+:class:`~donkey_l2d.envs.L2DEnv`, the same parts the car runs, with the car's 20 warm-up
+steps standing still; episode ``e`` of an evaluation is seeded ``seed + e`` (lighting,
+trim, friction, noise), so two methods meet the same conditions.
 
 - Task 2 (``evaluate_returns``): return per episode, as % of the maximum 1000.
 - Task 3 (``lap_times``): lap times from a flying start (the first lap, from standstill, is
@@ -39,14 +41,14 @@ def run_episode(policy, env, seed: int, max_steps: int | None = None,
                 stop_after_laps: int | None = None) -> dict:
     """One episode; ``policy`` may be a callable ``make(env) -> policy`` (the expert needs the
     env's world, which exists after reset)."""
-    obs, seed, restarts = _clean_start(env, seed)
+    obs, restarts = _clean_start(env, seed)
     if callable(policy) and not hasattr(policy, "act"):
         policy = policy(env)
-    policy.reset()
+    state = policy.initial_state()
     ret, steps, terminated, truth = 0.0, 0, False, {"laps": 0, "lap_times": ()}
     limit = max_steps or env.max_episode_steps
     while steps < limit:
-        steering, speed = policy.act(obs["image"], float(obs["speed"][0]))
+        (steering, speed), state = policy.act(obs["image"], float(obs["speed"][0]), state)
         obs, reward, terminated, truncated, info = env.step((steering, speed))
         ret += reward
         steps += 1
@@ -62,13 +64,12 @@ def run_episode(policy, env, seed: int, max_steps: int | None = None,
 
 def _clean_start(env, seed: int):
     """Reset; the env redraws a start the detector reads as "off track" (the sim's glare
-    lighting, 3 % of draws, can fool the fixed threshold), as an operator would look and
-    restart. (observation, the world seed the episode ran on, redraws)."""
-    from ..envs.l2d_env import INFO_START_REDRAWS, RESTART_SEED_STRIDE
+    lighting, 3 % of draws, can fool the fixed threshold), as the car's sim does and an
+    operator would. (observation, redraws)."""
+    from ..envs.l2d_env import INFO_START_REDRAWS
 
     obs, info = env.reset(seed=seed)
-    k = info[INFO_START_REDRAWS]
-    return obs, seed + k * RESTART_SEED_STRIDE, k
+    return obs, info[INFO_START_REDRAWS]
 
 
 def evaluate_returns(policy, track: str, episodes: int = 5, seed: int = 1000,

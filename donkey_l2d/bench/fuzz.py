@@ -1,8 +1,8 @@
 """``donkey-l2d bench fuzz``: every decoder of the wire fed hostile bytes, for minutes.
 
-A decoder that raises anything but :class:`~donkey_l2d.protocol.ProtocolError` kills the thread
-that called it (the trainer's worker, the car's network thread) instead of rejecting one
-message: one bad message bricks the trainer or the car. The properties here say "only the
+A decoder that raises anything but :class:`~donkey_l2d.protocol.framing.ProtocolError` kills
+the thread that called it (the trainer's worker, the car's network thread) instead of rejecting
+one message: one bad message bricks the trainer or the car. The properties here say "only the
 protocol's own error, and a rejected episode leaves nothing on disk"; the test suite runs them
 bounded and derandomized (tests/test_fuzz.py), this bench runs them at random for as long as
 asked, so a failure found by one is a failure of the other.
@@ -36,8 +36,18 @@ from typing import Any
 
 import numpy as np
 
-from .. import protocol as P
 from ..hardware import IMAGE_H, IMAGE_W
+from ..protocol.episode_archive import (
+    INCOMING_PREFIX,
+    pack_episode,
+    read_episode_header,
+    unpack_episode,
+)
+from ..protocol.framing import MiB, ProtocolError
+from ..protocol.messages import Ack, Status
+from ..protocol.weights import pack_weights, read_weights_header, unpack_weights
+from ..tensor_spec import DTYPES, TensorSpec, spec_of
+from ..tubs import episode_id_of, parse_manifest, policy_version_of
 
 CAR_ID = "car1"
 AGENT = "example"
@@ -66,7 +76,7 @@ class Corpus:
     tub_files: dict[str, bytes]  #: path inside the tub -> content
     episode: bytes
     weights: bytes
-    spec: P.TensorSpec
+    spec: TensorSpec
     acks: tuple[bytes, ...]
     statuses: tuple[bytes, ...]
 
@@ -94,15 +104,15 @@ def corpus() -> Corpus:
         tub = _record_tub(Path(tmp))
         files = {p.relative_to(tub).as_posix(): p.read_bytes()
                  for p in sorted(tub.rglob("*")) if p.is_file()}
-        episode = P.pack_episode(tub, CAR_ID, AGENT, policy_version=3)
+        episode = pack_episode(tub, CAR_ID, AGENT, policy_version=3)
     arrays = {"W": np.linspace(-1, 1, 10, dtype=np.float32).reshape(2, 5),
               "steps": np.arange(3, dtype=np.int64), "mask": np.array([True, False])}
-    weights = P.pack_weights(arrays, agent=AGENT, policy_version=1, config_hash="h1")
-    eid = P.read_episode_header(episode).episode_id
-    acks = (P.Ack(eid, "stored").encode(), P.Ack("", "rejected", "bad magic").encode())
-    statuses = (P.Status("car", "online", CAR_ID).encode(),
-                P.Status("trainer", "training", CAR_ID, 7, "busy").encode())
-    return Corpus(tub.name, files, episode, weights, P.spec_of(arrays), acks, statuses)
+    weights = pack_weights(arrays, agent=AGENT, policy_version=1, config_hash="h1")
+    eid = read_episode_header(episode).episode_id
+    acks = (Ack(eid, "stored").encode(), Ack("", "rejected", "bad magic").encode())
+    statuses = (Status("car", "online", CAR_ID).encode(),
+                Status("trainer", "training", CAR_ID, 7, "busy").encode())
+    return Corpus(tub.name, files, episode, weights, spec_of(arrays), acks, statuses)
 
 
 # --- frames -------------------------------------------------------------------------------------
@@ -305,7 +315,7 @@ class Strategies:
                  f"{t}/images/../../escape", f"{t}//manifest.json", f"./{t}/manifest.json",
                  f"{t}/.hidden", "other/manifest.json", f"{t}/" + "d/" * 12 + "f",
                  f"{t}/" + "a" * 200, f"{t}/manifest.json/x", "", ".", "..", f"{t}/x\x00y",
-                 f"{t}/sp ace", f"{t}/\u00e9", P.INCOMING_PREFIX + "x/y", f"{t}\\..\\escape",
+                 f"{t}/sp ace", f"{t}/\u00e9", INCOMING_PREFIX + "x/y", f"{t}\\..\\escape",
                  f"{t}/images/"]
         return (st.sampled_from(known + nasty) | st.text(max_size=40)
                 | st.builds("{}/{}".format, st.sampled_from(known), st.text(max_size=16)))
@@ -313,7 +323,7 @@ class Strategies:
     def member_edits(self):
         st = self.st
         i = st.integers(0, 64)
-        size = st.integers() | st.sampled_from([-1, 0, 1, 511, 512, 16 * P.MiB + 1, 8**11, 2**63])
+        size = st.integers() | st.sampled_from([-1, 0, 1, 511, 512, 16 * MiB + 1, 8**11, 2**63])
         link = st.sampled_from(["../../etc/passwd", "/etc/passwd",
                                 f"{self.c.tub_name}/manifest.json"]) | st.text(max_size=16)
         pax = st.dictionaries(st.sampled_from(_PAX_KEYS) | st.text(max_size=8),
@@ -423,7 +433,7 @@ class Strategies:
     def tensor_specs(self):
         st = self.st
         name = st.sampled_from(sorted(self.c.spec)) | st.text(max_size=12)
-        dtype = (st.sampled_from(sorted(P.DTYPES) + ["bfloat16", "object", "<f4"])
+        dtype = (st.sampled_from(sorted(DTYPES) + ["bfloat16", "object", "<f4"])
                  | self.json_values())
         shape = st.lists(st.integers() | st.sampled_from([0, 2, 3, 5, -1, 2**40]), max_size=9)
         entry = st.tuples(dtype, shape | self.json_values()).map(list) | self.json_values()
@@ -486,7 +496,7 @@ def check_unpack(msg: bytes) -> None:
         sandbox = Path(tmp)
         dest = sandbox / "episodes"
         dest.mkdir()
-        stored = _only((P.ProtocolError,), P.unpack_episode, msg, dest)
+        stored = _only((ProtocolError,), unpack_episode, msg, dest)
         if _tree(sandbox) != ["episodes", *(f"episodes/{p}" for p in _tree(dest))]:
             raise Finding(f"unpack_episode wrote outside its destination: {_tree(sandbox)}")
         if stored is None and _tree(dest):
@@ -504,12 +514,12 @@ def _check_stored(dest: Path, tub: Path) -> None:
 
 
 def check_episode_frame(msg: bytes) -> None:
-    _only((P.ProtocolError,), P.read_episode_header, msg)
+    _only((ProtocolError,), read_episode_header, msg)
     check_unpack(msg)
 
 
 def check_manifest(data: bytes) -> None:
-    _only((P.ProtocolError,), P._manifest, data)
+    _only((ProtocolError,), parse_manifest, data)
 
 
 def _written_tub(root: Path, files: dict[str, bytes]) -> Path:
@@ -522,20 +532,20 @@ def _written_tub(root: Path, files: dict[str, bytes]) -> Path:
 
 
 def check_tub(files: dict[str, bytes]) -> None:
-    """The tub readers of protocol.py: on the wire (unpack) and on the car's disk."""
+    """The strict tub readers (protocol, tubs.py): on the wire (unpack) and on the car's disk."""
     c = corpus()
     check_unpack(sealed(c.episode, tar_bytes(tub_members(c.tub_name, files))))
     with tempfile.TemporaryDirectory(prefix="l2d-fuzz-") as tmp:
         tub = _written_tub(Path(tmp), files)
-        _only((P.ProtocolError,), P.episode_id_of, tub)
-        _only((P.ProtocolError,), P.policy_version_of, tub)
+        _only((ProtocolError,), episode_id_of, tub)
+        _only((ProtocolError,), policy_version_of, tub)
 
 
 def check_records(files: dict[str, bytes]) -> None:
-    """The trainer's tub reader (episodes.load_episode): a broken tub is a ValueError, its
+    """The trainer's tub reader (tubs.load_episode): a broken tub is a ValueError, its
     documented error, never a crash of another kind."""
-    from ..episodes import load_episode
     from ..tasks import get_task
+    from ..tubs import load_episode
 
     with tempfile.TemporaryDirectory(prefix="l2d-fuzz-") as tmp:
         _only((ValueError,), load_episode, _written_tub(Path(tmp), files), get_task("steer"))
@@ -543,16 +553,16 @@ def check_records(files: dict[str, bytes]) -> None:
 
 def check_weights(msg: bytes) -> None:
     c = corpus()
-    _only((P.ProtocolError,), P.read_weights_header, msg)
-    _only((P.ProtocolError,), P.unpack_weights, msg)
-    got = _only((P.ProtocolError,), P.unpack_weights, msg, expected_agent=AGENT,
+    _only((ProtocolError,), read_weights_header, msg)
+    _only((ProtocolError,), unpack_weights, msg)
+    got = _only((ProtocolError,), unpack_weights, msg, expected_agent=AGENT,
                 expected_spec=c.spec)
-    if got is not None and P.spec_of(got[1]) != c.spec:
-        raise Finding(f"weights accepted against the expected spec with {P.spec_of(got[1])}")
+    if got is not None and spec_of(got[1]) != c.spec:
+        raise Finding(f"weights accepted against the expected spec with {spec_of(got[1])}")
 
 
 def _check_json(cls: type, data: bytes) -> None:
-    decoded = _only((P.ProtocolError,), cls.decode, data)
+    decoded = _only((ProtocolError,), cls.decode, data)
     if decoded is not None and cls.decode(decoded.encode()) != decoded:
         raise Finding(f"{cls.__name__} does not survive its own round trip: {decoded}")
 
@@ -570,17 +580,17 @@ DECODERS = {d.name: d for d in (
             lambda s: s.frames(s.c.episode, _EPISODE_FIELDS), check_episode_frame),
     Decoder("episode_tar", "unpack_episode, hostile tars behind a correct sha256",
             Strategies.episode_payloads, check_unpack),
-    Decoder("manifest", "protocol's manifest.json reader", Strategies.manifests, check_manifest),
-    Decoder("tub", "protocol's tub readers (unpack, episode_id_of, policy_version_of)",
+    Decoder("manifest", "tubs.py's manifest.json reader", Strategies.manifests, check_manifest),
+    Decoder("tub", "the strict tub readers (unpack, episode_id_of, policy_version_of)",
             Strategies.tub_files, check_tub),
-    Decoder("records", "episodes.load_episode (the trainer's tub reader; ValueError allowed)",
+    Decoder("records", "tubs.load_episode (the trainer's tub reader; ValueError allowed)",
             Strategies.tub_files, check_records),
     Decoder("weights", "read_weights_header + unpack_weights, with and without a spec",
             Strategies.weights_messages, check_weights),
     Decoder("ack", "Ack.decode", lambda s: s.small_json(s.c.acks, _ACK_FIELDS),
-            functools.partial(_check_json, P.Ack)),
+            functools.partial(_check_json, Ack)),
     Decoder("status", "Status.decode", lambda s: s.small_json(s.c.statuses, _STATUS_FIELDS),
-            functools.partial(_check_json, P.Status)),
+            functools.partial(_check_json, Status)),
 )}
 
 

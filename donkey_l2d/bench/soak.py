@@ -22,10 +22,11 @@ import sys
 import time
 from pathlib import Path
 
-from .. import protocol
 from ..carfolder import create_car
-from ..demo import stop_process
 from ..parts.link import ACKED, REJECTED
+from ..protocol.framing import ProtocolError
+from ..tubs import episode_id_of
+from .loop import stop_process
 
 #: the goal: each process grows less than this from the warm sample to the end, percent
 MAX_GROWTH_PCT = 10.0
@@ -182,8 +183,8 @@ def _count(sent_dir: Path, data: Path) -> dict:
 
 def _episode_id(tub: Path) -> str:
     try:
-        return protocol.episode_id_of(tub)
-    except protocol.ProtocolError:
+        return episode_id_of(tub)
+    except ProtocolError:
         return tub.name
 
 

@@ -77,7 +77,7 @@ def _broker_for(agent: str):
     refuse one."""
     if get_agent(agent).make_learner is None:
         return contextlib.nullcontext()
-    from ..brokers import EmbeddedBroker
+    from ..embedded_broker import EmbeddedBroker
 
     return EmbeddedBroker()
 

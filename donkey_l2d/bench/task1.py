@@ -1,7 +1,8 @@
 """``donkey-l2d bench task1``: L2D Task 1 (learn to steer) for agents x tracks x seeds.
 
-Each run is the real loop (``runner.run_loop``: embedded broker, trainer, a sim car through the
-donkeycar Vehicle, tubs over MQTT) until the first full episode or the budget. Per run it
+Each run is the real loop (``bench.loop.run_loop``: embedded broker, trainer, a sim car
+through the donkeycar Vehicle, tubs over MQTT) until the first full episode or the budget;
+:func:`run_cell` runs one (``bench learn`` is one cell, seed by seed). Per run it
 writes ``<out>/task1/runs/<agent>-track<T>-seed<S>.json`` (config, seed, versions, commit, the
 L2D counts, the return curve) and keeps the bulky run folder with the final policy
 (``policy.l2dw``, Task 2 evaluates it) under ``<work>/task1/``. A run whose JSON exists is
@@ -18,17 +19,91 @@ from __future__ import annotations
 import functools
 import json
 import shutil
+import warnings
 from pathlib import Path
 
 import numpy as np
 
-from ..runner import POLICY_FILE, LoopConfig, run_loop
 from ..sim.world import LOOKS
-from .learn import _seed_summary, _tick, mean_curve, plot_learning_curves
+from ..tasks import FULL_RETURN
+from .loop import POLICY_FILE, LoopConfig, LoopResult, run_loop
 from .meta import run_meta, write_json
 from .suite import RunKey, check_tracks, grid, pending
 
 TASK = "task1"
+CONTROL_HZ = 20.0  #: driving minutes = driving steps / 20 (L2D_FACTS), whatever the sim's clock
+
+
+def first_full(episodes: list[dict]) -> dict:
+    """The L2D counts before the first episode whose return reaches 1000 (None if none)."""
+    steps = disengagements = 0
+    for i, e in enumerate(episodes):
+        if e["return"] >= FULL_RETURN:
+            return {"steps": steps, "episodes": i, "disengagements": disengagements}
+        steps += e["steps"]
+        disengagements += bool(e["terminal"])
+    return {"steps": None, "episodes": None, "disengagements": None}
+
+
+def seed_summary(seed: int, result: LoopResult) -> dict:
+    eps = result.episodes
+    ff = first_full(eps)
+    cum = np.cumsum([e["steps"] for e in eps]).tolist()
+    split = {k: round(sum(e[k] or 0.0 for e in eps), 2)
+             for k in ("driving_s", "upload_s", "train_s", "waiting_s")}
+    return {"seed": seed, "episodes": len(eps), "driving_steps": int(cum[-1]) if cum else 0,
+            "steps_to_first_full": ff["steps"], "episodes_to_first_full": ff["episodes"],
+            "disengagements_to_first_full": ff["disengagements"],
+            "returns": [e["return"] for e in eps], "cumulative_steps": cum,
+            "wall_s": result.wall_s, "wall_split_s": split}
+
+
+def seed_curve(summary: dict, at_steps: np.ndarray) -> np.ndarray:
+    """The latest finished episode's return at each driving step of ``at_steps`` (NaN before
+    the first episode ends; the last return after the run stopped)."""
+    idx = np.searchsorted(np.array(summary["cumulative_steps"]), at_steps, side="right")
+    return np.array([np.nan] + summary["returns"], float)[idx]
+
+
+def mean_curve(per_seed: list[dict], points: int = 200):
+    """(driving minutes, mean, std) over seeds of the latest finished episode's return. A seed
+    that stopped (at its first full episode) holds its last return from then on: the run ends
+    because it succeeded, and its policy drives on as well as it last did."""
+    end = max(max(s["cumulative_steps"] or [1]) for s in per_seed)
+    at = np.linspace(0, end, points)
+    curves = np.array([seed_curve(s, at) for s in per_seed])
+    with warnings.catch_warnings():  # points before every seed's first episode
+        warnings.simplefilter("ignore", RuntimeWarning)
+        mean, std = np.nanmean(curves, axis=0), np.nanstd(curves, axis=0)
+    return at / CONTROL_HZ / 60.0, mean, std
+
+
+def plot_learning_curves(per_seed: list[dict], path: Path, title: str) -> Path:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7, 4.5), dpi=110)
+    for s in per_seed:
+        if not s["returns"]:
+            continue
+        x = np.array(s["cumulative_steps"]) / CONTROL_HZ / 60.0
+        ax.plot(x, s["returns"], lw=0.8, alpha=0.45, marker=".", ms=3, drawstyle="steps-post",
+                label=f"seed {s['seed']}")
+    if any(s["returns"] for s in per_seed):
+        minutes, m, sd = mean_curve(per_seed)
+        ax.plot(minutes, m, color="k", lw=2, label="mean over seeds")
+        ax.fill_between(minutes, m - sd, m + sd, color="k", alpha=0.12, label="±1 std")
+    ax.axhline(FULL_RETURN, color="green", ls="--", lw=1, label="full episode (3 laps)")
+    ax.set_xlabel("driving minutes (steps / 20 Hz)")
+    ax.set_ylabel("episode return")
+    ax.set_title(title)
+    ax.legend(fontsize=7, loc="lower right")
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+    return path
 
 
 def run_path(out: Path, key: RunKey) -> Path:
@@ -44,8 +119,6 @@ def run_task1(agents: list[str], tracks: list[str], seeds: int = 3, first_seed: 
               out: str | Path = "results", work: str | Path = "runs/bench",
               preset: str | None = None, progress: bool = True, log=print,
               threads: int | None = None, look: str = "room") -> dict:
-    from tqdm import tqdm
-
     check_tracks(tracks)
     if look not in LOOKS:
         raise ValueError(f"--look must be one of {', '.join(LOOKS)}, got {look!r}")
@@ -58,14 +131,8 @@ def run_task1(agents: list[str], tracks: list[str], seeds: int = 3, first_seed: 
         key = by_name[path.stem]
         wd = work_path(work, key)
         shutil.rmtree(wd, ignore_errors=True)  # an interrupted run starts over
-        cfg = LoopConfig(agent=key.agent, tracks=(key.track,), episodes=1_000_000,
-                         max_steps=max_steps, stop_at_full=True, seed=key.seed, preset=preset,
-                         max_wall_s=None if budget_min is None else budget_min * 60,
-                         threads=threads, look=look)
-        bar = tqdm(total=max_steps, desc=label, unit="step", disable=not progress, leave=True)
-        result = run_loop(cfg, wd, on_progress=functools.partial(_tick, bar))
-        bar.close()
-        summary = _seed_summary(key.seed, result)
+        result, summary = run_cell(key, wd, max_steps, budget_min=budget_min, preset=preset,
+                                   threads=threads, look=look, progress=progress, label=label)
         write_json(path, {"bench": TASK, "agent": key.agent, "track": key.track,
                           "seed": key.seed, "max_steps": max_steps, "budget_min": budget_min,
                           "preset": preset, "look": look, "config": result.config,
@@ -78,6 +145,25 @@ def run_task1(agents: list[str], tracks: list[str], seeds: int = 3, first_seed: 
             if got is not None else f"no full episode in {summary['driving_steps']} steps")
             + f"; {summary['wall_s']:.0f} s")
     return aggregate(out)
+
+
+def run_cell(key: RunKey, workdir: Path, max_steps: int, budget_min: float | None = None,
+             preset: str | None = None, threads: int | None = None, look: str = "room",
+             updates: int | None = None, progress: bool = True, label: str | None = None
+             ) -> tuple[LoopResult, dict]:
+    """One run of the grid: the real loop for one agent, track and seed until its first full
+    episode or the budget; (the loop's result, its L2D counts as :func:`seed_summary`)."""
+    from tqdm import tqdm
+
+    cfg = LoopConfig(agent=key.agent, tracks=(key.track,), episodes=1_000_000,
+                     max_steps=max_steps, stop_at_full=True, seed=key.seed, preset=preset,
+                     updates=updates, max_wall_s=None if budget_min is None else budget_min * 60,
+                     threads=threads, look=look)
+    bar = tqdm(total=max_steps, desc=label or key.name, unit="step", disable=not progress,
+               leave=True)
+    result = run_loop(cfg, workdir, on_progress=functools.partial(progress_tick, bar))
+    bar.close()
+    return result, seed_summary(key.seed, result)
 
 
 def require(out: Path, keys: list[RunKey], needed_by: str, hint: str) -> None:
@@ -175,3 +261,10 @@ def _figures(out: Path, runs: list[dict]) -> list[Path]:
                     f"{agent} on Track {track}: return vs driving time"))
     return paths
 
+
+def progress_tick(bar, steps: int, last: dict | None) -> None:
+    if steps > bar.n:
+        bar.update(min(steps, bar.total) - bar.n)
+    if last is not None and getattr(bar, "_l2d_last", None) != last["episode_id"]:
+        bar._l2d_last = last["episode_id"]
+        bar.set_postfix(ret=f"{last['return']:.0f}", v=last["policy_version"])

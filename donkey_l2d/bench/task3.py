@@ -24,10 +24,9 @@ from pathlib import Path
 
 import numpy as np
 
-from ..runner import POLICY_FILE, LoopConfig, converged, run_loop
 from . import task1
 from .evaluate import expert, lap_times, load_policy_file
-from .learn import _seed_summary, _tick
+from .loop import POLICY_FILE, LoopConfig, car_config, converged, run_loop
 from .meta import run_meta, write_json
 from .suite import RunKey, pending
 
@@ -103,12 +102,11 @@ def record_expert_tubs(car: Path, episodes: int, seed: int = 0, look: str = "roo
                        ) -> list[Path]:
     """The expert drives ``episodes`` Task 3 episodes through the car's own vehicle loop; the
     car records each as a donkeycar tub, as it would a person's driving."""
-    from ..runner import _CarSettings
     from ..vehicle import drive
 
-    settings = _CarSettings(LoopConfig(agent="expert", task="speed", seed=seed, look=look), 0,
-                            TRACK, "")
-    result = drive(settings, model="expert", episodes=episodes, car_path=car, quiet=True)
+    cfg = car_config(LoopConfig(agent="expert", task="speed", seed=seed, look=look), 0, TRACK,
+                     "", car)
+    result = drive(cfg, model="expert", episodes=episodes, car_path=car, quiet=True)
     if len(result.tubs) < episodes:
         raise RuntimeError(f"the expert drove {len(result.tubs)} of {episodes} episodes")
     return list(result.tubs)
@@ -131,11 +129,11 @@ def _agent_row(key: RunKey, work: Path, max_steps: int, budget_min: float | None
                      max_wall_s=None if budget_min is None else budget_min * 60,
                      threads=threads, look=look)
     bar = tqdm(total=max_steps, desc=f"task3 {key.name}", unit="step", disable=not progress)
-    result = run_loop(cfg, wd, on_progress=functools.partial(_tick, bar))
+    result = run_loop(cfg, wd, on_progress=functools.partial(task1.progress_tick, bar))
     bar.close()
     policy = load_policy_file(wd / POLICY_FILE, task="speed")
     return {"driver": key.agent, "seed": key.seed, "config": result.config,
-            "training": _seed_summary(key.seed, result),
+            "training": task1.seed_summary(key.seed, result),
             "laps_result": lap_times(policy, TRACK, laps=laps, look=look)}
 
 

@@ -18,10 +18,12 @@ from pathlib import Path
 
 import numpy as np
 
-from .. import protocol
-from ..brokers import EmbeddedBroker
+from ..embedded_broker import EmbeddedBroker
 from ..mqtt_client import make_client, parse_broker_url
 from ..parts.link import CarLink
+from ..protocol.topics import QOS, weights_topic
+from ..protocol.weights import pack_weights
+from ..tensor_spec import spec_of
 
 #: the car-side half of a paper-size Dreamer (L2D_FACTS): conv encoder 32-64-128-256 to 1024,
 #: GRU 200 with hidden 300 and a 30-d state, actor 4 x 300: ~1.67 M float32 parameters,
@@ -76,7 +78,7 @@ def _tensors(rng: np.random.Generator) -> dict[str, np.ndarray]:
 def bench_transfer(rounds: int = 30, broker: str | None = None) -> dict:
     rng = np.random.default_rng(0)
     tensors = _tensors(rng)
-    spec = protocol.spec_of(tensors)
+    spec = spec_of(tensors)
     if broker:
         server, url, kind = None, broker, "given"
     elif shutil.which("mosquitto"):
@@ -108,10 +110,10 @@ def bench_transfer(rounds: int = 30, broker: str | None = None) -> dict:
             for version in range(1, rounds + 1):
                 got.clear()
                 t0 = time.perf_counter()
-                msg = protocol.pack_weights(tensors, agent="bench", policy_version=version,
-                                            config_hash="bench")
+                msg = pack_weights(tensors, agent="bench", policy_version=version,
+                                   config_hash="bench")
                 pack.append(time.perf_counter() - t0)
-                trainer.publish(protocol.weights_topic("bench"), msg, qos=1, retain=True)
+                trainer.publish(weights_topic("bench"), msg, qos=QOS, retain=True)
                 if not got.wait(10):
                     raise RuntimeError(f"weights v{version} did not arrive within 10 s")
                 times.append(arrived[version] - t0)

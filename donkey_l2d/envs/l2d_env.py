@@ -1,32 +1,43 @@
 """The L2D car's MDP as a gymnasium environment, on the embedded simulator.
 
-The env is built from the SAME part classes the car runs (``donkey_l2d.vehicle``), with the
-car's default settings (:class:`~donkey_l2d.config.L2DSettings`), called in the car's order,
-so an RL library sees exactly what the car's policy sees and is paid exactly what the car pays.
-One ``step(action)`` is one 20 Hz control period of the car:
+The env drives the car's own step (:func:`donkey_l2d.vehicle.add_car_step`: the sim's camera
+and odometry, the disengagement detector, the episode manager, the PD speed controller, the
+safety gate and the sim's actuator in a donkeycar Vehicle, with the car's settings
+:class:`~donkey_l2d.config.L2DSettings`), with the env's action where the pilot acts, and runs
+the vehicle's loop one pass at a time. So an RL library sees exactly what the car's policy sees
+and is paid exactly what the car pays: a seed and a sequence of actions give the car's tub
+records (``tests/test_car_step_equivalence.py``). One ``step(action)`` is one 20 Hz control
+period of the car:
 
 1. ``action = (steering, speed)`` in [-1, 1]^2 (finite values outside are clipped, as the
    car's pilot part does); ``setpoint = task.speed_setpoint(speed)`` (Task 1 ignores the
    speed component and holds 0.5 m/s);
-2. ``throttle = PDSpeedController.run(setpoint, measured_speed)``, with the measured speed
-   of the observation the action was chosen on (on the car: odometry read in the same loop);
-3. ``SafetyGate.run(steering, throttle, driving=True, measured_speed)``;
-4. ``SimWorld.step(angle, throttle)`` (the car's actuators), then ``SimWorld.observe()``
-   (camera + T265-like odometry);
-5. ``DisengagementDetector.run(image)`` on the new frame (image only: no ground truth);
-6. ``reward = task.reward(measured_speed, disengaged)``; ``terminated = disengaged``;
-   ``truncated = steps >= max_episode_steps and not terminated``; also truncated, with reward
-   0, when the car has stood (measured speed < 0.05 m/s) for ``L2D_NOT_MOVING_STEPS`` steps
-   in a row, as on the car (``parts/episode.py``, :class:`MotionGuard`; the sim's odometry
-   never loses track, so the car's other truncation, odometry lost, does not arise).
+2. the rest of the car's loop: the PD speed controller (with the measured speed of the
+   observation the action was chosen on), the safety gate, and the sim's actuator, which
+   steps the world one control period;
+3. the next loop up to the pilot: camera, odometry, the detector on the new frame (image
+   only: no ground truth) and the episode manager, which pays the action:
+   ``reward = task.reward(measured_speed, disengaged)``; ``terminated = disengaged``;
+   ``truncated`` after ``max_episode_steps`` actions, or with reward 0 once the car has stood
+   (measured speed < 0.05 m/s) for ``L2D_NOT_MOVING_STEPS`` steps in a row
+   (``parts/episode.py``, :class:`MotionGuard`; the sim's odometry never loses track, so the
+   car's other truncation, odometry lost, does not arise).
 
-Reset is the car's start: the world is reset, ``warmup_steps`` periods of standing still,
-then the start check of the car: a start pose the detector reads as off track (the sim's glare
-lighting, 3 % of draws, can fool the fixed threshold) would end the episode at its first step
-whatever the policy did, so its conditions are redrawn, as the car's sim does and as an
-operator would; the reset ``info`` counts the redraws (``start_redraws``). Redraw k of a
-``reset(seed=s)`` uses the world seed ``s + k * RESTART_SEED_STRIDE``, so a seed still gives
-one start.
+Reset is the car's start (the episode manager's): the world is reset, then the car stands
+still for the start loop and ``warmup_steps`` more periods (the car's ``L2D_WARMUP_STEPS``),
+then the start check: a start pose the detector reads as off track (the sim's glare lighting,
+3 % of draws, can fool the fixed threshold) would end the episode at its first step whatever
+the policy did, so its conditions are redrawn, as the car's sim does and as an operator
+would; the reset ``info`` counts the redraws (``start_redraws``).
+
+Seeding is the car's ``SIM_SEED``: ``reset(seed=s)`` starts a new run, a new world seeded with
+s (lighting, trim, friction, sensor noise, control-period jitter and the floor all come from
+it; a full battery) and a new car step, so it gives the first episode of the car started
+with ``SIM_SEED = s``, and the same seed and actions give the same trajectory. An unseeded
+reset after an episode ended drives the car's next episode (its draws keyed by s and the
+world's reset count, ``SimWorld.reset``, whatever ran before; the battery keeps draining); one
+that cuts an episode short starts a new car step on the same world. The first reset of an
+unseeded env seeds from entropy.
 
 Step alignment is the car's (``parts/episode.py``): env step k applies the action chosen on
 observation o_k and returns o_{k+1} with the reward that action earned, i.e. the car's record
@@ -69,11 +80,11 @@ from gymnasium import spaces
 
 from .. import channels as ch
 from ..config import L2DSettings
-from ..parts.disengagement import dark_fraction
-from ..parts.episode import START_DRAWS, MotionGuard, camera_problem
+from ..safe_stop import new_safe_vehicle
 from ..sim.camera import CameraModel
-from ..sim.world import Observation, SimConfig, SimWorld, Truth
+from ..sim.world import SimConfig, SimWorld, Truth
 from ..tasks import MAX_EPISODE_STEPS, Preprocess, Task, get_task
+from ..vehicle import CarStep, add_car_step
 
 #: info keys (the car's channel names, see the module docstring)
 INFO_STEP = ch.EPISODE_STEP
@@ -85,8 +96,6 @@ INFO_THROTTLE = ch.THROTTLE
 INFO_TRUTH = "truth"
 #: reset info only: start conditions redrawn because the detector read the start as off track
 INFO_START_REDRAWS = "start_redraws"
-#: world seed step between a seeded reset's redrawn starts (far from other episodes' seeds)
-RESTART_SEED_STRIDE = 100_003
 
 FIXED_TRACKS = ("1", "2", "3")
 RANDOM_TRACK = "random"
@@ -122,6 +131,31 @@ def truth_info(t: Truth) -> dict[str, Any]:
             "off_track": t.off_track, "lateral": t.lateral, "speed": t.speed}
 
 
+class _EnvAction:
+    """Part in the pilot's place: the env's action, taken as the pilot part takes a policy's
+    (steering clipped to [-1, 1], the speed component through the task's set-point), and
+    straight and stopped outside DRIVING, as the pilot."""
+
+    def __init__(self, task: Task) -> None:
+        self.task = task
+        self.action = (0.0, 0.0)  #: (steering, speed) of the step being run
+
+    def run(self, image, speed, driving) -> tuple[float, float, int]:
+        if not driving or image is None:
+            return 0.0, 0.0, 0
+        steering, speed_action = self.action
+        return min(max(steering, -1.0), 1.0), self.task.speed_setpoint(speed_action), 0
+
+
+def _run_parts(vehicle, entries: list) -> None:
+    """One stretch of the vehicle's loop, through donkeycar's own ``update_parts``."""
+    vehicle.parts, whole = entries, vehicle.parts
+    try:
+        vehicle.update_parts()
+    finally:
+        vehicle.parts = whole
+
+
 class L2DEnv(gym.Env):
     """The L2D MDP on the simulator; see the module docstring for the exact step.
 
@@ -134,21 +168,15 @@ class L2DEnv(gym.Env):
             :class:`~donkey_l2d.tasks.Task`.
         max_episode_steps: time limit in actions (>= 1; L2D: 1000); ends ``truncated``.
         include_view: add the (1, 40, 40) grayscale ``view`` to the observation.
-        warmup_steps: control periods of standing still (throttle 0) after each reset, as the
-            car does before an episode (20 on the car; not steps of the episode).
+        warmup_steps: control periods of standing still (throttle 0) after each reset's start
+            loop, as the car does before an episode (20 on the car; not steps of the episode).
         render_mode: ``None`` or ``"rgb_array"`` (``render()`` returns the latest frame).
         track_seed: with ``track="random"``, fix the random track (an int >= 0).
-        sim_config: the world's variation (lighting, noise, jitter, width; ``seed`` seeds the
-            floor texture of a fixed track); its ``track`` is replaced by ``track``.
-        settings: the car's settings for the PD controller, safety gate and detector
-            (default: the car's defaults).
-
-    Seeding: ``reset(seed=s)`` seeds the env's ``np_random`` and re-seeds the world with s
-    (lighting, trim, friction, sensor noise and control-period jitter all come from the
-    world's generator) and fits a fresh car battery, so the same seed and the same actions
-    give the same trajectory. An unseeded reset continues the streams and keeps the battery
-    draining across episodes, as on a real run; the first reset of an unseeded env seeds the
-    world from entropy.
+        sim_config: the world's variation (lighting, noise, jitter, width, look); its
+            ``track`` is replaced by ``track`` and its ``seed`` by the reset's seed.
+        settings: the car's settings for the PD controller, safety gate, detector and the
+            not-moving rule (default: the car's defaults); ``warmup_steps`` and
+            ``max_episode_steps`` replace its warm-up and time limit.
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 20}
@@ -169,21 +197,34 @@ class L2DEnv(gym.Env):
         self.include_view = bool(include_view)
         self.settings = settings if settings is not None else L2DSettings()
         self.settings.check()
+        # the env's own limits may exceed the car's (lap-time runs drive 4000 steps)
+        self._car_settings = replace(self.settings, L2D_WARMUP_STEPS=self.warmup_steps,
+                                     L2D_MAX_EPISODE_STEPS=self.max_episode_steps)
         self._sim_config = sim_config if sim_config is not None else SimConfig()
-        self.pd, self.gate, self.detector = self.settings.control_parts()
-        self.guard = MotionGuard(self.settings.L2D_ODOMETRY_LOST_STEPS,
-                                 self.settings.L2D_NOT_MOVING_STEPS)
         self.preprocess = Preprocess()
         self.action_space = spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)
         self.observation_space = self._make_observation_space()
         #: the simulated world (None until the first reset for a per-reset random track)
         self.world: SimWorld | None = None
-        if self.track != RANDOM_TRACK or self.track_seed is not None:
-            self.world = self._new_world()
+        if not self._track_per_reset:
+            self.world = self._new_world(self._sim_config.seed)
+        #: the car step the env drives (None until the first reset)
+        self.car: CarStep | None = None
         self.steps = 0  #: actions taken this episode
-        self._obs: Observation | None = None
         self._ended = True
         self._started = False
+        self._sense: list = []  #: the loop's parts up to the pilot ...
+        self._act: list = []  #: ... and from the pilot on
+        self._act_pending = False  #: the current loop's second stretch has not run yet
+
+    @property
+    def _track_per_reset(self) -> bool:
+        return self.track == RANDOM_TRACK and self.track_seed is None
+
+    @property
+    def detector(self):
+        """The car step's disengagement detector (None before the first reset)."""
+        return self.car.detector if self.car is not None else None
 
     def _make_observation_space(self) -> spaces.Dict:
         cam = CameraModel()
@@ -194,11 +235,12 @@ class L2DEnv(gym.Env):
             obs["view"] = spaces.Box(0, 255, (1, size, size), np.uint8)  # channel first
         return spaces.Dict(obs)
 
-    def _new_world(self, track_seed: int | None = None) -> SimWorld:
+    def _new_world(self, seed: int, track_seed: int | None = None) -> SimWorld:
+        """The world the car builds with ``SIM_SEED = seed``."""
         if self.track != RANDOM_TRACK:
-            return SimWorld(replace(self._sim_config, track=self.track))
+            return SimWorld(replace(self._sim_config, track=self.track, seed=seed))
         ts = self.track_seed if track_seed is None else track_seed
-        return SimWorld(replace(self._sim_config, track=f"{RANDOM_TRACK}:{ts}", seed=ts))
+        return SimWorld(replace(self._sim_config, track=f"{RANDOM_TRACK}:{ts}", seed=seed))
 
     # --- gymnasium API -------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None
@@ -206,88 +248,75 @@ class L2DEnv(gym.Env):
         super().reset(seed=seed)
         if options:
             raise ValueError(f"L2DEnv.reset: no options are supported, got {options!r}")
-        new_run = seed is not None or not self._started
-        world_seed = seed
-        if world_seed is None and not self._started:
-            world_seed = int(self.np_random.integers(2**63))
+        if seed is not None or not self._started or self._track_per_reset:
+            self.world, self.car = self._next_world(seed), None
+        if self.car is None or not self._ended:  # a new world, or an episode cut short
+            self.car = self._new_car()
         self._started = True
-        world = self._world_for_episode(new_run)
-        obs, frac, redraws = self._start(world, world_seed, new_run)
-        self._obs, self._ended, self.steps = obs, False, 0
-        info = self._info(-1, frac, 0.0, 0.0, 0.0)
-        info[INFO_START_REDRAWS] = redraws
-        return self._observation(obs), info
+        self._drive_to_first_step()
+        self._ended, self.steps = False, 0
+        info = self._info(-1)
+        info[INFO_START_REDRAWS] = self.car.manager.start_redraws
+        return self._observation(), info
 
-    def _start(self, world: SimWorld, seed: int | None, new_run: bool
-               ) -> tuple[Observation, float, int]:
-        """(observation, dark fraction, redraws) of a start the detector reads as on track
-        (the module docstring says why and how it redraws)."""
-        for k in range(START_DRAWS):
-            obs = world.reset(seed=None if seed is None else seed + k * RESTART_SEED_STRIDE)
-            if new_run:
-                world.car.replace_battery()
-            self.pd.reset()
-            self.detector.reset()
-            self.guard.reset()
-            for _ in range(self.warmup_steps):
-                obs = self._stand_still(obs)
-            frac = dark_fraction(obs.image, self.detector.roi, self.detector.dark_level)
-            if camera_problem(self.detector.disengaged, frac,
-                              self.detector.min_dark_fraction) is None:
-                return obs, frac, k
-        raise RuntimeError(f"L2DEnv.reset: the detector reads off track at the start pose in "
-                           f"{START_DRAWS} lighting draws (seed {seed}): check the detector "
-                           "settings")
+    def _next_world(self, seed: int | None) -> SimWorld:
+        """A new run's world (``seed``; the first unseeded reset draws one), or a random
+        track's next one, which keeps the run's battery."""
+        new_run = seed is not None or not self._started
+        if seed is None:
+            seed = int(self.np_random.integers(2**63))
+        if not self._track_per_reset:
+            return self._new_world(seed)
+        world = self._new_world(seed, int(self.np_random.integers(_TRACK_SEED_RANGE)))
+        if not new_run and self.world is not None:
+            world.car.battery_used_s = self.world.car.battery_used_s
+        return world
 
-    def _world_for_episode(self, new_run: bool) -> SimWorld:
-        if self.track == RANDOM_TRACK and self.track_seed is None:
-            old = self.world
-            self.world = self._new_world(int(self.np_random.integers(_TRACK_SEED_RANGE)))
-            if old is not None and not new_run:  # the battery persists across a run
-                self.world.car.battery_used_s = old.car.battery_used_s
-        assert self.world is not None
-        return self.world
+    def _new_car(self) -> CarStep:
+        """The car's step on the env's world, with the env's action where the pilot acts."""
+        veh = new_safe_vehicle()
+        car = add_car_step(veh, self._car_settings, None, _EnvAction(self.task), self.task,
+                           world=self.world)
+        pilot_at = next(i for i, e in enumerate(veh.parts) if e["part"] is car.driver)
+        self._sense, self._act = veh.parts[:pilot_at], veh.parts[pilot_at:]
+        self._act_pending = False
+        return car
 
-    def _stand_still(self, obs: Observation) -> Observation:
-        """One warm-up period as on the car: no set-point, throttle gated off."""
-        throttle = self.pd.run(0.0, obs.speed)
-        angle, throttle = self.gate.run(0.0, throttle, False, obs.speed)
-        self.world.step(angle, throttle)
-        obs = self.world.observe()
-        self.detector.run(obs.image)
-        return obs
+    def _drive_to_first_step(self) -> None:
+        """Run the car's loops (the start, the warm-up standing still, the start check) until
+        the manager's first driving step: its frame is the first observation."""
+        veh = self.car.vehicle
+        while True:
+            if self._act_pending:
+                _run_parts(veh, self._act)
+            _run_parts(veh, self._sense)
+            self._act_pending = True
+            if veh.mem[ch.EPISODE_DRIVING]:
+                return
 
     def step(self, action: Any) -> tuple[dict[str, np.ndarray], float, bool, bool,
                                          dict[str, Any]]:
-        if self._obs is None or self._ended:
+        if self.car is None or self._ended:
             raise RuntimeError("L2DEnv.step: call reset() first (no episode is running"
-                               + (": the last one ended)" if self._obs is not None else ")"))
-        steering, speed_action = self._check_action(action)
-        measured = self._obs.speed
-        setpoint = self.task.speed_setpoint(speed_action)  # PilotPart: steering clipped
-        throttle = self.pd.run(setpoint, measured)
-        angle, throttle = self.gate.run(min(max(steering, -1.0), 1.0), throttle, True,
-                                        measured)
-        self.world.step(angle, throttle)
-        obs = self.world.observe()
-        disengaged, frac = self.detector.run(obs.image)
+                               + (": the last one ended)" if self.car is not None else ")"))
+        self.car.driver.action = self._check_action(action)
+        veh = self.car.vehicle
+        _run_parts(veh, self._act)
+        _run_parts(veh, self._sense)
         k, self.steps = self.steps, self.steps + 1
-        terminated = bool(disengaged)
-        standing = self.guard.update(obs.speed, None) is not None and not terminated
-        reward = 0.0 if standing else self.task.reward(obs.speed, disengaged)
-        truncated = not terminated and (standing or self.steps >= self.max_episode_steps)
-        self._obs, self._ended = obs, terminated or truncated
-        return (self._observation(obs), float(reward), terminated, truncated,
-                self._info(k, frac, setpoint, angle, throttle))
+        terminated, truncated = bool(veh.mem[ch.TERMINAL]), bool(veh.mem[ch.TRUNCATED])
+        self._ended = terminated or truncated
+        return (self._observation(), float(veh.mem[ch.REWARD]), terminated, truncated,
+                self._info(k))
 
     def render(self) -> np.ndarray | None:
         """The latest camera frame (a copy) for ``render_mode="rgb_array"``, else None."""
         if self.render_mode is None:
             gym.logger.warn("L2DEnv.render: render_mode is None; pass render_mode='rgb_array'")
             return None
-        if self._obs is None:
+        if self.car is None:
             raise RuntimeError("L2DEnv.render: call reset() first")
-        return self._obs.image.copy()
+        return self.car.vehicle.mem[ch.CAM_IMAGE].copy()
 
     # --- helpers -------------------------------------------------------------------------
     @staticmethod
@@ -307,15 +336,17 @@ class L2DEnv(gym.Env):
                              "would zero the throttle; the env refuses instead.)")
         return steering, speed
 
-    def _observation(self, obs: Observation) -> dict[str, np.ndarray]:
-        speed = min(obs.speed, SPEED_HIGH)  # a guard: never reached (see SPEED_HIGH)
-        out = {"image": obs.image, "speed": np.array([speed], dtype=np.float32)}
+    def _observation(self) -> dict[str, np.ndarray]:
+        mem = self.car.vehicle.mem
+        image = mem[ch.CAM_IMAGE]
+        speed = min(mem[ch.SPEED], SPEED_HIGH)  # a guard: never reached (see SPEED_HIGH)
+        out = {"image": image, "speed": np.array([speed], dtype=np.float32)}
         if self.include_view:
-            out["view"] = self.preprocess(obs.image)[None]  # (1, 40, 40)
+            out["view"] = self.preprocess(image)[None]  # (1, 40, 40)
         return out
 
-    def _info(self, k: int, frac: float, setpoint: float, angle: float, throttle: float
-              ) -> dict[str, Any]:
-        return {INFO_STEP: k, INFO_DARK_FRACTION: float(frac), INFO_SPEED_SETPOINT: setpoint,
-                INFO_ANGLE: angle, INFO_THROTTLE: throttle,
-                INFO_TRUTH: truth_info(self.world.truth)}
+    def _info(self, k: int) -> dict[str, Any]:
+        mem = self.car.vehicle.mem
+        return {INFO_STEP: k, INFO_DARK_FRACTION: float(mem[ch.DARK_FRACTION]),
+                INFO_SPEED_SETPOINT: mem[ch.PILOT_SPEED], INFO_ANGLE: mem[ch.ANGLE],
+                INFO_THROTTLE: mem[ch.THROTTLE], INFO_TRUTH: truth_info(self.world.truth)}

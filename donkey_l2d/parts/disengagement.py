@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import math
 import os
-from typing import Any
+from typing import Any, TypedDict
 
 import cv2
 import numpy as np
@@ -103,7 +103,9 @@ def _dark_fraction(image: np.ndarray, roi: tuple[int, int], dark_level: int) -> 
                          f"{h}x{w} frame")
     strip = image[h - rows:, margin:w - margin]
     top = dark_level - 1  # inRange bounds are inclusive: dark = 0 <= value <= level - 1
-    dark = cv2.countNonZero(cv2.inRange(strip, (0, 0, 0), (top, top, top)))
+    # cv2's stubs type the bounds as arrays only; OpenCV also takes a Scalar (a tuple)
+    mask = cv2.inRange(strip, (0, 0, 0), (top, top, top))  # type: ignore[call-overload]
+    dark = cv2.countNonZero(mask)
     return dark / (strip.shape[0] * strip.shape[1])
 
 
@@ -170,7 +172,7 @@ class DisengagementDetector:
 
 
 # --- calibration ---------------------------------------------------------------------------
-def _load_frame(tub, record: dict, key: str) -> np.ndarray | None:
+def _load_frame(tub_path: str | os.PathLike, record: dict, key: str) -> np.ndarray | None:
     """A record's image as RGB uint8. donkeycar's Tub stores ``image_array`` inputs as JPEG
     files under ``<tub>/images`` and its iterator yields the file name; accept an array too."""
     value = record.get(key)
@@ -180,7 +182,7 @@ def _load_frame(tub, record: dict, key: str) -> np.ndarray | None:
         return value
     from PIL import Image
 
-    with Image.open(os.path.join(tub.images_base_path, value)) as img:
+    with Image.open(os.path.join(tub_path, "images", value)) as img:
         return np.asarray(img.convert("RGB"))
 
 
@@ -211,48 +213,57 @@ def suggest_min_dark_fraction(fractions: np.ndarray, low_percentile: float = 1.0
 MIN_USEFUL_THRESHOLD = 0.02
 
 
+class Calibration(TypedDict):
+    """What :func:`calibrate_detector` found; a plain dict, so it prints and saves as JSON."""
+
+    tub: str
+    records: int  #: frames read (records with an image)
+    roi: list[int]
+    dark_level: int
+    percentiles: dict[str, float]  #: "p0" ... "p100" of the dark fraction
+    mean: float
+    current_threshold: float
+    below_current: int  #: frames the current threshold would call off-track
+    low_percentile: float
+    suggested_min_dark_fraction: float
+    warnings: list[str]
+    plot: str | None  #: the plot's path, when one was asked for
+
+
 def calibrate_detector(tub_path: str | os.PathLike, out_png: str | os.PathLike | None = None,
                        roi: tuple[int, int] = DEFAULT_ROI,
                        dark_level: int = DEFAULT_DARK_LEVEL,
                        min_dark_fraction: float = DEFAULT_MIN_DARK_FRACTION,
                        image_key: str = "cam/image_array", low_percentile: float = 1.0,
-                       verbose: bool = True) -> dict:
+                       verbose: bool = True) -> Calibration:
     """Dark fraction of every frame of a Tub recorded ON the track (drive a few clean laps).
 
-    Returns ``{"records", "percentiles" {p0, p1, p5, p50, p95, p100}, "mean",
-    "current_threshold", "below_current" (frames the current threshold would call off-track),
-    "suggested_min_dark_fraction", ...}`` and, with ``out_png``, writes a plot of the dark
+    Returns a :class:`Calibration` and, with ``out_png``, writes a plot of the dark
     fraction over the record index with the current and suggested thresholds. A tub that
     also holds off-track frames still plots usefully, but then set ``low_percentile`` low
     enough (or trim the tub) that the suggestion reflects on-track frames.
     """
-    from .._donkeycar import import_donkeycar
+    from ..tubs import read_tub, require_tub
 
     roi = _check_roi(roi)
     dark_level = _check_dark_level(dark_level)
     if not 0.0 <= low_percentile <= 100.0:
         raise ValueError(f"low_percentile must be in [0, 100], got {low_percentile!r}")
-    if not os.path.isfile(os.path.join(tub_path, "manifest.json")):
-        raise ValueError(f"{os.fspath(tub_path)!r} is not a donkeycar tub (no manifest.json)")
-    import_donkeycar()
-    from donkeycar.parts.tub_v2 import Tub
-
-    tub = Tub(os.fspath(tub_path), read_only=True)
-    try:
-        idx, fracs = [], []
-        for rec in tub:
-            img = _load_frame(tub, rec, image_key)
-            if img is None:
-                continue
-            idx.append(int(rec.get("_index", len(idx))))
-            fracs.append(dark_fraction(img, roi, dark_level))
-    finally:
-        tub.close()
+    require_tub(tub_path)
+    records, _ = read_tub(tub_path)
+    idx: list[int] = []
+    fracs: list[float] = []
+    for rec in records:
+        img = _load_frame(tub_path, rec, image_key)
+        if img is None:
+            continue
+        idx.append(int(rec.get("_index", len(idx))))
+        fracs.append(dark_fraction(img, roi, dark_level))
     if not fracs:
         raise ValueError(f"tub {os.fspath(tub_path)!r} has no records with {image_key!r}")
     f = np.asarray(fracs)
     pct = {f"p{p:g}": round(float(np.percentile(f, p)), 4) for p in (0, 1, 5, 50, 95, 100)}
-    result = {
+    result: Calibration = {
         "tub": os.fspath(tub_path), "records": int(f.size), "roi": list(roi),
         "dark_level": dark_level, "percentiles": pct, "mean": round(float(f.mean()), 4),
         "current_threshold": float(min_dark_fraction),
@@ -284,7 +295,7 @@ def calibrate_detector(tub_path: str | os.PathLike, out_png: str | os.PathLike |
     return result
 
 
-def _plot_calibration(idx: np.ndarray, f: np.ndarray, result: dict,
+def _plot_calibration(idx: np.ndarray, f: np.ndarray, result: Calibration,
                       out_png: str | os.PathLike) -> str:
     import matplotlib
 

@@ -27,6 +27,7 @@ import uuid
 from collections.abc import Callable
 from dataclasses import dataclass
 
+from ..episode_state import State
 from ..tasks import MAX_EPISODE_STEPS, Task, get_task
 from .disengagement import DEFAULT_MIN_DARK_FRACTION
 
@@ -38,15 +39,6 @@ NOT_MOVING_SPEED = 0.05
 #: lighting draws the sim tries for one start: glare (3 % of draws) only sometimes fools the
 #: detector at the start pose, so this many failures in a row mean its settings are wrong
 START_DRAWS = 5
-
-
-class State(enum.StrEnum):
-    WAITING_WEIGHTS = "waiting_weights"  #: the policy has no weights yet
-    READY = "ready"  #: car at the start, waiting for the start signal (auto in the sim)
-    WARMUP = "warmup"  #: standing still while sensors settle; not recorded
-    DRIVING = "driving"
-    ENDED = "ended"  #: one loop: the recorder closes the episode
-    UPLOADING = "uploading"  #: the episode is handed to the link (non-blocking)
 
 
 class EndReason(enum.StrEnum):
@@ -131,6 +123,7 @@ class MotionGuard:
             self.lost += 1
             return EndReason.ODOMETRY_LOST if self.lost >= self.lost_steps else None
         self.lost = 0
+        assert speed is not None, "odometry_lost() holds for a None speed"
         self.still = self.still + 1 if speed < NOT_MOVING_SPEED else 0
         return EndReason.NOT_MOVING if self.still >= self.still_steps else None
 
@@ -308,6 +301,7 @@ class EpisodeManager:
         elif reason is not None or self.guard.lost:
             reward = 0.0  # nothing measured that the car drove this step
         else:
+            assert speed is not None, "the guard counts a None speed as lost"
             reward = self.task.reward(speed, False)
         if reason is None and self.step >= self.max_steps:
             reason = EndReason.TIME_LIMIT

@@ -17,9 +17,14 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
-from .. import protocol
 from ..agents.canary import WeightsCanaryError
 from ..mqtt_client import login_refusal, make_client, parse_broker_url
+from ..protocol.episode_archive import pack_episode
+from ..protocol.framing import Limits, ProtocolError
+from ..protocol.messages import Ack, Status
+from ..protocol.topics import QOS, ack_topic, episodes_topic, status_topic, weights_topic
+from ..protocol.weights import WeightsHeader, unpack_weights
+from ..tubs import episode_id_of, model_of, policy_version_of
 
 logger = logging.getLogger(__name__)
 
@@ -44,7 +49,7 @@ class CarLink:
     def __init__(self, broker_url: str, car_id: str, data_dir: str | Path, agent: str,
                  spec: dict, on_weights: Callable[[dict, int, str], None] | None = None,
                  username: str | None = None, password: str | None = None,
-                 tls_ca: str | None = None, limits: protocol.Limits | None = None,
+                 tls_ca: str | None = None, limits: Limits | None = None,
                  resend_after_s: float = 30.0, flush_timeout_s: float = 10.0,
                  models_dir: str | Path | None = None,
                  canary: Callable[[dict, int], None] | None = None) -> None:
@@ -54,7 +59,7 @@ class CarLink:
         self.agent = agent
         self.spec = spec
         self.on_weights = on_weights
-        self.limits = limits or protocol.Limits()
+        self.limits = limits or Limits()
         self.resend_after_s = resend_after_s
         self.flush_timeout_s = flush_timeout_s
         self.models_dir = Path(models_dir) if models_dir else None
@@ -74,8 +79,8 @@ class CarLink:
         self._stop = threading.Event()
         self.client = make_client(self.url, client_id=f"l2d-car-{car_id}", username=username,
                                   password=password, tls_ca=tls_ca)
-        offline = protocol.Status(role="car", state="offline", car_id=car_id).encode()
-        self.client.will_set(protocol.status_topic(car_id), offline, qos=1, retain=True)
+        offline = Status(role="car", state="offline", car_id=car_id).encode()
+        self.client.will_set(status_topic(car_id), offline, qos=QOS, retain=True)
         self.client.on_connect = self._on_connect
         self.client.on_disconnect = lambda *a, **k: self.connected.clear()
         self.client.on_message = self._on_message
@@ -93,12 +98,12 @@ class CarLink:
         for tub in sorted(self.data_dir.glob("episode-*")):
             if not (tub / ACKED).exists() and not (tub / REJECTED).exists():
                 try:
-                    model = protocol.model_of(tub)
+                    model = model_of(tub)
                     if model != self.agent:
                         foreign[str(model)] = foreign.get(str(model), 0) + 1
                         continue
                     self.submit(tub)
-                except protocol.ProtocolError as e:
+                except ProtocolError as e:
                     logger.warning("cannot send %s: %s", tub.name, e.reason)
         if foreign:
             counts = ", ".join(f"{n} by {model}" for model, n in sorted(foreign.items()))
@@ -108,8 +113,8 @@ class CarLink:
 
     def submit(self, tub: Path, policy_version: int | None = None) -> str:
         """Queue a finished episode tub for upload (returns at once); its episode id."""
-        eid = protocol.episode_id_of(tub)
-        version = policy_version if policy_version is not None else protocol.policy_version_of(tub)
+        eid = episode_id_of(tub)
+        version = policy_version if policy_version is not None else policy_version_of(tub)
         with self._lock:
             self._pending[eid] = (Path(tub), version)
             self._submitted.setdefault(eid, time.monotonic())
@@ -130,13 +135,13 @@ class CarLink:
                        if now - self._sent_at.get(eid, -1e9) > self.resend_after_s]
             for eid, tub, version in due:
                 try:
-                    msg = protocol.pack_episode(tub, car_id=self.car_id, agent=self.agent,
-                                                policy_version=version, limits=self.limits)
-                except protocol.ProtocolError as e:
+                    msg = pack_episode(tub, car_id=self.car_id, agent=self.agent,
+                                       policy_version=version, limits=self.limits)
+                except ProtocolError as e:
                     logger.error("episode %s cannot be sent: %s", tub.name, e.reason)
                     self._mark(eid, REJECTED)
                     continue
-                self.client.publish(protocol.episodes_topic(self.car_id), msg, qos=1)
+                self.client.publish(episodes_topic(self.car_id), msg, qos=QOS)
                 self._sent_at[eid] = now
 
     def _mark(self, eid: str, marker: str) -> None:
@@ -154,10 +159,10 @@ class CarLink:
             self._on_refused(reason_code)
             return
         self.refused = None
-        client.subscribe([(protocol.weights_topic(self.car_id), 1),
-                          (protocol.ack_topic(self.car_id), 1)])
-        online = protocol.Status(role="car", state="online", car_id=self.car_id).encode()
-        client.publish(protocol.status_topic(self.car_id), online, qos=1, retain=True)
+        client.subscribe([(weights_topic(self.car_id), QOS),
+                          (ack_topic(self.car_id), QOS)])
+        online = Status(role="car", state="online", car_id=self.car_id).encode()
+        client.publish(status_topic(self.car_id), online, qos=QOS, retain=True)
         with self._lock:  # whatever was in flight may be lost with the old connection
             self._sent_at.clear()
         self.connected.set()
@@ -175,15 +180,15 @@ class CarLink:
                             "L2D_BROKER_PASSWORD_FILE")
 
     def _on_message(self, client, userdata, msg) -> None:
-        if msg.topic == protocol.ack_topic(self.car_id):
+        if msg.topic == ack_topic(self.car_id):
             self._on_ack(bytes(msg.payload))
-        elif msg.topic == protocol.weights_topic(self.car_id):
+        elif msg.topic == weights_topic(self.car_id):
             self._on_weights(bytes(msg.payload))
 
     def _on_ack(self, payload: bytes) -> None:
         try:
-            ack = protocol.Ack.decode(payload)
-        except protocol.ProtocolError as e:
+            ack = Ack.decode(payload)
+        except ProtocolError as e:
             logger.warning("ignored a bad ack: %s", e.reason)
             return
         if ack.status in ("stored", "duplicate"):
@@ -196,10 +201,10 @@ class CarLink:
 
     def _on_weights(self, payload: bytes) -> None:
         try:
-            header, tensors = protocol.unpack_weights(payload, expected_agent=self.agent,
-                                                      expected_spec=self.spec,
-                                                      limits=self.limits)
-        except protocol.ProtocolError as e:
+            header, tensors = unpack_weights(payload, expected_agent=self.agent,
+                                             expected_spec=self.spec,
+                                             limits=self.limits)
+        except ProtocolError as e:
             self._reject_weights(e.reason)
             return
         if not self._is_news(header):
@@ -221,7 +226,7 @@ class CarLink:
         self.rejected_weights += 1
         logger.error("refused weights: %s (the current policy keeps driving)", reason)
 
-    def _is_news(self, header: protocol.WeightsHeader) -> bool:
+    def _is_news(self, header: WeightsHeader) -> bool:
         """Newer within the run held, or of another run whatever its version: a trainer
         restarted on a new data dir is taken at its v0, and one message with a huge version
         pins the car only until weights of another run come."""
@@ -273,9 +278,9 @@ class CarLink:
         while self.pending and self.connected.is_set() and time.monotonic() < deadline:
             time.sleep(0.05)
         self._stop.set()
-        offline = protocol.Status(role="car", state="offline", car_id=self.car_id).encode()
+        offline = Status(role="car", state="offline", car_id=self.car_id).encode()
         if self.connected.is_set():
-            self.client.publish(protocol.status_topic(self.car_id), offline, qos=1,
+            self.client.publish(status_topic(self.car_id), offline, qos=QOS,
                                 retain=True).wait_for_publish(timeout=2.0)
         self.client.disconnect()
         self.client.loop_stop()

@@ -34,7 +34,7 @@ START_YAW = math.pi / 2
 
 NAN = float("nan")
 
-ODOMETRY_KINDS = ("t265", "wheel", "sim")
+ODOMETRY_KINDS = ("t265", "wheel")
 
 #: Static steering map of the real car (L2D_FACTS, "The real car, measured"):
 #: curvature = c - A * tanh((u - u0) / w) [1/m], positive u = right turn; u0 is the trim.
@@ -537,23 +537,13 @@ class WheelOdometry:
 # --- factory -------------------------------------------------------------------------------
 
 def make_odometry(kind: str, **kwargs: Any) -> Any:
-    """The odometry part for ``kind`` ("t265", "wheel" or "sim"); kwargs go to its constructor.
-
-    ``"sim"`` needs ``world=SimWorld(...)``. The sim is imported only here, so a car build
-    never loads it. Add ``T265Odometry`` to the vehicle with ``threaded=True``.
+    """The odometry part for the car's ``L2D_ODOMETRY`` ("t265" or "wheel"); kwargs go to its
+    constructor. The sim's odometry is ``donkey_l2d.sim.parts.SimOdometry``: the car side
+    never imports the sim. Add ``T265Odometry`` to the vehicle with ``threaded=True``.
     """
     name = kind.strip().lower() if isinstance(kind, str) else kind
     if name == "t265":
         return T265Odometry(**kwargs)
     if name == "wheel":
         return WheelOdometry(**kwargs)
-    if name == "sim":
-        world = kwargs.pop("world", None)
-        if world is None:
-            raise ValueError("make_odometry('sim') needs world=SimWorld(...)")
-        if kwargs:
-            raise TypeError(f"make_odometry('sim') takes only world=, got {sorted(kwargs)}")
-        from donkey_l2d.sim.parts import SimOdometry
-
-        return SimOdometry(world)
     raise ValueError(f"unknown odometry kind {kind!r}; choose one of: {', '.join(ODOMETRY_KINDS)}")

@@ -8,6 +8,7 @@ import threading
 
 import numpy as np
 
+from ..agents.base import Policy, PolicyState, TrainablePolicy
 from ..tasks import Task
 
 logger = logging.getLogger(__name__)
@@ -16,21 +17,23 @@ logger = logging.getLogger(__name__)
 class PilotPart:
     """Part: ``run(image, speed, driving) -> (angle, speed_setpoint, policy_version)``.
 
-    Outside DRIVING it outputs straight and zero speed, and it resets the policy when an
-    episode begins. ``offer(policy)`` (from any thread, e.g. the network link) queues a new
-    policy; it takes over at the next episode start, never mid-episode.
+    Outside DRIVING it outputs straight and zero speed. It holds the policy's recurrent
+    state: a fresh ``initial_state()`` when an episode begins, then what each ``act``
+    returns. ``offer(policy)`` (from any thread, e.g. the network link) queues a new policy;
+    it takes over at the next episode start, never mid-episode.
     """
 
-    def __init__(self, policy, task: Task) -> None:
+    def __init__(self, policy: Policy, task: Task) -> None:
         self.policy = policy
         self.task = task
         self.run_id = ""  #: the trainer run of the weights it drives ("": none known)
-        self._next = None
-        self._next_weights = None
+        self._next: Policy | None = None
+        self._next_weights: tuple[dict, int, str] | None = None
         self._lock = threading.Lock()
         self._was_driving = False
+        self._state: PolicyState = None  #: the policy's, within the episode being driven
 
-    def offer(self, policy) -> None:
+    def offer(self, policy: Policy) -> None:
         """Queue a whole new policy object for the next episode."""
         with self._lock:
             self._next = policy
@@ -63,10 +66,12 @@ class PilotPart:
                 self.policy, self._next, self.run_id = self._next, None, ""
             if self._next_weights is not None:
                 tensors, version, self.run_id = self._next_weights
+                if not isinstance(self.policy, TrainablePolicy):
+                    raise ValueError(f"policy {self.policy.name} takes no weights")
                 self.policy.load_weights(tensors, version)
                 self._next_weights = None
         logger.info("pilot: driving %s v%d", self.policy.name, self.policy.version)
-        self.policy.reset()
+        self._state = self.policy.initial_state()
 
     def run(self, image: np.ndarray | None, speed: float | None, driving: bool | None
             ) -> tuple[float, float, int]:
@@ -77,7 +82,7 @@ class PilotPart:
             self._begin_episode()
             self._was_driving = True
         v = speed if speed is not None and math.isfinite(speed) else 0.0
-        steering, speed_action = self.policy.act(image, v)
+        (steering, speed_action), self._state = self.policy.act(image, v, self._state)
         if not (math.isfinite(steering) and math.isfinite(speed_action)):
             raise ValueError(f"policy {self.policy.name} returned a non-finite action "
                              f"({steering!r}, {speed_action!r})")

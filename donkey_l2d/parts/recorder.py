@@ -15,6 +15,7 @@ import os
 import shutil
 import time
 from pathlib import Path
+from typing import Any
 
 from .. import channels as ch
 from .._donkeycar import close_tub, import_donkeycar
@@ -84,7 +85,7 @@ class EpisodeRecorder:
         self.data_dir.mkdir(parents=True, exist_ok=True)
         self.metadata = dict(metadata or {})
         self.on_episode = on_episode
-        self.tub = None
+        self.tub: Any | None = None  # a donkeycar Tub (untyped) while an episode is open
         self._partial: Path | None = None
         self._pending: dict | None = None
         self._records = 0
@@ -99,7 +100,7 @@ class EpisodeRecorder:
             actuated_throttle=None) -> None:
         """``actuated_*``: what the safety gate passed to the motors (None: the pilot's)."""
         if self._pending is not None and reward is not None:
-            self._write(reward, bool(terminal), bool(truncated))
+            self._write(self._pending, reward, bool(terminal), bool(truncated))
         if terminal or truncated:
             self._finish(episode_id)
             return
@@ -129,9 +130,10 @@ class EpisodeRecorder:
         episode, so the reason is at hand when the tub closes."""
         self._end_reason = summary.get("end_reason")
 
-    def _write(self, reward: float, terminal: bool, truncated: bool) -> None:
-        record = dict(self._pending, **{ch.REWARD: float(reward), ch.TERMINAL: terminal,
-                                         ch.TRUNCATED: truncated})
+    def _write(self, pending: dict, reward: float, terminal: bool, truncated: bool) -> None:
+        assert self.tub is not None, "a pending record implies an open tub (run() opens it)"
+        record = dict(pending, **{ch.REWARD: float(reward), ch.TERMINAL: terminal,
+                                  ch.TRUNCATED: truncated})
         self.tub.write_record(record)
         self._records += 1
         self._pending = None
@@ -143,10 +145,9 @@ class EpisodeRecorder:
             return
         if reason is not None:  # donkeycar writes the manifest metadata when the tub closes
             self.tub.manifest.metadata["end_reason"] = reason
-        close_tub(self.tub)
-        self.tub = None
+        partial = self._close()
         final = self.data_dir / f"episode-{time.strftime('%Y%m%d-%H%M%S')}-{episode_id[:12]}"
-        os.rename(self._partial, final)
+        os.rename(partial, final)
         self.finished.append(final)
         logger.info("episode tub %s: %d records", final.name, self._records)
         if self.on_episode is not None:
@@ -155,7 +156,12 @@ class EpisodeRecorder:
     def shutdown(self) -> None:
         """An unfinished episode is not an episode: drop it rather than publish half of it."""
         if self.tub is not None:
-            close_tub(self.tub)
-            self.tub = None
-            shutil.rmtree(self._partial, ignore_errors=True)
+            shutil.rmtree(self._close(), ignore_errors=True)
             logger.info("dropped the unfinished episode at shutdown")
+
+    def _close(self) -> Path:
+        """Close the open tub; the partial folder it was written to."""
+        assert self.tub is not None and self._partial is not None, "_open() sets both"
+        close_tub(self.tub)
+        self.tub = None
+        return self._partial

@@ -68,7 +68,9 @@ class PDSpeedController:
             return 0.0
         self._engaged = True
         self._pid.setpoint = speed_setpoint
-        self.throttle = float(self._pid(measured_speed, dt=self.period_s))
+        output = self._pid(measured_speed, dt=self.period_s)
+        assert output is not None, "simple-pid gives None only in manual mode; reset() sets auto"
+        self.throttle = float(output)
         return self.throttle
 
     def shutdown(self) -> None:

@@ -1,18 +1,16 @@
 """The simulator as donkeycar parts: drop-in stand-ins for the camera, the motors and the T265.
 
 Order in the Vehicle loop, as on a real car: sensors first (``SimCamera``, ``SimOdometry``),
-then the pilot and the PD controller, then ``SimActuator``, which applies the commands and
+then the pilot (the sim's expert is a policy like any other, ``agents.simple.ExpertPolicy``
+in a ``PilotPart``) and the PD controller, then ``SimActuator``, which applies the commands and
 advances the world one control period. The sim therefore runs as fast as the CPU allows;
 pace the loop with ``Vehicle.start(rate_hz=20)`` for real time.
 """
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
-from .expert import ExpertDriver
 from .world import SimWorld
 
 
@@ -68,18 +66,3 @@ class SimTruth:
     def run(self) -> tuple[float, int, bool, float]:
         t = self.world.truth
         return t.progress, t.laps, t.off_track, t.lateral
-
-
-class ExpertPilot:
-    """Part (sim only): ``run(speed) -> (angle, speed_setpoint)`` from the ground-truth pose."""
-
-    def __init__(self, world: SimWorld, speed: float = 0.5, lateral_accel: float | None = None
-                 ) -> None:
-        self.world = world
-        self.driver = ExpertDriver(world.track, world.car.p, speed=speed,
-                                   lateral_accel=lateral_accel)
-
-    def run(self, measured_speed: float | None) -> tuple[float, float]:
-        t = self.world.truth
-        v = measured_speed if measured_speed is not None and math.isfinite(measured_speed) else 0.0
-        return self.driver.act(t.x, t.y, t.heading, v)

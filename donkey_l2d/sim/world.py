@@ -116,17 +116,22 @@ class SimWorld:
         self.car = CarModel(params, floor_friction=FLOOR_FRICTION.get(self.track.name, 1.0))
         self.timing = ControlTiming()
         self.renderer = _renderer(self.config, self.track, camera)
-        self.rng = np.random.default_rng(self.config.seed)
-        self.episode = 0
+        self.episode = 0  #: resets so far (start redraws included): keys each one's draws
         self.reset()
 
     # --- episode -------------------------------------------------------------------------
     def reset(self, seed: int | None = None, start: Pose | None = None) -> Observation:
         """Put the car at rest at the track's start pose (or ``start``, for tests and
-        evaluations from elsewhere); new lighting, trim and friction; battery as it was."""
-        if seed is not None:
-            self.rng = np.random.default_rng(seed)
+        evaluations from elsewhere); new lighting, trim and friction; battery as it was.
+
+        Every reset draws from a fresh generator keyed by (world seed, reset number), or by
+        ``seed``: the car's loop keeps rendering and stepping a car that waits for weights,
+        for as long as the trainer takes, so a generator carried on from those frames would
+        make each episode depend on machine load. Keyed, an episode depends only on the
+        seed, its number and the actions driven in it."""
         self.episode += 1
+        self.rng = np.random.default_rng(
+            [self.config.seed, self.episode] if seed is None else seed)
         if start is None:
             start = self._placed(self.track.start) if self.config.jitters_start \
                 else self.track.start

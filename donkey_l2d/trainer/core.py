@@ -27,13 +27,21 @@ from pathlib import Path
 
 import numpy as np
 
-from .. import protocol
-from ..agents import make_learner
+from ..agents import Learner, make_learner
 from ..agents.canary import WeightsCanaryError
 from ..episode_checks import BadEpisode
-from ..episodes import load_episode
+from ..protocol.episode_archive import (
+    DuplicateEpisode,
+    read_episode_header,
+    remove_stale_incoming,
+    unpack_episode,
+)
+from ..protocol.framing import Limits, ProtocolError
+from ..protocol.messages import Ack
+from ..protocol.weights import pack_weights
 from ..tasks import Task, get_task
 from ..torch_threads import use_trainer_threads
+from ..tubs import load_episode
 
 logger = logging.getLogger(__name__)
 
@@ -42,7 +50,7 @@ logger = logging.getLogger(__name__)
 class Outcome:
     """What handling one episode message produced."""
 
-    ack: protocol.Ack
+    ack: Ack
     weights: bytes | None = None  #: new weights to publish (None: nothing changed)
     episode_return: float | None = None
     steps: int = 0
@@ -55,7 +63,7 @@ class TrainerCore:
 
     def __init__(self, agent: str, data_dir: str | os.PathLike, task: Task | str = "steer",
                  preset: str | None = None, updates: int | None = None, seed: int = 0,
-                 limits: protocol.Limits | None = None, threads: int | None = None) -> None:
+                 limits: Limits | None = None, threads: int | None = None) -> None:
         #: torch threads for training (:mod:`donkey_l2d.torch_threads`); set here, on the
         #: thread that builds the core, which is the thread that trains
         self.threads = use_trainer_threads(threads)
@@ -69,7 +77,7 @@ class TrainerCore:
         self.updates = updates
         #: asked between updates: True ends training on the current episode early (SIGTERM)
         self.should_stop: Callable[[], bool] | None = None
-        self.limits = limits or protocol.Limits()
+        self.limits = limits or Limits()
         self.preset, self.seed = preset, seed
         self.history: list[dict] = []  #: one row per episode trained on in this process
         self._new_learner()
@@ -82,8 +90,10 @@ class TrainerCore:
 
     def _new_learner(self) -> None:
         """An untrained learner, nothing in its replay and nothing indexed."""
-        self.learner = None  # freed first: two learners may not fit in the GPU's memory
-        self.learner = make_learner(self.agent, self.task, preset=self.preset, seed=self.seed)
+        if hasattr(self, "learner"):  # freed first: two learners may not fit in the GPU's memory
+            del self.learner
+        self.learner: Learner = make_learner(self.agent, self.task, preset=self.preset,
+                                             seed=self.seed)
         self.index: list[str] = []  #: accepted episode ids, in arrival order (the replay index)
         self.tubs: dict[str, str] = {}  #: episode id -> tub folder name
         self.total_steps = 0
@@ -120,7 +130,7 @@ class TrainerCore:
         state_file = self.checkpoint_dir / "state.json"
         for stale in self.data_dir.glob("checkpoint.*"):
             shutil.rmtree(stale, ignore_errors=True)
-        protocol.remove_stale_incoming(self.episodes_dir)
+        remove_stale_incoming(self.episodes_dir)
         state = json.loads(state_file.read_text()) if state_file.exists() else None
         known = set(state["tubs"].values()) if state else set()
         for orphan in self.episodes_dir.iterdir():
@@ -214,10 +224,10 @@ class TrainerCore:
         weights = self.learner.policy_weights()
         check_weights(self.agent, PolicyContext(task=self.task, preset=self.preset), weights,
                       self.policy_version)
-        return protocol.pack_weights(weights, agent=self.agent,
-                                     policy_version=self.policy_version,
-                                     config_hash=self.learner.config_hash(),
-                                     run_id=self._run_id())
+        return pack_weights(weights, agent=self.agent,
+                            policy_version=self.policy_version,
+                            config_hash=self.learner.config_hash(),
+                            run_id=self._run_id())
 
     def _run_id(self) -> str:
         """This data dir's run id, made at its first weights: a car orders versions within a
@@ -236,20 +246,20 @@ class TrainerCore:
         """Verify, store, train, checkpoint; or reject/ignore with a reason, changing nothing.
         ``car_id``: the car of the topic it came on; the header must name the same car."""
         try:
-            header = protocol.read_episode_header(message, self.limits, expected_car_id=car_id)
-        except protocol.ProtocolError as e:
+            header = read_episode_header(message, self.limits, expected_car_id=car_id)
+        except ProtocolError as e:
             return _rejected("", e.reason)
         if header.episode_id in self.tubs:
-            return Outcome(protocol.Ack(header.episode_id, "duplicate"))
+            return Outcome(Ack(header.episode_id, "duplicate"))
         if header.agent != self.agent:
             return _rejected(header.episode_id, f"driven by agent {header.agent!r}, this "
                              f"trainer trains {self.agent!r}")
         try:
-            header, tub = protocol.unpack_episode(message, self.episodes_dir, self.limits,
-                                                  expected_car_id=car_id)
-        except protocol.DuplicateEpisode:
-            return Outcome(protocol.Ack(header.episode_id, "duplicate"))
-        except protocol.ProtocolError as e:
+            header, tub = unpack_episode(message, self.episodes_dir, self.limits,
+                                         expected_car_id=car_id)
+        except DuplicateEpisode:
+            return Outcome(Ack(header.episode_id, "duplicate"))
+        except ProtocolError as e:
             return _rejected(header.episode_id, e.reason)
         try:  # the content checks (episode_checks) run before the learner sees anything
             ret = self._add(header.episode_id, tub)
@@ -267,7 +277,7 @@ class TrainerCore:
                              "return": ret, "steps": header.steps, "train_s": train_s,
                              "drove_with": header.policy_version,
                              "policy_version": self.policy_version})
-        return Outcome(protocol.Ack(header.episode_id, "stored"), weights=weights,
+        return Outcome(Ack(header.episode_id, "stored"), weights=weights,
                        episode_return=ret, steps=header.steps, train_s=train_s, metrics=metrics)
 
     def _roll_back(self, episode_id: str, tub: Path, reason: str) -> Outcome:
@@ -284,4 +294,4 @@ def _rejected(episode_id: str, reason: str) -> Outcome:
     """One log line and a "rejected" ack (an Ack's reason has a length limit)."""
     reason = reason if len(reason) <= 300 else reason[:297] + "..."
     logger.warning("episode %s rejected: %s", episode_id[:8] or "(unnamed)", reason)
-    return Outcome(protocol.Ack(episode_id, "rejected", reason))
+    return Outcome(Ack(episode_id, "rejected", reason))

@@ -18,9 +18,21 @@ import threading
 import time
 from pathlib import Path
 
-from .. import protocol
-from ..brokers import EmbeddedBroker
+from ..embedded_broker import EmbeddedBroker
 from ..mqtt_client import login_refusal, make_client, parse_broker_url, read_password_file
+from ..protocol.episode_archive import read_episode_header
+from ..protocol.framing import Limits, ProtocolError
+from ..protocol.messages import Status
+from ..protocol.topics import (
+    EPISODES_WILDCARD,
+    QOS,
+    STATUS_WILDCARD,
+    ack_topic,
+    car_id_from_topic,
+    episodes_topic,
+    status_topic,
+    weights_topic,
+)
 from ..torch_threads import describe_default
 from .core import TrainerCore
 
@@ -65,14 +77,14 @@ class TrainerService:
 
     # --- network thread ----------------------------------------------------------------------
     def _episodes_filter(self) -> str:
-        return protocol.episodes_topic(self.car_id) if self.car_id else "l2d/+/episodes"
+        return episodes_topic(self.car_id) if self.car_id else EPISODES_WILDCARD
 
     def _on_connect(self, client, userdata, flags, reason_code, properties=None) -> None:
         if reason_code.is_failure:
             self._on_refused(reason_code)
             return
-        client.subscribe(self._episodes_filter(), qos=1)
-        client.subscribe(self._status_filter(), qos=1)
+        client.subscribe(self._episodes_filter(), qos=QOS)
+        client.subscribe(self._status_filter(), qos=QOS)
         self.connected.set()
         self._answered.set()
         if self.car_id:
@@ -90,17 +102,17 @@ class TrainerService:
         self._answered.set()
 
     def _status_filter(self) -> str:
-        return protocol.status_topic(self.car_id) if self.car_id else "l2d/+/status"
+        return status_topic(self.car_id) if self.car_id else STATUS_WILDCARD
 
     def _on_message(self, client, userdata, msg) -> None:
         try:
-            car_id = protocol.car_id_from_topic(msg.topic)
-        except protocol.ProtocolError as e:
+            car_id = car_id_from_topic(msg.topic)
+        except ProtocolError as e:
             logger.warning("ignored a message on %s: %s", msg.topic, e.reason)
             return
-        if msg.topic == protocol.episodes_topic(car_id):
+        if msg.topic == episodes_topic(car_id):
             kind = "episode"
-        elif msg.topic == protocol.status_topic(car_id):
+        elif msg.topic == status_topic(car_id):
             kind = "status"
         else:  # e.g. amqtt hands every client the retained weights of others' subscriptions
             return
@@ -141,12 +153,12 @@ class TrainerService:
         if kind != "episode":
             return None
         try:
-            return protocol.read_episode_header(payload, self.core.limits).episode_id
-        except protocol.ProtocolError:
+            return read_episode_header(payload, self.core.limits).episode_id
+        except ProtocolError:
             return None
 
     def _publish_weights(self, car_id: str, message: bytes) -> None:
-        self.client.publish(protocol.weights_topic(car_id), message, qos=1, retain=True)
+        self.client.publish(weights_topic(car_id), message, qos=QOS, retain=True)
 
     # --- worker ------------------------------------------------------------------------------
     def _work(self) -> None:
@@ -161,7 +173,7 @@ class TrainerService:
                     self._publish_weights(car_id, self.core.weights_message())
                 continue
             out = self.core.handle_episode(payload, car_id)
-            self.client.publish(protocol.ack_topic(car_id), out.ack.encode(), qos=1)
+            self.client.publish(ack_topic(car_id), out.ack.encode(), qos=QOS)
             if out.weights is not None:
                 self._publish_weights(car_id, out.weights)
                 self.episodes_trained += 1
@@ -172,8 +184,8 @@ class TrainerService:
     @staticmethod
     def _car_online(payload: bytes) -> bool:
         try:
-            status = protocol.Status.decode(payload)
-        except protocol.ProtocolError:
+            status = Status.decode(payload)
+        except ProtocolError:
             return False
         return status.role == "car" and status.state == "online"
 
@@ -347,7 +359,7 @@ def main(argv: list[str] | None = None) -> int:
                                     trainer_user=args.username or "trainer")
             broker.start()
         mib = args.max_message_mb * 2**20
-        limits = protocol.Limits(max_episode_bytes=mib, max_weights_bytes=mib)
+        limits = Limits(max_episode_bytes=mib, max_weights_bytes=mib)
         core = TrainerCore(args.agent, args.data_dir, task=args.task, preset=args.preset,
                            updates=args.updates, seed=args.seed, limits=limits,
                            threads=args.threads)

@@ -9,17 +9,16 @@
 
 from __future__ import annotations
 
-from .. import PolicyContext, lazy_attributes, register_agent
-from ..base import AgentSpec, Learner, action_dim_of
+from .. import lazy_attributes, register_agent
+from ..base import AgentSpec, Learner, PolicyContext, TrainablePolicy, action_dim_of
 
-__all__ = ["DreamerConfig", "DreamerPolicy", "preset_names"]
-
-
-__getattr__ = lazy_attributes(__name__, {"DreamerConfig": "config", "preset_names": "config",
-                                         "DreamerPolicy": "policy"})
+__all__ = ["DreamerConfig", "DreamerPolicy"]
 
 
-def _policy(ctx: PolicyContext):
+__getattr__ = lazy_attributes(__name__, {"DreamerConfig": "config", "DreamerPolicy": "policy"})
+
+
+def _policy(ctx: PolicyContext) -> TrainablePolicy:
     from .config import DreamerConfig
     from .policy import DreamerPolicy
 

@@ -19,14 +19,29 @@ tensor that does not fit.
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 
-from ..presets import config_hash, from_preset
+from ..base import AgentConfig
 from .networks import Sizes
+
+_PRESETS: dict[str, dict] = {
+    "paper": {},
+    # cpu, measured on the 2-core EPYC of our CI class (bench updates): the paper preset's
+    # update is ~6 s; depth 16 + embed 256 + 16 x 32 sequences + hidden 200 + 256 imagination
+    # starts + bf16 bring it to ~0.5 s. 0.08 updates per driving step (50..80 per episode)
+    # prices a full 1000-step episode at 80 updates, ~40 s, under its 50 s of driving.
+    "cpu": {"depth": 16, "embed": 256, "batch_size": 16, "seq_len": 32, "hidden": 200,
+            "imag_starts": 256, "train_ratio": 0.08, "min_updates": 50, "max_updates": 80,
+            "random_episodes": 3, "actor_init_std": 1.0},
+}
 
 
 @dataclass(frozen=True)
-class DreamerConfig:
+class DreamerConfig(AgentConfig):
+    PRESETS = _PRESETS
+    DEFAULT_PRESET = "cpu"
+    LABEL = "Dreamer"
+
     # --- networks (paper)
     stoch: int = 30
     """Stochastic state, units (paper)."""
@@ -137,32 +152,3 @@ class DreamerConfig:
             return self.updates_per_episode
         n = max(self.min_updates, round(self.train_ratio * episode_steps))
         return n if self.max_updates is None else min(n, self.max_updates)
-
-    def to_dict(self) -> dict:
-        return asdict(self)
-
-    def hash(self) -> str:
-        return config_hash(self)
-
-    @classmethod
-    def preset(cls, name: str | None = None, **overrides) -> DreamerConfig:
-        """A named preset (None: ``cpu``), with field overrides on top."""
-        return from_preset(cls, _PRESETS, DEFAULT_PRESET, "Dreamer", name, overrides)
-
-
-def preset_names() -> list[str]:
-    return sorted(_PRESETS)
-
-
-DEFAULT_PRESET = "cpu"
-
-_PRESETS: dict[str, dict] = {
-    "paper": {},
-    # cpu, measured on the 2-core EPYC of our CI class (bench updates): the paper preset's
-    # update is ~6 s; depth 16 + embed 256 + 16 x 32 sequences + hidden 200 + 256 imagination
-    # starts + bf16 bring it to ~0.5 s. 0.08 updates per driving step (50..80 per episode)
-    # prices a full 1000-step episode at 80 updates, ~40 s, under its 50 s of driving.
-    "cpu": {"depth": 16, "embed": 256, "batch_size": 16, "seq_len": 32, "hidden": 200,
-            "imag_starts": 256, "train_ratio": 0.08, "min_updates": 50, "max_updates": 80,
-            "random_episodes": 3, "actor_init_std": 1.0},
-}

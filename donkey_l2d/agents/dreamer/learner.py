@@ -29,27 +29,22 @@ import contextlib
 import copy
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
 import torch.nn.functional as F
 from torch import nn
 
-from ...tasks import Task, get_task
-from ..base import Episode, Learner, action_dim_of
-from ..torch_utils import (
-    cpu_has_bf16,
-    init_learner_from,
-    read_checkpoint_meta,
-    restore_checkpoint,
-    save_checkpoint,
-)
+from ...tasks import Task
+from ..base import Episode
+from ..torch_learner import TorchLearner
+from ..torch_utils import cpu_has_bf16, linear_at
 from .config import DreamerConfig
 from .networks import VIEW, Decoder, mlp
-from .policy import PREPROCESS, export_weights, policy_modules
+from .policy import PREPROCESS, export_weights, policy_modules, zero_state
 from .replay import SequenceReplay
 
-CHECKPOINT = "dreamer"  #: dreamer.safetensors + dreamer.json
 _METRICS = ("losses/image", "losses/reward", "losses/cont", "losses/kl", "losses/model",
             "losses/actor", "losses/value", "train/imag_return", "train/value")
 
@@ -60,14 +55,13 @@ def pick_device(name: str) -> torch.device:
     return torch.device("cpu")
 
 
-class DreamerLearner(Learner):
+class DreamerLearner(TorchLearner[DreamerConfig]):
+    CHECKPOINT = "dreamer"
+
     def __init__(self, config: DreamerConfig | None = None, task: Task | str | None = None,
                  seed: int = 0, name: str = "dreamer") -> None:
-        self.config = c = config or DreamerConfig.preset()
-        self.name = name
-        self.task = get_task(task) if isinstance(task, str) else (task or get_task("steer"))
-        self.action_dim = action_dim_of(self.task)
-        self.device = pick_device(c.device)
+        c = config or DreamerConfig.preset()
+        super().__init__(c, task, seed, name, device=pick_device(c.device))
         self.sizes = s = c.sizes(self.action_dim)
         self.encoder, self.rssm, self.actor = policy_modules(s, seed)
         self.actor.set_init_std(c.actor_init_std)
@@ -78,7 +72,7 @@ class DreamerLearner(Learner):
             self.cont = mlp(s.feat, 1, s.hidden, 2)
             self.value = mlp(s.feat, 1, s.hidden, c.value_layers)
         self.value_target = copy.deepcopy(self.value).requires_grad_(False)
-        for m in self._modules().values():
+        for m in self.modules().values():
             m.to(self.device)
         self.world = nn.ModuleList([self.encoder, self.rssm, self.decoder, self.reward,
                                     self.cont])
@@ -87,40 +81,19 @@ class DreamerLearner(Learner):
         self.opt_value = self._adam(self.value.parameters(), c.value_lr)
         self.bf16 = _use_bf16(c.conv_precision, self.device)
         self.imag_bf16 = _use_bf16(c.imag_precision, self.device)
-        self.gen = torch.Generator(self.device).manual_seed(seed)
-        self.rng = np.random.default_rng(seed)
-        self.replay = SequenceReplay(c.replay_capacity, self.action_dim)
-        self._version = 0
-        self.updates_done = 0
-        self.episodes_added = 0
-        self.last_episode_steps = 0
-        self.pretrained = False  #: started from another run's weights (init_from)
+        self.replay = self._new_replay()
 
     def _adam(self, params, lr: float) -> torch.optim.Adam:
         return torch.optim.Adam(params, lr=lr, eps=self.config.adam_eps, fused=True)
 
     # --- Learner interface ---------------------------------------------------------------------
-    @property
-    def policy_version(self) -> int:
-        return self._version
+    def _new_replay(self) -> SequenceReplay:
+        return SequenceReplay(self.config.replay_capacity, self.action_dim)
 
-    def config_hash(self) -> str:
-        return f"{self.name}-{self.config.hash()}"
-
-    def updates_for(self, episode_steps: int) -> int:
-        return self.config.updates_for(episode_steps)
-
-    @property
-    def random_actions(self) -> bool:
-        return not self.pretrained and self.episodes_added < self.config.random_episodes
-
-    def add_episode(self, episode: Episode) -> None:
-        if len(episode):
-            views = np.stack([PREPROCESS(img) for img in episode.images])
-            self.replay.add(views, episode.speeds, episode.actions, episode.rewards,
-                            episode.terminal)
-        self.episodes_added += 1
-        self.last_episode_steps = len(episode)
+    def _add_to_replay(self, episode: Episode) -> None:
+        views = np.stack([PREPROCESS(img) for img in episode.images])
+        self.replay.add(views, episode.speeds, episode.actions, episode.rewards,
+                        episode.terminal)
 
     def policy_weights(self) -> dict[str, np.ndarray]:
         return export_weights(self.encoder, self.rssm, self.actor, self.random_actions,
@@ -133,7 +106,7 @@ class DreamerLearner(Learner):
         an episode is in: the car waits for a newer version to drive again."""
         if self.episodes_added == 0:
             return {}
-        n = self.updates_for(self.last_episode_steps) if updates is None else int(updates)
+        n = self._updates_wanted(updates)
         length = min(self.config.seq_len, self.replay.steps)
         sums = torch.zeros(len(_METRICS))
         done = 0
@@ -142,8 +115,7 @@ class DreamerLearner(Learner):
                 sums += self._update(self._batch(length)).cpu()
                 done += 1
             self.value_target.load_state_dict(self.value.state_dict())
-        self.updates_done += done
-        self._version += 1
+        self._count_train_call(done)
         out = {k: float(v) / done for k, v in zip(_METRICS, sums.tolist())} if done else {}
         out.update({"train/updates": float(done), "train/total_updates": float(self.updates_done),
                     "train/replay_steps": float(self.replay.steps),
@@ -196,8 +168,7 @@ class DreamerLearner(Learner):
         B, L = b["reward"].shape
         embed = self._encode(b["obs"].reshape(B * L, 1, VIEW, VIEW)).view(B, L, -1)
         obs = torch.cat([embed, b["speed"].unsqueeze(-1)], -1)
-        h = torch.zeros(B, self.sizes.deter, device=self.device)
-        z = torch.zeros(B, self.sizes.stoch, device=self.device)
+        h, z, _ = zero_state(self.sizes, B, self.device)  # the car's episode start
         out: dict[str, list] = {k: [] for k in ("h", "z", "pm", "ps", "qm", "qs")}
         for t in range(L):
             keep = 1.0 - b["first"][:, t : t + 1]
@@ -291,44 +262,26 @@ class DreamerLearner(Learner):
                             actor_loss.detach(), value_loss.detach(), ret, val])
 
     # --- checkpoints -----------------------------------------------------------------------------
-    def _modules(self) -> dict[str, nn.Module]:
+    def modules(self) -> dict[str, nn.Module]:
         return {"encoder": self.encoder, "rssm": self.rssm, "actor": self.actor,
                 "decoder": self.decoder, "reward": self.reward, "cont": self.cont,
                 "value": self.value, "value_target": self.value_target}
 
-    def _optimizers(self) -> dict[str, torch.optim.Optimizer]:
+    def optimizers(self) -> dict[str, torch.optim.Optimizer]:
         return {"model": self.opt_model, "actor": self.opt_actor, "value": self.opt_value}
 
-    def save(self, folder: Path) -> None:
-        save_checkpoint(folder, CHECKPOINT, self._modules(), self._optimizers(), self.gen,
-                        self.rng, {"agent": self.name, "version": self._version,
-                                   "updates_done": self.updates_done,
-                                   "action_dim": self.action_dim,
-                                   "pretrained": self.pretrained,
-                                   "config": self.config.to_dict()})
-
     def init_from(self, folder: Path) -> None:
-        """Start from a Task 1 checkpoint of this agent (``torch_utils.init_learner_from``)."""
-        init_learner_from(self, folder, CHECKPOINT, self.actor.net[-1])
+        """Start from a Task 1 checkpoint of this agent (``TorchLearner._start_from``)."""
+        self._start_from(folder, linear_at(self.actor.net, -1))
         # the RSSM sees the previous action: its new speed column starts at the fixed speed,
         # a constant the widened weights have never seen; it is learnt from the first update
 
-    def load(self, folder: Path) -> None:
-        """Restore a checkpoint; the replay starts EMPTY: re-add the run's episodes after."""
-        meta = read_checkpoint_meta(folder, CHECKPOINT)
+    def _check_resumable(self, folder: Path, meta: dict[str, Any]) -> None:
         if meta["action_dim"] != self.action_dim or meta["config"]["depth"] != self.config.depth:
             raise ValueError(f"{folder}: checkpoint of action_dim {meta['action_dim']}, conv "
                              f"depth {meta['config']['depth']}; this learner has "
                              f"{self.action_dim}, {self.config.depth}: resume it with the same "
                              "task and preset")
-        restore_checkpoint(folder, CHECKPOINT, meta, self._modules(), self._optimizers(),
-                           self.gen, self.rng, device=str(self.device))
-        self._version = int(meta["version"])
-        self.updates_done = int(meta["updates_done"])
-        self.pretrained = bool(meta.get("pretrained", False))
-        self.replay = SequenceReplay(self.config.replay_capacity, self.action_dim)
-        self.episodes_added = 0
-        self.last_episode_steps = 0
 
 
 def _use_bf16(setting: str, device: torch.device) -> bool:

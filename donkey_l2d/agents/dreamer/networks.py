@@ -37,15 +37,16 @@ ACTOR_MIN_STD = 1e-4
 
 @dataclass(frozen=True)
 class Sizes:
-    """Network sizes shared by the car's policy and the learner (they fix the weights spec)."""
+    """Network sizes shared by the car's policy and the learner (they fix the weights spec);
+    ``DreamerConfig.sizes`` makes them, the one place their values are set."""
 
-    stoch: int = 30
-    deter: int = 200
-    hidden: int = 300
-    depth: int = 32
-    embed: int = 1024
-    actor_layers: int = 4
-    action_dim: int = 1  #: 1: steering (Task 1); 2: steering + speed (Task 3)
+    stoch: int
+    deter: int
+    hidden: int
+    depth: int
+    embed: int
+    actor_layers: int
+    action_dim: int  #: 1: steering (Task 1); 2: steering + speed (Task 3)
 
     @property
     def feat(self) -> int:

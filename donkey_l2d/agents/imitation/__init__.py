@@ -15,14 +15,14 @@ learn from its own episodes. ``manage.py drive --model imitation`` drives the ca
 
 from __future__ import annotations
 
-from .. import PolicyContext, register_agent
-from ..base import AgentSpec
+from .. import register_agent
+from ..base import AgentSpec, PolicyContext, TrainablePolicy
 
 AGENT = "imitation"
 WEIGHTS_FILE = f"{AGENT}.l2dw"  #: in the car's models folder (MODELS_PATH)
 
 
-def _policy(ctx: PolicyContext):
+def _policy(ctx: PolicyContext) -> TrainablePolicy:
     # imported here, so that the CLI's parser (cli.py) and the registry load without torch
     from .policy import ImitationPolicy
 

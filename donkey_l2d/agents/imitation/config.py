@@ -5,14 +5,16 @@ car checks weights against it, so it is not configurable here."""
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 
 from ...tasks import TASKS
-from ..presets import config_hash
+from ..base import AgentConfig
 
 
 @dataclass(frozen=True)
-class ImitationConfig:
+class ImitationConfig(AgentConfig):
+    LABEL = "imitation"
+
     task: str = "speed"
     """Which task's actions to learn: "speed" (Task 3: steering + speed set-point) or "steer"
     (Task 1: steering; the speed head is not trained and the car ignores it)."""
@@ -58,9 +60,3 @@ class ImitationConfig:
         need(0 < self.val_fraction < 1, "val_fraction", "must be in (0, 1)")
         need(self.patience >= 1, "patience", "must be >= 1")
         need(self.min_records >= 2, "min_records", "must be >= 2")
-
-    def as_dict(self) -> dict:
-        return asdict(self)
-
-    def hash(self) -> str:
-        return config_hash(self)

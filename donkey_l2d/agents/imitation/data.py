@@ -23,7 +23,6 @@ For Task 1 (``steer``) the speed action is 0 whatever was recorded.
 
 from __future__ import annotations
 
-import os
 from collections import Counter
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -32,8 +31,8 @@ from pathlib import Path
 import numpy as np
 
 from ... import channels as ch
-from ...episodes import read_image, read_tub
 from ...tasks import Task
+from ...tubs import read_image, read_tub
 from .network import check_image, crop
 
 
@@ -51,32 +50,6 @@ class Demonstrations:
 
     def __len__(self) -> int:
         return len(self.steering)
-
-
-def is_tub(path: Path) -> bool:
-    return (path / "manifest.json").is_file()
-
-
-def find_tubs(paths: Sequence[str | os.PathLike]) -> list[Path]:
-    """Each path is a tub, or a folder of tubs (a car's ``data``); hidden folders (partial
-    episodes) are skipped. A path that is neither is a ValueError naming it."""
-    if not paths:
-        raise ValueError("no tubs given: name tub folders or a car's data folder, e.g. "
-                         "donkey-l2d train-imitation ~/mycar/data")
-    found: list[Path] = []
-    for path in (Path(p).expanduser() for p in paths):
-        found.extend([path] if is_tub(path) else _tubs_in(path))
-    return list(dict.fromkeys(p.resolve() for p in found))
-
-
-def _tubs_in(folder: Path) -> list[Path]:
-    if not folder.exists():
-        raise ValueError(f"{folder} does not exist")
-    tubs = sorted(c for c in folder.iterdir() if not c.name.startswith(".") and is_tub(c)) \
-        if folder.is_dir() else []
-    if not tubs:
-        raise ValueError(f"{folder} is not a donkeycar tub (no manifest.json) and holds no tubs")
-    return tubs
 
 
 def record_label(record: dict, task: Task) -> tuple[str, tuple[float, float] | None]:
@@ -108,7 +81,10 @@ def load_demonstrations(tubs: Sequence[Path], task: Task, progress: bool = False
     from tqdm import tqdm
 
     frames, labels = [], []
-    sources, skipped, tasks, models = Counter(), Counter(), Counter(), Counter()
+    sources: Counter[str] = Counter()
+    skipped: Counter[str] = Counter()
+    tasks: Counter[str] = Counter()
+    models: Counter[str] = Counter()
     for tub in tqdm(tubs, desc="reading tubs", unit="tub", disable=not progress):
         records, meta = read_tub(tub)
         tasks[meta.get("task", "unknown")] += 1

@@ -1,8 +1,8 @@
 """The car side of the imitation baseline: camera frame -> categorical CNN -> bin centres.
 
 Imports torch, numpy and this agent's network only: no optimiser, tub reader or loss. It
-learns nothing on the car and keeps no state between frames (donkeycar's pilots do the same),
-so ``reset()`` has nothing to clear.
+learns nothing on the car and keeps no state between frames (donkeycar's pilots do the same):
+its recurrent state is None.
 
 ``act`` drives the centre of the most likely bin of each head (argmax, donkeycar's
 convention for KerasCategorical): the expected value would average the two sides of a fork
@@ -20,7 +20,8 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from ..base import TensorSpec, spec_of
+from ...tensor_spec import TensorSpec, spec_of
+from ..base import Action
 from ..torch_utils import load_module_arrays, module_arrays
 from . import AGENT
 from .network import (
@@ -41,7 +42,8 @@ def export_weights(net: CategoricalCNN) -> dict[str, np.ndarray]:
 
 
 class ImitationPolicy:
-    """``act(image, speed) -> (steering, speed_action)``, both bin centres in [-1, 1]."""
+    """``act(image, speed, None) -> ((steering, speed_action), None)``, both bin centres in
+    [-1, 1]."""
 
     name = AGENT
 
@@ -62,14 +64,14 @@ class ImitationPolicy:
                            hint=" (weights of another version of the imitation CNN?)")
         self.version = int(version)
 
-    def reset(self) -> None:
-        pass
+    def initial_state(self) -> None:
+        return None
 
-    def act(self, image: np.ndarray, speed: float) -> tuple[float, float]:
+    def act(self, image: np.ndarray, speed: float, state: None) -> tuple[Action, None]:
         check_image(image, "imitation policy")
         with torch.inference_mode():
             steering_logits, speed_logits = self.net(to_input(crop(image[None])))
         steering = float(self._steering[int(steering_logits[0].argmax())])
         if not self.controls_speed:
-            return steering, 0.0
-        return steering, float(self._speed[int(speed_logits[0].argmax())])
+            return (steering, 0.0), None
+        return (steering, float(self._speed[int(speed_logits[0].argmax())])), None

@@ -6,7 +6,7 @@ batch, rate and early stopping, ``config.py``), keeps the epoch with the lowest 
 loss, and writes three files:
 
 - ``out`` (``models/imitation.l2dw``): the weights in the wire format of every agent
-  (``protocol.pack_weights``, agent "imitation"), which the car checks against its policy's
+  (``protocol.weights.pack_weights``, agent "imitation"), which the car checks against its policy's
   spec before driving them;
 - ``out`` with ``.png``: the training curves (loss and bin accuracy per epoch);
 - ``out`` with ``.json``: the config, per-epoch metrics, the best epoch and the data used.
@@ -24,16 +24,18 @@ import os
 import time
 from dataclasses import replace
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
 import torch.nn.functional as F
 
-from ... import protocol
+from ...protocol.weights import pack_weights
 from ...tasks import get_task
+from ...tubs import find_tubs
 from . import AGENT
 from .config import ImitationConfig
-from .data import Demonstrations, find_tubs, load_demonstrations
+from .data import Demonstrations, load_demonstrations
 from .network import (
     STEERING_BINS,
     THROTTLE_BINS,
@@ -60,8 +62,8 @@ def train_imitation(tubs: list[Path], out: Path, task: str = "speed", epochs: in
     Returns the summary written to the JSON file. ValueError with a readable message for:
     no tubs, a path that is not a tub, too few usable records, frames of the wrong shape.
     """
-    given = {"task": task, "epochs": epochs, "batch": batch, "lr": lr,
-             "val_fraction": val_fraction, "seed": seed}
+    given: dict[str, Any] = {"task": task, "epochs": epochs, "batch": batch, "lr": lr,
+                             "val_fraction": val_fraction, "seed": seed}
     cfg = replace(config or ImitationConfig(), **{k: v for k, v in given.items() if v is not None})
     t0 = time.perf_counter()
     demos = load_demonstrations(find_tubs(tubs), get_task(cfg.task), progress)
@@ -69,7 +71,7 @@ def train_imitation(tubs: list[Path], out: Path, task: str = "speed", epochs: in
     read_s = time.perf_counter() - t0
     train_idx, val_idx = split(len(demos), cfg.val_fraction, cfg.seed)
     net, history, best = fit(demos, train_idx, val_idx, cfg, progress)
-    summary = {"config": cfg.as_dict(), **_data_summary(demos, train_idx, val_idx),
+    summary = {"config": cfg.to_dict(), **_data_summary(demos, train_idx, val_idx),
                "best_epoch": best, "best": history[best - 1], "history": history,
                "read_s": round(read_s, 2), "train_s": round(time.perf_counter() - t0 - read_s, 2)}
     write_outputs(Path(out), net, summary, cfg)
@@ -124,6 +126,8 @@ def fit(demos: Demonstrations, train_idx: np.ndarray, val_idx: np.ndarray,
             elif epoch + 1 - best >= cfg.patience:
                 break
         bar.close()
+        if best_state is None:
+            raise ValueError("imitation: the validation loss was never finite; nothing to keep")
         net.load_state_dict(best_state)
     return net.eval(), history, best
 
@@ -182,8 +186,8 @@ def _prefixed(prefix: str, metrics: dict[str, float]) -> dict[str, float]:
 # --- outputs ---------------------------------------------------------------------------------
 def write_outputs(out: Path, net: CategoricalCNN, summary: dict, cfg: ImitationConfig) -> None:
     out.parent.mkdir(parents=True, exist_ok=True)
-    message = protocol.pack_weights(export_weights(net), agent=AGENT,
-                                    policy_version=TRAINED_VERSION, config_hash=cfg.hash())
+    message = pack_weights(export_weights(net), agent=AGENT,
+                           policy_version=TRAINED_VERSION, config_hash=cfg.hash())
     _write_atomic(out, message)
     summary["weights"] = str(out)
     summary["curves"] = str(out.with_suffix(".png"))

@@ -16,18 +16,17 @@ from __future__ import annotations
 
 from dataclasses import replace
 
-from .. import PolicyContext, lazy_attributes, register_agent
-from ..base import AgentSpec, Learner
+from .. import lazy_attributes, register_agent
+from ..base import AgentSpec, Learner, PolicyContext, TrainablePolicy
 
-__all__ = ["SACConfig", "SACPolicy", "preset_names"]
+__all__ = ["SACConfig", "SACPolicy"]
 
 
-__getattr__ = lazy_attributes(__name__, {"SACConfig": "config", "preset_names": "config",
-                                         "SACPolicy": "policy"})
+__getattr__ = lazy_attributes(__name__, {"SACConfig": "config", "SACPolicy": "policy"})
 
 
 def _policy(name: str):
-    def make(ctx: PolicyContext):
+    def make(ctx: PolicyContext) -> TrainablePolicy:
         from .policy import SACPolicy
 
         return SACPolicy(task=ctx.task, seed=ctx.seed, name=name, deterministic=ctx.deterministic)

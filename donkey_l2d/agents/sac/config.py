@@ -17,14 +17,31 @@ sizes: the car builds its policy without a preset and validates weights against 
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 
-from ..presets import config_hash, from_preset
+from ..base import AgentConfig
 from .networks import Sizes
+
+_PRESETS: dict[str, dict] = {
+    "paper": {},
+    # fast: 3e-4 is the SAC paper's (Haarnoja et al. 2018) and SB3's lr; tau 0.01 is SAC-AE's
+    # critic rate; the first episode is random anyway (no weights yet), a second random one
+    # costs ~60 driving steps. Measured in the sim, Track 1, Task 1: driving steps before the
+    # first 1000-return episode (runner = the MQTT loop, env = the same MDP through L2DEnv):
+    #   paper: runner seed 0: 387; env seeds 1-4: 2239, 363, 488, 298       (median 387)
+    #   fast:  runner seed 0: 1379; env seeds 0-4: 342, 58, 765, 172, 208    (median 275)
+    # a small sample with a wide spread: a hint, not a proven win.
+    "fast": {"lr": 3e-4, "alpha_lr": 3e-4, "tau": 0.01, "encoder_tau": 0.01,
+             "random_episodes": 1},
+}
 
 
 @dataclass(frozen=True)
-class SACConfig:
+class SACConfig(AgentConfig):
+    PRESETS = _PRESETS
+    DEFAULT_PRESET = "paper"
+    LABEL = "SAC"
+
     # --- networks (fixed by the car's weights spec; paper) ---------------------------------
     latent: int = 20
     """VAE state size, units (paper)."""
@@ -127,32 +144,3 @@ class SACConfig:
         if self.utd_ratio is None:
             return self.updates_per_episode
         return max(self.min_updates, round(self.utd_ratio * episode_steps))
-
-    def to_dict(self) -> dict:
-        return asdict(self)
-
-    def hash(self) -> str:
-        return config_hash(self)
-
-    @classmethod
-    def preset(cls, name: str | None = None, **overrides) -> SACConfig:
-        """A named preset (None: ``paper``), with field overrides on top."""
-        return from_preset(cls, _PRESETS, "paper", "SAC", name, overrides)
-
-
-def preset_names() -> list[str]:
-    return sorted(_PRESETS)
-
-
-_PRESETS: dict[str, dict] = {
-    "paper": {},
-    # fast: 3e-4 is the SAC paper's (Haarnoja et al. 2018) and SB3's lr; tau 0.01 is SAC-AE's
-    # critic rate; the first episode is random anyway (no weights yet), a second random one
-    # costs ~60 driving steps. Measured in the sim, Track 1, Task 1: driving steps before the
-    # first 1000-return episode (runner = the MQTT loop, env = the same MDP through L2DEnv):
-    #   paper: runner seed 0: 387; env seeds 1-4: 2239, 363, 488, 298       (median 387)
-    #   fast:  runner seed 0: 1379; env seeds 0-4: 342, 58, 765, 172, 208    (median 275)
-    # a small sample with a wide spread: a hint, not a proven win.
-    "fast": {"lr": 3e-4, "alpha_lr": 3e-4, "tau": 0.01, "encoder_tau": 0.01,
-             "random_episodes": 1},
-}

@@ -31,26 +31,22 @@ import copy
 import math
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any, TypeVar
 
 import numpy as np
 import torch
 from torch import nn
 
-from ...tasks import Preprocess, Task, get_task
-from ..base import Episode, Learner, action_dim_of
-from ..torch_utils import (
-    cpu_has_bf16,
-    init_learner_from,
-    read_checkpoint_meta,
-    restore_checkpoint,
-    save_checkpoint,
-)
+from ...tasks import Preprocess, Task
+from ..base import Episode
+from ..torch_learner import TorchLearner
+from ..torch_utils import cpu_has_bf16, linear_at
 from .config import SACConfig
 from .networks import CONTROL, HISTORY, Decoder, Encoder, TwinCritic
 from .policy import export_weights, policy_modules
 from .replay import Replay
 
-CHECKPOINT = "sac"  #: sac.safetensors + sac.json
+M = TypeVar("M", bound=nn.Module)
 _METRICS = ("losses/critic", "losses/actor", "losses/alpha", "losses/vae_recon",
             "losses/vae_kl", "train/q", "train/entropy")
 
@@ -60,21 +56,26 @@ def _adam(params, lr: float) -> torch.optim.Adam:
     return torch.optim.Adam(params, lr=lr, fused=True)
 
 
-def _frozen_copy(module: nn.Module) -> nn.Module:
+def _frozen_copy(module: M) -> M:
     target = copy.deepcopy(module)
     target.requires_grad_(False)
     return target
 
 
-class SACLearner(Learner):
+def _tensors(module: nn.Module) -> list[torch.Tensor]:
+    """Its parameters, as the list ``torch._foreach_lerp_`` moves in place."""
+    return list(module.parameters())
+
+
+class SACLearner(TorchLearner[SACConfig]):
     """SAC+VAE (``encoder_loss="vae"``) or SAC from pixels (``"critic"``)."""
+
+    CHECKPOINT = "sac"
 
     def __init__(self, config: SACConfig | None = None, task: Task | str | None = None,
                  seed: int = 0, name: str = "sac") -> None:
-        self.config = c = config or SACConfig()
-        self.name = name
-        self.task = get_task(task) if isinstance(task, str) else (task or get_task("steer"))
-        self.action_dim = action_dim_of(self.task)
+        super().__init__(config or SACConfig(), task, seed, name)
+        c = self.config
         self.sizes = c.sizes(self.action_dim)
         self.target_entropy = (-float(self.action_dim) if c.target_entropy is None
                                else float(c.target_entropy))
@@ -92,43 +93,20 @@ class SACLearner(Learner):
         self.opt_critic = _adam(shared, c.lr)  #: encoder + decoder + critics: one loss, one step
         self.opt_actor = _adam(self.actor.parameters(), c.lr)
         self.opt_alpha = _adam([self.log_alpha], c.alpha_lr)
-        self._targets = (list(self.critic_target.parameters()), list(self.critic.parameters()),
-                         list(self.encoder_target.parameters()),
-                         list(self.encoder.parameters()))
+        self._targets = (_tensors(self.critic_target), _tensors(self.critic),
+                         _tensors(self.encoder_target), _tensors(self.encoder))
         self.bf16 = c.conv_precision == "bf16" or (c.conv_precision == "auto" and cpu_has_bf16())
-        self.gen = torch.Generator().manual_seed(seed)
-        self.rng = np.random.default_rng(seed)
         self.pre = Preprocess()
-        self.replay = Replay(c.replay_capacity, self.action_dim)
-        self._version = 0
-        self.updates_done = 0
-        self.episodes_added = 0
-        self.last_episode_steps = 0
-        self.pretrained = False  #: started from another run's weights (init_from)
+        self.replay = self._new_replay()
 
     # --- Learner interface ---------------------------------------------------------------------
-    @property
-    def policy_version(self) -> int:
-        return self._version
+    def _new_replay(self) -> Replay:
+        return Replay(self.config.replay_capacity, self.action_dim)
 
-    def config_hash(self) -> str:
-        return f"{self.name}-{self.config.hash()}"
-
-    def updates_for(self, episode_steps: int) -> int:
-        return self.config.updates_for(episode_steps)
-
-    def add_episode(self, episode: Episode) -> None:
-        views = np.stack([self.pre(img) for img in episode.images]) if len(episode) else None
-        if views is not None:
-            self.replay.add(views, episode.speeds, episode.actions, episode.rewards,
-                            episode.terminal, episode.truncated)
-        self.episodes_added += 1
-        self.last_episode_steps = len(episode)
-
-    @property
-    def random_actions(self) -> bool:
-        """The car drives uniformly at random until ``random_episodes`` episodes are in."""
-        return not self.pretrained and self.episodes_added < self.config.random_episodes
+    def _add_to_replay(self, episode: Episode) -> None:
+        views = np.stack([self.pre(img) for img in episode.images])
+        self.replay.add(views, episode.speeds, episode.actions, episode.rewards,
+                        episode.terminal, episode.truncated)
 
     def policy_weights(self) -> dict[str, np.ndarray]:
         return export_weights(self.encoder, self.actor, self.random_actions)
@@ -140,15 +118,14 @@ class SACLearner(Learner):
         transition to learn from yet: the car waits for a newer version to drive again."""
         if self.episodes_added == 0:
             return {}
-        n = self.updates_for(self.last_episode_steps) if updates is None else int(updates)
+        n = self._updates_wanted(updates)
         sums = torch.zeros(len(_METRICS))
         done = 0
         if self.replay.transitions > 0:
             while done < n and not (stop is not None and stop()):
                 sums += self._update(self._batch())
                 done += 1
-        self.updates_done += done
-        self._version += 1
+        self._count_train_call(done)
         out = {k: float(v) / done for k, v in zip(_METRICS, sums.tolist())} if done else {}
         if self.decoder is None:
             out.pop("losses/vae_recon", None)
@@ -187,12 +164,12 @@ class SACLearner(Learner):
             h = encoder.convs(x.contiguous(memory_format=torch.channels_last))
         return encoder.head(h.float()).chunk(2, dim=1)
 
-    def _decode(self, z: torch.Tensor) -> torch.Tensor:
+    def _decode(self, decoder: Decoder, z: torch.Tensor) -> torch.Tensor:
         if not self.bf16:
-            return self.decoder(z)
-        h = self.decoder.fc(z).view(-1, *self.decoder.grid)
+            return decoder(z)
+        h = decoder.fc(z).view(-1, *decoder.grid)
         with self._convs():
-            out = self.decoder.deconvs(h.contiguous(memory_format=torch.channels_last))
+            out = decoder.deconvs(h.contiguous(memory_format=torch.channels_last))
         return out.float()
 
     def _target(self, b: dict[str, torch.Tensor], alpha: torch.Tensor) -> torch.Tensor:
@@ -205,10 +182,10 @@ class SACLearner(Learner):
             soft_v = torch.min(q1, q2) - alpha * logp_next
             return c.reward_scale * b["reward"] + c.gamma * (1.0 - b["done"]) * soft_v
 
-    def _vae_loss(self, obs: torch.Tensor, mean: torch.Tensor, log_var: torch.Tensor
-                  ) -> tuple[torch.Tensor, torch.Tensor]:
+    def _vae_loss(self, decoder: Decoder, obs: torch.Tensor, mean: torch.Tensor,
+                  log_var: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         eps = torch.randn(mean.shape, generator=self.gen)
-        recon = self._decode(mean + (0.5 * log_var).exp() * eps)
+        recon = self._decode(decoder, mean + (0.5 * log_var).exp() * eps)
         recon_loss = (recon - obs).pow(2).sum(dim=(1, 2, 3)).mean()
         kl = (-0.5 * (1.0 + log_var - mean.pow(2) - log_var.exp())).sum(1).mean()
         return recon_loss, kl
@@ -225,7 +202,7 @@ class SACLearner(Learner):
         zero = torch.zeros(())
         recon_loss = kl = zero
         if self.decoder is not None:
-            recon_loss, kl = self._vae_loss(b["obs"], mean, log_var)
+            recon_loss, kl = self._vae_loss(self.decoder, b["obs"], mean, log_var)
             loss = loss + c.vae_weight * (recon_loss + c.vae_beta * kl)
         self.opt_critic.zero_grad(set_to_none=True)
         loss.backward()
@@ -257,28 +234,26 @@ class SACLearner(Learner):
         return actor_loss.detach(), alpha_loss.detach(), -logp.mean(), q_pi.detach().mean()
 
     # --- checkpoints -----------------------------------------------------------------------------
-    def _modules(self) -> dict[str, nn.Module]:
+    def modules(self) -> dict[str, nn.Module]:
         mods = {"encoder": self.encoder, "actor": self.actor, "critic": self.critic,
                 "critic_target": self.critic_target, "encoder_target": self.encoder_target}
         if self.decoder is not None:
             mods["decoder"] = self.decoder
         return mods
 
-    def _optimizers(self) -> dict[str, torch.optim.Optimizer]:
+    def optimizers(self) -> dict[str, torch.optim.Optimizer]:
         return {"critic": self.opt_critic, "actor": self.opt_actor, "alpha": self.opt_alpha}
 
-    def save(self, folder: Path) -> None:
-        save_checkpoint(folder, CHECKPOINT, self._modules(), self._optimizers(), self.gen,
-                        self.rng, {"agent": self.name, "version": self._version,
-                                   "updates_done": self.updates_done,
-                                   "action_dim": self.action_dim,
-                                   "pretrained": self.pretrained,
-                                   "config": self.config.to_dict()},
-                        extra={"log_alpha": self.log_alpha})
+    def _extra_tensors(self) -> dict[str, torch.Tensor]:
+        return {"log_alpha": self.log_alpha}
+
+    def _restore_extra(self, tensors: dict[str, torch.Tensor]) -> None:
+        with torch.no_grad():
+            self.log_alpha.copy_(tensors["log_alpha"])
 
     def init_from(self, folder: Path) -> None:
-        """Start from a Task 1 checkpoint of this agent (``torch_utils.init_learner_from``)."""
-        tensors, widened = init_learner_from(self, folder, CHECKPOINT, self.actor.net[-1])
+        """Start from a Task 1 checkpoint of this agent (``TorchLearner._start_from``)."""
+        tensors, widened = self._start_from(folder, linear_at(self.actor.net, -1))
         with torch.no_grad():
             self.log_alpha.copy_(tensors["log_alpha"])
             if widened:
@@ -291,25 +266,14 @@ class SACLearner(Learner):
         the started policy and critic compute exactly what they did on Task 1."""
         a0 = self.task.speed_action(self.task.fixed_speed)
         cols = [self.sizes.latent + 1 + CONTROL * i + 1 for i in range(HISTORY)]
-        for first in (self.actor.net[0], self.critic.q1[0], self.critic.q2[0]):
-            first.bias -= a0 * first.weight[:, cols].sum(1)
+        for net in (self.actor.net, self.critic.q1, self.critic.q2):
+            first = linear_at(net, 0)
+            first.bias.sub_(a0 * first.weight[:, cols].sum(1))
 
-    def load(self, folder: Path) -> None:
-        """Restore a checkpoint; the replay starts EMPTY: re-add the run's episodes after."""
-        meta = read_checkpoint_meta(folder, CHECKPOINT)
+    def _check_resumable(self, folder: Path, meta: dict[str, Any]) -> None:
         if meta["action_dim"] != self.action_dim or meta["config"]["encoder_loss"] != (
                 self.config.encoder_loss):
             raise ValueError(f"{folder}: checkpoint of action_dim {meta['action_dim']}, encoder "
                              f"loss {meta['config']['encoder_loss']!r}; this learner has "
                              f"{self.action_dim}, {self.config.encoder_loss!r}: resume it "
                              "with the same task and agent")
-        tensors = restore_checkpoint(folder, CHECKPOINT, meta, self._modules(),
-                                     self._optimizers(), self.gen, self.rng)
-        with torch.no_grad():
-            self.log_alpha.copy_(tensors["log_alpha"])
-        self._version = int(meta["version"])
-        self.updates_done = int(meta["updates_done"])
-        self.pretrained = bool(meta.get("pretrained", False))
-        self.replay = Replay(self.config.replay_capacity, self.action_dim)
-        self.episodes_added = 0
-        self.last_episode_steps = 0

@@ -31,12 +31,13 @@ _CONV_CH = 32
 
 @dataclass(frozen=True)
 class Sizes:
-    """Network sizes shared by the car's policy and the learner (they fix the weights spec)."""
+    """Network sizes shared by the car's policy and the learner (they fix the weights spec);
+    ``SACConfig.sizes`` makes them, the one place their values are set."""
 
-    latent: int = 20  #: VAE state size (paper)
-    hidden: int = 64  #: MLP width (paper)
-    layers: int = 2  #: MLP hidden layers (paper; the original code used 3)
-    action_dim: int = 1  #: 1: steering only (Task 1); 2: steering + speed (Task 3)
+    latent: int  #: VAE state size
+    hidden: int  #: MLP width
+    layers: int  #: MLP hidden layers
+    action_dim: int  #: 1: steering only (Task 1); 2: steering + speed (Task 3)
 
     @property
     def state_dim(self) -> int:
@@ -52,7 +53,7 @@ def mlp(n_in: int, n_out: int, hidden: int, layers: int) -> nn.Sequential:
 class Encoder(nn.Module):
     """(B, 1, 40, 40) float in [0, 1] -> mean and log-variance, each (B, latent)."""
 
-    def __init__(self, latent: int = 20) -> None:
+    def __init__(self, latent: int) -> None:
         super().__init__()
         self.latent = latent
         self.convs = nn.Sequential(
@@ -75,7 +76,7 @@ class Encoder(nn.Module):
 class Decoder(nn.Module):
     """(B, latent) -> (B, 1, 40, 40) reconstruction (unbounded; compared to [0, 1] pixels)."""
 
-    def __init__(self, latent: int = 20) -> None:
+    def __init__(self, latent: int) -> None:
         super().__init__()
         self.grid = (_CONV_CH, _CONV_OUT, _CONV_OUT)  #: fc output, as a feature map
         self.fc = nn.Linear(latent, _CONV_CH * _CONV_OUT * _CONV_OUT)

@@ -5,9 +5,11 @@ so the car and the learner see the very same 40x40 view); no optimiser, replay o
 
 State fed to the actor (L2D_FACTS, original code): encoder mean (20) + measured speed (m/s)
 + the last 5 controls, oldest first, each [steering, speed action, measured speed]; zeros
-before the episode's first step. The policy keeps that history itself; ``reset()`` clears it.
-For Task 1 the speed action is always 0 (``Task.speed_action`` records 0 for a task that does
-not set speed), so the history the car sees is the one the learner rebuilds from the episode.
+before the episode's first step. That history is the policy's recurrent state: ``act`` takes
+it and returns the next one (:func:`next_history`), and the learner's replay builds each
+record's history by the very same steps from the episode (``replay.control_history``). For
+Task 1 the speed action is always 0 (``Task.speed_action`` records 0 for a task that does not
+set speed), so the history the car saw is the one the learner rebuilds.
 
 Exploration: the car collects training data by sampling the tanh-Gaussian. For the first
 ``random_episodes`` (learner config) it samples uniformly in [-1, 1] instead: the learner says
@@ -27,8 +29,10 @@ import numpy as np
 import torch
 
 from ...tasks import Preprocess
-from ..base import action_dim_of
+from ...tensor_spec import TensorSpec, spec_of
+from ..base import Action, action_dim_of
 from ..torch_utils import load_module_arrays, module_arrays
+from .config import SACConfig
 from .networks import CONTROL, HISTORY, VIEW, Actor, Encoder, Sizes
 
 RANDOM_FLAG = "explore.random"  #: weights tensor: (1,) float32, 1.0 = act uniformly at random
@@ -48,15 +52,30 @@ def export_weights(encoder: Encoder, actor: Actor, random_actions: bool) -> dict
     return out
 
 
+def initial_history() -> np.ndarray:
+    """(5, 3) float32 zeros: the controls "before" an episode's first step."""
+    return np.zeros((HISTORY, CONTROL), np.float32)
+
+
+def next_history(history: np.ndarray, steering: float, speed_action: float,
+                 speed: float) -> np.ndarray:
+    """The history after a step: the oldest control out, this step's appended (a new array:
+    a state a caller holds never changes under it)."""
+    step = np.array([[steering, speed_action, speed]], np.float32)
+    return np.concatenate([history[1:], step])
+
+
 class SACPolicy:
-    """``act(image, speed) -> (steering, speed_action)``, both in [-1, 1]."""
+    """``act(image, speed, history) -> ((steering, speed_action), history)``, both actions
+    in [-1, 1]; the state is the control history (``initial_history()`` at an episode start).
+    """
 
     def __init__(self, task=None, seed: int = 0, deterministic: bool = False,
                  name: str = "sac", sizes: Sizes | None = None) -> None:
         self.name = name
         self.version = 0
         self.deterministic = deterministic
-        self.sizes = sizes or Sizes(action_dim=action_dim_of(task))
+        self.sizes = sizes or SACConfig().sizes(action_dim_of(task))
         self.encoder, self.actor = policy_modules(self.sizes, seed)
         self.encoder.eval()
         self.actor.eval()
@@ -65,15 +84,13 @@ class SACPolicy:
         self.pre = Preprocess()
         self._view = np.zeros((1, 1, VIEW, VIEW), np.float32)
         self._view_t = torch.from_numpy(self._view)
-        #: speed + history, the non-image part of the state; _hist is a (5, 3) view into it
+        #: the actor's input after the image: speed + the history it is given
         self._tail = np.zeros((1, 1 + HISTORY * CONTROL), np.float32)
         self._tail_t = torch.from_numpy(self._tail)
-        self._hist = self._tail[0, 1:].reshape(HISTORY, CONTROL)
 
     # --- weights -----------------------------------------------------------------------------
-    def spec(self) -> dict[str, tuple[str, tuple[int, ...]]]:
-        return {k: (str(v.dtype), tuple(v.shape))
-                for k, v in export_weights(self.encoder, self.actor, True).items()}
+    def spec(self) -> TensorSpec:
+        return spec_of(export_weights(self.encoder, self.actor, True))
 
     def load_weights(self, tensors: dict[str, np.ndarray], version: int) -> None:
         """Copy validated wire tensors in (raises ValueError naming the first mismatch)."""
@@ -83,18 +100,21 @@ class SACPolicy:
         self.version = int(version)
 
     # --- driving -----------------------------------------------------------------------------
-    def reset(self) -> None:
-        self._tail[:] = 0.0
+    def initial_state(self) -> np.ndarray:
+        return initial_history()
 
-    def state(self, image: np.ndarray, speed: float) -> torch.Tensor:
-        """(1, state_dim) SAC input for this frame and the current history."""
+    def _actor_input(self, image: np.ndarray, speed: float, history: np.ndarray
+                     ) -> torch.Tensor:
+        """(1, state_dim) SAC input: encoder mean of this frame, speed, history."""
         np.multiply(self.pre(image), np.float32(1.0 / 255.0), out=self._view[0, 0])
         self._tail[0, 0] = speed
+        self._tail[0, 1:] = history.reshape(-1)
         return torch.cat([self.encoder.mean(self._view_t), self._tail_t], dim=1)
 
-    def act(self, image: np.ndarray, speed: float) -> tuple[float, float]:
+    def act(self, image: np.ndarray, speed: float, state: np.ndarray
+            ) -> tuple[Action, np.ndarray]:
         with torch.inference_mode():
-            mean, log_std = self.actor(self.state(image, speed))
+            mean, log_std = self.actor(self._actor_input(image, speed, state))
         mu = mean.numpy()[0].astype(np.float64)
         if self.deterministic:
             a = np.tanh(mu)
@@ -104,6 +124,4 @@ class SACPolicy:
             a = np.tanh(mu + np.exp(log_std.numpy()[0]) * self.rng.standard_normal(mu.shape))
         steering = float(a[0])
         speed_action = float(a[1]) if self.sizes.action_dim > 1 else 0.0
-        self._hist[:-1] = self._hist[1:].copy()
-        self._hist[-1] = (steering, speed_action, speed)
-        return steering, speed_action
+        return (steering, speed_action), next_history(state, steering, speed_action, speed)

@@ -19,16 +19,19 @@ from __future__ import annotations
 import numpy as np
 
 from .networks import CONTROL, HISTORY, VIEW
+from .policy import initial_history, next_history
 
 
 def control_history(actions: np.ndarray, speeds: np.ndarray) -> np.ndarray:
     """(N, 15) float32: for record t the controls of records t-5 .. t-1, oldest first, each
-    [steering, speed action, measured speed]; zeros before the first record."""
-    n = len(speeds)
-    ctrl = np.concatenate([actions[:, :2], speeds[:, None]], axis=1).astype(np.float32)
-    padded = np.concatenate([np.zeros((HISTORY, CONTROL), np.float32), ctrl])
-    windows = np.lib.stride_tricks.sliding_window_view(padded, (HISTORY, CONTROL))[:n, 0]
-    return windows.reshape(n, HISTORY * CONTROL).copy()
+    [steering, speed action, measured speed]; zeros before the first record. It replays the
+    car policy's own state steps over the episode, so the two cannot drift apart."""
+    out = np.empty((len(speeds), HISTORY * CONTROL), np.float32)
+    history = initial_history()
+    for t, (steering, speed_action) in enumerate(actions[:, :2]):
+        out[t] = history.reshape(-1)
+        history = next_history(history, steering, speed_action, speeds[t])
+    return out
 
 
 class Replay:

@@ -26,7 +26,7 @@ from amqtt.contexts import Action
 from amqtt.plugins.base import BaseAuthPlugin, BaseTopicPlugin
 
 from .broker_config import allowed
-from .protocol import check_car_id
+from .protocol.topics import check_car_id
 
 #: loggers amqtt (and its state machine library) write to; INFO/DEBUG is one line per packet
 _AMQTT_LOGGERS = ("amqtt", "transitions")

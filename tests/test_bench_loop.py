@@ -1,8 +1,8 @@
-"""The benchmark runner: broker + trainer + several sim cars, one replay, timed episodes."""
+"""bench/loop.py: broker + trainer + several sim cars, one replay, timed episodes."""
 
 import json
 
-from donkey_l2d.runner import LoopConfig, run_loop
+from donkey_l2d.bench.loop import LoopConfig, run_loop
 
 
 def test_two_cars_one_trainer(tmp_path):

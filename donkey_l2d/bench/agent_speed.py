@@ -45,13 +45,13 @@ def bench_latency(agent: str, steps: int = 1000, preset: str | None = None) -> d
     policy = make_policy(agent, PolicyContext(task=task, preset=preset))
     learner = make_learner(agent, task, preset=preset)
     policy.load_weights(learner.policy_weights(), 1)  # trained-size weights, not "untrained"
-    policy.reset()
+    state = policy.initial_state()
     frames = _frames(min(steps, 200))
     times = np.empty(steps)
     for i in range(steps):
         img = frames[i % len(frames)]
         t0 = time.perf_counter()
-        policy.act(img, 0.5)
+        _, state = policy.act(img, 0.5, state)
         times[i] = time.perf_counter() - t0
     ms = times[10:] * 1000  # the first calls warm caches
     return {"bench": "latency", "agent": agent, "steps": steps, "threads": 1,
@@ -123,7 +123,7 @@ def _die_with_parent() -> None:
 def sim_car_beside(agent: str, start_timeout_s: float = 120.0):
     """A sim car driving in its own process until the block ends; yields once it drives."""
     from ..carfolder import create_car
-    from ..demo import stop_process
+    from .loop import stop_process
 
     with tempfile.TemporaryDirectory(prefix="l2d-car-beside-") as tmp:
         car = create_car(Path(tmp) / "car", quiet=True)
