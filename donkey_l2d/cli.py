@@ -440,7 +440,7 @@ def _cmd_createcar(args) -> int:
 def _cmd_demo(args) -> int:
     if not args.expert:
         return _learning_demo(args)
-    from .expert_demo import run_expert_demo
+    from .sim.expert_laps import run_expert_demo
 
     if args.laps < 1:
         raise SystemExit("donkey-l2d demo: --laps must be >= 1")
@@ -475,7 +475,7 @@ def _learning_demo(args) -> int:
 def _cmd_calibrate_detector(args) -> int:
     from pathlib import Path
 
-    from .parts.disengagement import MIN_USEFUL_THRESHOLD, calibrate_detector
+    from .bench.calibrate_detector import MIN_USEFUL_THRESHOLD, calibrate_detector
 
     tub = Path(args.tub)
     if not (tub / "manifest.json").exists():

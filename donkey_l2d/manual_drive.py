@@ -156,7 +156,7 @@ def _new_tub_path(data_dir: str) -> Path:
 
 def _sensors(s: L2DSettings, cfg: Any, started: list):
     if s.SIM:
-        from .sim.parts import SimActuator, SimCamera, SimOdometry
+        from .sim.devices import SimActuator, SimCamera, SimOdometry
         from .sim.world import SimConfig, SimWorld
 
         world = SimWorld(SimConfig(track=s.SIM_TRACK, seed=s.SIM_SEED, look=s.SIM_LOOK))

@@ -203,7 +203,7 @@ def add_car_step(veh, s: L2DSettings, cfg: Any, driver, task: Task, *, world=Non
 def _add_sources(veh, s: L2DSettings, cfg: Any, world, started: list):
     """Camera and odometry (and the real car's buttons); returns the odometry part."""
     if world is not None:
-        from .sim.parts import SimCamera, SimOdometry
+        from .sim.devices import SimCamera, SimOdometry
 
         sensors = [(SimCamera(world), [], [ch.CAM_IMAGE], False),
                    (SimOdometry(world), [], ch.ODOMETRY, False)]
@@ -240,7 +240,7 @@ def _on_reset(world, odometry, detector, pd):
 
 def _add_actuators(veh, cfg: Any, world, started: list) -> None:
     if world is not None:
-        from .sim.parts import SimActuator
+        from .sim.devices import SimActuator
 
         actuators = [(SimActuator(world), [ch.ANGLE, ch.THROTTLE], False)]
     else:

@@ -13,17 +13,13 @@ import pytest
 from donkey_l2d import channels as ch
 from donkey_l2d._donkeycar import import_donkeycar, new_vehicle
 from donkey_l2d.agents.simple import ExpertPolicy
+from donkey_l2d.bench.calibrate_detector import calibrate_detector, suggest_min_dark_fraction
 from donkey_l2d.bench.detector import bench_detector
-from donkey_l2d.parts.disengagement import (
-    DisengagementDetector,
-    calibrate_detector,
-    dark_fraction,
-    suggest_min_dark_fraction,
-)
+from donkey_l2d.parts.disengagement import DisengagementDetector, dark_fraction
 from donkey_l2d.parts.pilot import PilotPart
 from donkey_l2d.parts.speed_controller import PDSpeedController
+from donkey_l2d.sim.devices import SimActuator, SimCamera, SimOdometry, SimTruth
 from donkey_l2d.sim.expert import ExpertDriver
-from donkey_l2d.sim.parts import SimActuator, SimCamera, SimOdometry, SimTruth
 from donkey_l2d.sim.world import SimConfig, SimWorld
 from donkey_l2d.tasks import get_task
 

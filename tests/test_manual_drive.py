@@ -93,8 +93,8 @@ def test_a_person_gets_the_rl_cars_throttle_cap(throttle, out):
 # --- in the sim ------------------------------------------------------------------------------
 def test_manual_drive_in_the_sim_records_a_tub_for_calibrate_detector(tmp_path, monkeypatch,
                                                                       capsys):
-    from donkey_l2d.parts import disengagement
-    from donkey_l2d.sim.parts import SimActuator
+    from donkey_l2d.bench import calibrate_detector as calibration
+    from donkey_l2d.sim.devices import SimActuator
 
     port = free_port()
     car, cfg = _car(tmp_path, SIM=True, WEB_CONTROL_PORT=port, DRIVE_LOOP_HZ=100,
@@ -122,8 +122,8 @@ def test_manual_drive_in_the_sim_records_a_tub_for_calibrate_detector(tmp_path, 
     assert max(throttles) == CAP  # what reached the actuator
 
     strips = []
-    real = disengagement.calibrate_detector
-    monkeypatch.setattr(disengagement, "calibrate_detector",
+    real = calibration.calibrate_detector
+    monkeypatch.setattr(calibration, "calibrate_detector",
                         lambda *a, **kw: (strips.append(kw), real(*a, **kw))[1])
     # this drive leaves the track (full cap, no steering): calibration sees the off-track
     # frames and suggests no threshold (test_disengagement has the on-track case)

@@ -10,7 +10,7 @@ from donkey_l2d.agents.simple import ExpertPolicy
 from donkey_l2d.cli import main
 from donkey_l2d.parts.pilot import PilotPart
 from donkey_l2d.parts.speed_controller import PDSpeedController
-from donkey_l2d.sim.parts import SimActuator, SimCamera, SimOdometry, SimTruth
+from donkey_l2d.sim.devices import SimActuator, SimCamera, SimOdometry, SimTruth
 from donkey_l2d.sim.world import SimConfig, SimWorld
 from donkey_l2d.tasks import get_task
 

@@ -103,8 +103,17 @@ class _CarBeside:
         self.proc, self.data = proc, data
 
     def steps(self) -> int:
-        """Records the car has written so far (tub catalogs: one line a step)."""
-        return sum(sum(1 for _ in open(c)) for c in self.data.glob("*/*.catalog"))
+        """Records the car has written so far (tub catalogs: one line a step). The car removes
+        the tub of an episode that did not count while this reads, so a catalog may vanish
+        between the listing and the open."""
+        n = 0
+        for catalog in self.data.glob("*/*.catalog"):
+            try:
+                with open(catalog) as f:
+                    n += sum(1 for _ in f)
+            except FileNotFoundError:
+                pass
+        return n
 
 
 def _die_with_parent() -> None:

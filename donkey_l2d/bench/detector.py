@@ -33,6 +33,7 @@ from ..parts.disengagement import DisengagementDetector
 from ..parts.speed_controller import PDSpeedController
 from ..sim.expert import ExpertDriver
 from ..sim.world import SimConfig, SimWorld
+from ..tasks import MAX_EPISODE_STEPS
 
 #: a departure is caught when the detector is disengaged at most this many steps after it
 CATCH_STEPS = 2
@@ -187,7 +188,8 @@ def _run_track(track: str, episodes: int, clean_episodes: int, clean_steps: int,
 
 
 def bench_detector(tracks: tuple[str, ...] = ("1", "2", "3"), episodes: int = 40,
-                   clean_episodes: int = 5, clean_steps: int = 1000, max_steps: int = 1000,
+                   clean_episodes: int = 5, clean_steps: int = MAX_EPISODE_STEPS,
+                   max_steps: int = MAX_EPISODE_STEPS,
                    seed: int = 0, detector_kwargs: dict | None = None, look: str = "room"
                    ) -> dict:
     """Catch rate within 2 steps and false positives per 1000 on-track steps, per track and

@@ -19,10 +19,11 @@ from pathlib import Path
 
 import numpy as np
 
+from ..config import L2DSettings
 from ..sim.world import SimConfig
 from ..tasks import FULL_RETURN, MAX_EPISODE_STEPS, get_task
 
-WARMUP_STEPS = 20  #: the car's warm-up standing still (L2D_FACTS)
+WARMUP_STEPS = L2DSettings.L2D_WARMUP_STEPS  #: the car's warm-up standing still (L2D_FACTS)
 
 
 def load_policy_file(path: str | Path, task: str = "steer", deterministic: bool = True):

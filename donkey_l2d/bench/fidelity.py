@@ -8,7 +8,7 @@ bench compares the sim with real-car numbers that no policy shaped:
   profiles, the wall-floor line, mean colours of three bands, the detector strip's darkness;
 * **random-policy episode lengths** per track against ``sim/data/real_early_episodes.json``
   (the real Dreamer runs' random seed episodes): track geometry, start pose, dynamics and
-  detector together, driven by the car's own parts and episode rules;
+  detector together, driven through the car's own step (``vehicle.add_car_step``);
 * **the car's responses** (speed step with the paper's PD, static steering map and steering
   lag) against ``sim/data/car_calibration.json``; these do not depend on the look.
 
@@ -26,14 +26,17 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from ..agents.base import Action
 from ..config import L2DSettings
 from ..parts.disengagement import DisengagementDetector, dark_fraction
-from ..parts.episode import EpisodeManager
+from ..parts.pilot import PilotPart
 from ..parts.speed_controller import PDSpeedController
+from ..safe_stop import new_safe_vehicle
 from ..sim.car import CarModel, CarParams
 from ..sim.tracks import Pose
 from ..sim.world import LOOKS, SimConfig, SimWorld
-from ..tasks import Preprocess
+from ..tasks import Preprocess, get_task
+from ..vehicle import add_car_step, sim_world
 
 REAL_FRAME = "real_onboard_frame.png"
 REAL_EPISODES = "real_early_episodes.json"
@@ -53,7 +56,6 @@ WALL_DROP_SHARE = 1.0 / 3.0
 #: mean-RGB bands, [first, last) rows: wall and far room, floor up to the sheet, detector strip
 BANDS = {"top_40": (0, 40), "rows_52_70": (52, 71), "bottom_20": (100, 120)}
 SPEED_SETPOINT = 0.5  #: m/s, Task 1 and the real random episodes
-SIM_CONFIDENCE = 3  #: the sim odometry's T265-like confidence (high), as SimOdometry reports
 #: driving steps after which the speed response counts as steady (the calibration's choice)
 STEADY_FROM_STEP = 60
 STEER_KNOTS = ("-1.00", "-0.75", "-0.50", "-0.25", "+0.00", "+0.25", "+0.50", "+0.75",
@@ -168,45 +170,36 @@ def sim_frame(look: str, seed: int) -> tuple[np.ndarray, dict]:
 
 
 # --- random-policy episodes ----------------------------------------------------------------
-def _loop(world, parts, manager, rng) -> None:
-    """One vehicle loop in the car's part order: camera, odometry, detector, episode
-    manager, pilot (N(0, 1) steering clipped, as the real seed episodes), PD, safety gate,
-    actuator."""
-    pd, gate, detector = parts
-    obs = world.observe()
-    disengaged, frac = detector.run(obs.image)
-    _, driving, *_ = manager.run(disengaged, obs.speed, False, False, SIM_CONFIDENCE, frac)
-    angle = float(np.clip(rng.standard_normal(), -1.0, 1.0)) if driving else 0.0
-    setpoint = SPEED_SETPOINT if driving else 0.0
-    angle, throttle = gate.run(angle, pd.run(setpoint, obs.speed), driving, obs.speed)
-    world.step(angle, throttle)
+class _SeedSteering:
+    """Policy: N(0, 1) steering every step (the car's pilot clips it to [-1, 1]) and the
+    task's set-point, as the real runs' random seed episodes drove (``REFERENCE.md``)."""
+
+    name = "seed-steering"
+    version = 0
+
+    def __init__(self, rng: np.random.Generator) -> None:
+        self.rng = rng
+
+    def initial_state(self) -> None:
+        return None
+
+    def act(self, image: np.ndarray, speed: float, state: None) -> tuple[Action, None]:
+        return (float(self.rng.standard_normal()), 0.0), None
 
 
 def random_episodes(track: str, look: str, episodes: int, seed: int) -> list[dict]:
-    """``episodes`` random-policy episodes on the car's own parts and rules (L2DSettings
-    defaults: 20 warm-up steps, start check, debounced detector, 1000-step limit); the
-    EpisodeManager's summaries, whose ``steps`` are driving steps as the real file counts
-    them."""
-    s = L2DSettings(SIM=True, SIM_TRACK=track, SIM_SEED=seed)
-    world = SimWorld(SimConfig(track=track, seed=seed, look=look))
-    parts = s.control_parts()
-    pd, _, detector = parts
-
-    def on_reset() -> None:
-        world.reset()
-        detector.reset()
-        pd.reset()
-
-    manager = EpisodeManager(s.L2D_TASK, max_steps=s.L2D_MAX_EPISODE_STEPS,
-                             warmup_steps=s.L2D_WARMUP_STEPS, auto_start=True,
-                             max_episodes=episodes, on_reset=on_reset,
-                             min_dark_fraction=detector.min_dark_fraction,
-                             odometry_lost_steps=s.L2D_ODOMETRY_LOST_STEPS,
-                             not_moving_steps=s.L2D_NOT_MOVING_STEPS, on_refuse=lambda line: None)
-    rng = np.random.default_rng([seed, TRACKS.index(track)])
-    while not manager.done:
-        _loop(world, parts, manager, rng)
-    return manager.history
+    """``episodes`` random-policy episodes through the car's own step
+    (``vehicle.add_car_step`` with the L2DSettings defaults: warm-up, start check, debounced
+    detector, time limit); the EpisodeManager's summaries, whose ``steps`` are driving steps
+    as the real file counts them."""
+    s = L2DSettings(SIM=True, SIM_TRACK=track, SIM_SEED=seed, SIM_LOOK=look)
+    task = get_task(s.L2D_TASK)
+    policy = _SeedSteering(np.random.default_rng([seed, TRACKS.index(track)]))
+    car = add_car_step(new_safe_vehicle(), s, None, PilotPart(policy, task), task,
+                       world=sim_world(s), episodes=episodes)
+    while not car.manager.done:
+        car.vehicle.update_parts()
+    return car.manager.history
 
 
 def length_stats(steps: list[int]) -> dict:
@@ -252,7 +245,7 @@ def calibrated_car(seed: int = 0, **overrides) -> tuple[CarModel, np.random.Gene
 
 
 def drive_car(car: CarModel, rng, steering, steps: int, setpoint: float = 0.5, pd=None,
-              dt: float = 0.05) -> np.ndarray:
+              dt: float = 1.0 / L2DSettings.DRIVE_LOOP_HZ) -> np.ndarray:
     """Drive with the paper's PD at ``setpoint``; rows of (camera-point speed, heading,
     throttle, camera-point distance, measured speed the PD read): the calibration measures
     at the camera (T265)."""

@@ -21,8 +21,9 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 from ..carfolder import template_config
+from ..config import L2DSettings
 from ..embedded_broker import EmbeddedBroker
-from ..tasks import FULL_RETURN
+from ..tasks import FULL_RETURN, MAX_EPISODE_STEPS
 from ..trainer.core import TrainerCore
 from ..trainer.service import TrainerService
 from ..vehicle import DriveResult, drive
@@ -49,8 +50,8 @@ class LoopConfig:
     updates: int | None = None
     preset: str | None = None
     seed: int = 0
-    episode_steps: int = 1000
-    warmup_steps: int = 20
+    episode_steps: int = MAX_EPISODE_STEPS
+    warmup_steps: int = L2DSettings.L2D_WARMUP_STEPS
     broker: str | None = None  #: default: an embedded broker on a free port
     realtime: bool = False  #: pace the sim cars at 20 Hz, as a real car drives
     max_wall_s: float | None = None  #: also stop after this much wall clock

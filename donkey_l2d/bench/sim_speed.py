@@ -9,6 +9,7 @@ import numpy as np
 from ..parts.speed_controller import PDSpeedController
 from ..sim.expert import ExpertDriver
 from ..sim.world import SimConfig, SimWorld
+from ..tasks import MAX_EPISODE_STEPS
 
 
 def _single_thread() -> None:
@@ -23,8 +24,8 @@ def _single_thread() -> None:
         pass
 
 
-def bench_sim(steps: int = 5000, track: str = "1", seed: int = 0, episode_steps: int = 1000,
-              look: str = "room") -> dict:
+def bench_sim(steps: int = 5000, track: str = "1", seed: int = 0,
+              episode_steps: int = MAX_EPISODE_STEPS, look: str = "room") -> dict:
     """Time ``world.step`` (physics + ground truth) and ``world.observe`` (render + odometry)
     while the expert drives; the expert's own time is not counted."""
     _single_thread()

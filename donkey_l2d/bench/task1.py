@@ -24,6 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..config import L2DSettings
 from ..sim.world import LOOKS
 from ..tasks import FULL_RETURN
 from .loop import POLICY_FILE, LoopConfig, LoopResult, run_loop
@@ -31,7 +32,8 @@ from .meta import run_meta, write_json
 from .suite import RunKey, check_tracks, grid, pending
 
 TASK = "task1"
-CONTROL_HZ = 20.0  #: driving minutes = driving steps / 20 (L2D_FACTS), whatever the sim's clock
+#: driving minutes = driving steps / the car's 20 Hz (L2D_FACTS), whatever the sim's clock
+CONTROL_HZ = L2DSettings.DRIVE_LOOP_HZ
 
 
 def first_full(episodes: list[dict]) -> dict:
@@ -96,7 +98,7 @@ def plot_learning_curves(per_seed: list[dict], path: Path, title: str) -> Path:
         ax.plot(minutes, m, color="k", lw=2, label="mean over seeds")
         ax.fill_between(minutes, m - sd, m + sd, color="k", alpha=0.12, label="±1 std")
     ax.axhline(FULL_RETURN, color="green", ls="--", lw=1, label="full episode (3 laps)")
-    ax.set_xlabel("driving minutes (steps / 20 Hz)")
+    ax.set_xlabel(f"driving minutes (steps / {CONTROL_HZ:g} Hz)")
     ax.set_ylabel("episode return")
     ax.set_title(title)
     ax.legend(fontsize=7, loc="lower right")
@@ -205,7 +207,7 @@ def aggregate(out: str | Path) -> dict:
         cell["max_steps"].append(r["max_steps"])
         cell["driven"].append(res["driving_steps"])
         cell["minutes"].append(None if res["steps_to_first_full"] is None
-                               else round(res["steps_to_first_full"] / 20 / 60, 2))
+                               else round(res["steps_to_first_full"] / CONTROL_HZ / 60, 2))
     table = []
     for cell in cells.values():
         table.append({"agent": cell["agent"], "track": cell["track"], "seeds": cell["seeds"],
@@ -243,9 +245,9 @@ def _figures(out: Path, runs: list[dict]) -> list[Path]:
             minutes, mean, std = mean_curve(cell)
             line, = ax.plot(minutes, mean, lw=1.8, label=f"{agent} ({len(cell)} seeds)")
             ax.fill_between(minutes, mean - std, mean + std, color=line.get_color(), alpha=0.15)
-        ax.axhline(1000, color="green", ls="--", lw=1)
+        ax.axhline(FULL_RETURN, color="green", ls="--", lw=1)
         ax.set_title(f"Task 1, Track {track}")
-        ax.set_xlabel("driving minutes (steps / 20 Hz)")
+        ax.set_xlabel(f"driving minutes (steps / {CONTROL_HZ:g} Hz)")
         ax.legend(fontsize=7, loc="lower right")
     axes[0][0].set_ylabel("episode return (mean ± std over seeds)")
     fig.tight_layout()

@@ -24,6 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..tasks import MAX_EPISODE_STEPS
 from . import task1
 from .evaluate import expert, lap_times, load_policy_file
 from .loop import POLICY_FILE, LoopConfig, car_config, converged, run_loop
@@ -45,9 +46,9 @@ def run_task3(agents: list[str], seeds: int = 1, first_seed: int = 0, max_steps:
               imitation_steps: int = 10_000, out: str | Path = "results",
               work: str | Path = "runs/bench", progress: bool = True, log=print,
               threads: int | None = None) -> dict:
-    if laps < 1 or max_steps < 1 or imitation_steps < 1000 or converge < 1:
+    if laps < 1 or max_steps < 1 or imitation_steps < MAX_EPISODE_STEPS or converge < 1:
         raise ValueError("--laps, --max-steps, --converge must be >= 1 and --imitation-steps "
-                         ">= 1000 (one episode)")
+                         f">= {MAX_EPISODE_STEPS} (one episode)")
     out, work = Path(out), Path(work)
     keys = [RunKey(a, TRACK, s) for a in agents for s in range(first_seed, first_seed + seeds)]
     task1.require(out, keys, "Task 3 starts from Task 1's Track 1 weights",
@@ -87,7 +88,7 @@ def _imitation_row(work: Path, laps: int, steps: int, progress: bool, log, look:
 
     folder = work / TASK / "imitation"
     shutil.rmtree(folder, ignore_errors=True)
-    episodes = math.ceil(steps / 1000)
+    episodes = math.ceil(steps / MAX_EPISODE_STEPS)
     log(f"imitation: the expert drives {episodes} Task 3 episodes through the car's loop "
           "(recorded as tubs), then the CNN trains on them")
     tubs = record_expert_tubs(folder / "car", episodes=episodes, look=look)
@@ -191,9 +192,9 @@ def _figure(out: Path, runs: list[dict], rows: list[dict]) -> Path:
     for r in runs:
         t = r.get("training") if r["driver"] not in ("expert", "imitation") else None
         if t and t.get("returns"):
-            minutes = np.array(t["cumulative_steps"]) / 20 / 60
+            minutes = np.array(t["cumulative_steps"]) / task1.CONTROL_HZ / 60
             ax.plot(minutes, t["returns"], marker=".", drawstyle="steps-post", label=r["name"])
-    ax.set_xlabel("driving minutes (steps / 20 Hz)")
+    ax.set_xlabel(f"driving minutes (steps / {task1.CONTROL_HZ:g} Hz)")
     ax.set_ylabel("Task 3 episode return")
     ax.set_title("Task 3 training on Track 1 (from Task 1 weights)")
     if ax.lines:

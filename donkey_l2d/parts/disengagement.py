@@ -14,15 +14,15 @@ We keep those numbers as defaults and add what the original lacked:
   a car that rolls back over the tape does not "re-engage" mid-episode;
 * a ``manual`` input (a web-controller or joystick button, wired by the vehicle builder) that
   ends the episode at once;
-* :func:`calibrate_detector`, which reads a donkeycar Tub recorded on the track and suggests a
+* ``donkey-l2d calibrate-detector`` (``bench/calibrate_detector.py``, offline: the car never
+  imports it), which reads a donkeycar Tub recorded on the track and suggests a
   ``min_dark_fraction`` for the room's lighting (and plots the dark fraction per record).
 """
 
 from __future__ import annotations
 
 import math
-import os
-from typing import Any, TypedDict
+from typing import Any
 
 import cv2
 import numpy as np
@@ -41,8 +41,10 @@ DEFAULT_DEBOUNCE = 2
 FRAME_SHAPE = ch.FRAME_SHAPE
 
 
-def _check_roi(roi: Any, height: int = FRAME_SHAPE[0], width: int = FRAME_SHAPE[1]
-               ) -> tuple[int, int]:
+def check_roi(roi: Any, height: int = FRAME_SHAPE[0], width: int = FRAME_SHAPE[1]
+              ) -> tuple[int, int]:
+    """``roi`` as (rows, margin) ints, or one ValueError that says what fits the frame;
+    public so the calibration tool refuses a bad strip before it reads a tub."""
     try:
         rows, margin = roi
     except (TypeError, ValueError) as e:
@@ -60,7 +62,8 @@ def _check_roi(roi: Any, height: int = FRAME_SHAPE[0], width: int = FRAME_SHAPE[
     return rows, margin
 
 
-def _check_dark_level(dark_level: Any) -> int:
+def check_dark_level(dark_level: Any) -> int:
+    """``dark_level`` as an int DN, or one ValueError (see :func:`check_roi`)."""
     if isinstance(dark_level, bool) or not isinstance(dark_level, (int, np.integer)) \
             or not 1 <= dark_level <= 256:
         raise ValueError(f"dark_level must be an integer DN in [1, 256] (a pixel is dark when "
@@ -89,8 +92,8 @@ def dark_fraction(image: np.ndarray, roi: tuple[int, int] = DEFAULT_ROI,
     a non-uint8 or wrongly shaped image, or an ROI that does not fit it.
     """
     image = _check_image(image)
-    roi = _check_roi(roi, image.shape[0], image.shape[1])
-    return _dark_fraction(image, roi, _check_dark_level(dark_level))
+    roi = check_roi(roi, image.shape[0], image.shape[1])
+    return _dark_fraction(image, roi, check_dark_level(dark_level))
 
 
 def _dark_fraction(image: np.ndarray, roi: tuple[int, int], dark_level: int) -> float:
@@ -129,8 +132,8 @@ class DisengagementDetector:
                  dark_level: int = DEFAULT_DARK_LEVEL,
                  min_dark_fraction: float = DEFAULT_MIN_DARK_FRACTION,
                  debounce: int = DEFAULT_DEBOUNCE) -> None:
-        self.roi = _check_roi(roi)
-        self.dark_level = _check_dark_level(dark_level)
+        self.roi = check_roi(roi)
+        self.dark_level = check_dark_level(dark_level)
         try:
             min_dark_fraction = float(min_dark_fraction)
         except (TypeError, ValueError) as e:
@@ -170,153 +173,3 @@ class DisengagementDetector:
     def shutdown(self) -> None:
         """Nothing to stop: the detector drives no actuator."""
 
-
-# --- calibration ---------------------------------------------------------------------------
-def _load_frame(tub_path: str | os.PathLike, record: dict, key: str) -> np.ndarray | None:
-    """A record's image as RGB uint8. donkeycar's Tub stores ``image_array`` inputs as JPEG
-    files under ``<tub>/images`` and its iterator yields the file name; accept an array too."""
-    value = record.get(key)
-    if value is None:
-        return None
-    if isinstance(value, np.ndarray):
-        return value
-    from PIL import Image
-
-    with Image.open(os.path.join(tub_path, "images", value)) as img:
-        return np.asarray(img.convert("RGB"))
-
-
-def suggest_min_dark_fraction(fractions: np.ndarray, low_percentile: float = 1.0,
-                              cap: float = DEFAULT_MIN_DARK_FRACTION) -> float:
-    """``min(cap, 0.5 * percentile(on-track fractions, low_percentile))``.
-
-    On track the strip is mostly tape (dark fraction near 1); fully off it sees bare floor
-    (near 0). Half the on-track low tail leaves equal margins to both sides: an on-track frame
-    must lose half of the usual worst darkness to trigger, and a frame off the track must show
-    that much dark floor to be missed. The cap (the paper's 0.10 by default) keeps the
-    suggestion from moving the decision point itself: a higher threshold would end episodes
-    while the strip still half sees the tape, i.e. with the whole car still on the band (in
-    the sim the 0.10 detector already fires a median 6 steps before the car's last corner
-    leaves the band). So calibration only ever *lowers* the threshold, for lighting in which
-    the tape looks lighter than ``dark_level``.
-    """
-    f = np.asarray(fractions, dtype=np.float64)
-    f = f[np.isfinite(f)]
-    if f.size == 0:
-        raise ValueError("no frames to calibrate on")
-    if not 0.0 <= low_percentile <= 100.0:
-        raise ValueError(f"low_percentile must be in [0, 100], got {low_percentile!r}")
-    return round(min(float(cap), 0.5 * float(np.percentile(f, low_percentile))), 4)
-
-
-#: A suggestion below this means the tape itself is not "dark" in this lighting.
-MIN_USEFUL_THRESHOLD = 0.02
-
-
-class Calibration(TypedDict):
-    """What :func:`calibrate_detector` found; a plain dict, so it prints and saves as JSON."""
-
-    tub: str
-    records: int  #: frames read (records with an image)
-    roi: list[int]
-    dark_level: int
-    percentiles: dict[str, float]  #: "p0" ... "p100" of the dark fraction
-    mean: float
-    current_threshold: float
-    below_current: int  #: frames the current threshold would call off-track
-    low_percentile: float
-    suggested_min_dark_fraction: float
-    warnings: list[str]
-    plot: str | None  #: the plot's path, when one was asked for
-
-
-def calibrate_detector(tub_path: str | os.PathLike, out_png: str | os.PathLike | None = None,
-                       roi: tuple[int, int] = DEFAULT_ROI,
-                       dark_level: int = DEFAULT_DARK_LEVEL,
-                       min_dark_fraction: float = DEFAULT_MIN_DARK_FRACTION,
-                       image_key: str = "cam/image_array", low_percentile: float = 1.0,
-                       verbose: bool = True) -> Calibration:
-    """Dark fraction of every frame of a Tub recorded ON the track (drive a few clean laps).
-
-    Returns a :class:`Calibration` and, with ``out_png``, writes a plot of the dark
-    fraction over the record index with the current and suggested thresholds. A tub that
-    also holds off-track frames still plots usefully, but then set ``low_percentile`` low
-    enough (or trim the tub) that the suggestion reflects on-track frames.
-    """
-    from ..tubs import read_tub, require_tub
-
-    roi = _check_roi(roi)
-    dark_level = _check_dark_level(dark_level)
-    if not 0.0 <= low_percentile <= 100.0:
-        raise ValueError(f"low_percentile must be in [0, 100], got {low_percentile!r}")
-    require_tub(tub_path)
-    records, _ = read_tub(tub_path)
-    idx: list[int] = []
-    fracs: list[float] = []
-    for rec in records:
-        img = _load_frame(tub_path, rec, image_key)
-        if img is None:
-            continue
-        idx.append(int(rec.get("_index", len(idx))))
-        fracs.append(dark_fraction(img, roi, dark_level))
-    if not fracs:
-        raise ValueError(f"tub {os.fspath(tub_path)!r} has no records with {image_key!r}")
-    f = np.asarray(fracs)
-    pct = {f"p{p:g}": round(float(np.percentile(f, p)), 4) for p in (0, 1, 5, 50, 95, 100)}
-    result: Calibration = {
-        "tub": os.fspath(tub_path), "records": int(f.size), "roi": list(roi),
-        "dark_level": dark_level, "percentiles": pct, "mean": round(float(f.mean()), 4),
-        "current_threshold": float(min_dark_fraction),
-        "below_current": int(np.count_nonzero(f < min_dark_fraction)),
-        "low_percentile": low_percentile,
-        "suggested_min_dark_fraction": suggest_min_dark_fraction(f, low_percentile),
-        "warnings": [],
-        "plot": None,
-    }
-    if result["below_current"]:
-        result["warnings"].append(
-            f"{result['below_current']} frames are below the current threshold "
-            f"{min_dark_fraction}: if the car was on the track for them, the detector would "
-            "have ended those episodes; use the suggested threshold")
-    if result["suggested_min_dark_fraction"] < MIN_USEFUL_THRESHOLD:
-        result["warnings"].append(
-            f"the on-track strip is rarely darker than {dark_level} DN in this lighting (p"
-            f"{low_percentile:g} dark fraction {np.percentile(f, low_percentile):.3f}): raise "
-            "dark_level (check the tape's RGB values in a frame) rather than the threshold, "
-            "or make sure the tub holds on-track frames only")
-    if out_png is not None:
-        result["plot"] = _plot_calibration(np.asarray(idx), f, result, out_png)
-    if verbose:
-        print(f"{result['records']} frames, dark fraction percentiles {pct}; "
-              f"{result['below_current']} below the current threshold {min_dark_fraction}; "
-              f"suggested min_dark_fraction {result['suggested_min_dark_fraction']}")
-        for w in result["warnings"]:
-            print(f"warning: {w}")
-    return result
-
-
-def _plot_calibration(idx: np.ndarray, f: np.ndarray, result: Calibration,
-                      out_png: str | os.PathLike) -> str:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(8, 3.2), dpi=100)
-    try:
-        ax.plot(idx, f, lw=0.8, color="tab:blue", label="dark fraction")
-        ax.axhline(result["current_threshold"], color="tab:red", ls="--",
-                   label=f"current threshold {result['current_threshold']:.3f}")
-        ax.axhline(result["suggested_min_dark_fraction"], color="tab:green", ls=":",
-                   label=f"suggested {result['suggested_min_dark_fraction']:.3f}")
-        ax.set_ylim(-0.02, 1.02)
-        ax.set_xlabel("record index")
-        ax.set_ylabel("dark fraction of ROI")
-        ax.set_title(f"{os.path.basename(result['tub'])}: ROI {result['roi']}, "
-                     f"dark < {result['dark_level']}")
-        ax.legend(loc="lower left", fontsize=8)
-        fig.tight_layout()
-        fig.savefig(out_png)
-    finally:
-        plt.close(fig)
-    return os.fspath(out_png)

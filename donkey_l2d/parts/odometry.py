@@ -538,7 +538,7 @@ class WheelOdometry:
 
 def make_odometry(kind: str, **kwargs: Any) -> Any:
     """The odometry part for the car's ``L2D_ODOMETRY`` ("t265" or "wheel"); kwargs go to its
-    constructor. The sim's odometry is ``donkey_l2d.sim.parts.SimOdometry``: the car side
+    constructor. The sim's odometry is ``donkey_l2d.sim.devices.SimOdometry``: the car side
     never imports the sim. Add ``T265Odometry`` to the vehicle with ``threaded=True``.
     """
     name = kind.strip().lower() if isinstance(kind, str) else kind

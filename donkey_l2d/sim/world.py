@@ -1,7 +1,7 @@
 """The simulated world: one track, one car, one camera, and the ground truth around them.
 
 It stands in for the camera, the motors and the T265 of a real L2D car. The donkeycar parts in
-``sim/parts.py`` wrap it; benchmarks and tests use it directly. Car-side code must only see
+``sim/devices.py`` wrap it; benchmarks and tests use it directly. Car-side code must only see
 what a real car sees (image, measured speed, odometry pose); :class:`Truth` is for tests,
 benchmarks and measuring the image-based disengagement detector.
 """

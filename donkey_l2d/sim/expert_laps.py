@@ -14,18 +14,18 @@ from pathlib import Path
 
 import numpy as np
 
-from . import channels as ch
-from .agents.simple import ExpertPolicy
-from .config import L2DSettings
-from .episode_state import State
-from .parts.episode import EndReason, EpisodeManager
-from .parts.pilot import PilotPart
-from .safe_stop import new_safe_vehicle
-from .sim.parts import SimTruth
-from .sim.report import plot_trajectories, write_clip
-from .sim.world import SimWorld
-from .tasks import get_task
-from .vehicle import add_car_step, sim_world
+from .. import channels as ch
+from ..agents.simple import ExpertPolicy
+from ..config import L2DSettings
+from ..episode_state import State
+from ..parts.episode import EndReason, EpisodeManager
+from ..parts.pilot import PilotPart
+from ..safe_stop import new_safe_vehicle
+from ..tasks import get_task
+from ..vehicle import add_car_step, sim_world
+from .devices import SimTruth
+from .report import plot_trajectories, write_clip
+from .world import SimWorld
 
 
 @dataclass(eq=False)  # donkeycar's profiler keys parts by identity

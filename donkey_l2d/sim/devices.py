@@ -1,4 +1,5 @@
-"""The simulator as donkeycar parts: drop-in stand-ins for the camera, the motors and the T265.
+"""The simulator as donkeycar parts: drop-in stand-ins for the camera, the motors and the T265,
+and the ground truth a real car lacks (``SimTruth``, for recording only).
 
 Order in the Vehicle loop, as on a real car: sensors first (``SimCamera``, ``SimOdometry``),
 then the pilot (the sim's expert is a policy like any other, ``agents.simple.ExpertPolicy``
