@@ -1,8 +1,10 @@
 """Import donkeycar without its side effects on our users' terminals.
 
 ``import donkeycar`` prints an ASCII banner and calls ``logging.basicConfig(level=INFO)``, which
-floods the console with per-part INFO lines. We swallow the banner and turn donkeycar's own
-loggers down to WARNING; a user's LOGLEVEL still applies to everything else.
+floods the console with per-part INFO lines and, in a gymnasium user's program, takes over
+their root logger. We swallow the banner, undo the root logger's setup and turn donkeycar's
+own loggers down to WARNING; with LOGLEVEL set, donkeycar's setup stays (the user asked for
+its lines).
 """
 
 from __future__ import annotations
@@ -25,8 +27,12 @@ def import_donkeycar():
         if "donkeycar" in sys.modules:
             import donkeycar
         else:
+            root = logging.getLogger()
+            handlers, level = list(root.handlers), root.level
             with contextlib.redirect_stdout(io.StringIO()):
                 import donkeycar
+            if "LOGLEVEL" not in os.environ:  # a library must not configure the root logger
+                root.handlers[:], root.level = handlers, level
     from donkeycar.parts import datastore_v2
 
     datastore_v2.atexit = _EXIT_HOOKS  # idempotent: see _ManifestExitHooks

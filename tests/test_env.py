@@ -2,7 +2,11 @@
 image detector, truncation) and loud errors. That its step is the car's step, transition for
 tub record, is tests/test_car_step_equivalence.py."""
 
+import logging
 import math
+import os
+import subprocess
+import sys
 import warnings
 
 import gymnasium
@@ -320,3 +324,15 @@ def test_reset_options_are_refused():
     env.reset(options={})
     with pytest.raises(ValueError, match="options"):
         env.reset(options={"start": 0})
+
+
+def test_the_env_leaves_the_users_root_logger_alone():
+    """donkeycar's import calls logging.basicConfig(INFO); a gymnasium user's program keeps
+    the root logger it had (a fresh process: donkeycar is imported only once)."""
+    code = ("import logging, gymnasium as gym, donkey_l2d.envs\n"
+            "env = gym.make('L2D-Track1-v0'); env.reset(seed=0)\n"
+            "root = logging.getLogger(); print(root.level, len(root.handlers))")
+    env = {k: v for k, v in os.environ.items() if k != "LOGLEVEL"}
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         env=env, check=True, timeout=120).stdout.split()
+    assert out == [str(logging.WARNING), "0"]
