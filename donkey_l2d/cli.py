@@ -476,10 +476,10 @@ def _cmd_calibrate_detector(args) -> int:
     from pathlib import Path
 
     from .bench.calibrate_detector import MIN_USEFUL_THRESHOLD, calibrate_detector
+    from .tubs import require_tub
 
     tub = Path(args.tub)
-    if not (tub / "manifest.json").exists():
-        raise ValueError(f"{tub} is not a donkeycar tub (no manifest.json)")
+    require_tub(tub)
     s, car = _detector_settings(args.car)
     source = f"{car}/config.py + myconfig.py" if car else \
         "the detector's defaults (no --car, no config.py here)"

@@ -29,7 +29,7 @@ class L2DSettings:
     SIM_LOOK: str = "room"
     # episodes and task
     L2D_TASK: str = "steer"
-    L2D_MAX_EPISODE_STEPS: int = 1000
+    L2D_MAX_EPISODE_STEPS: int = MAX_EPISODE_STEPS
     L2D_WARMUP_STEPS: int = 20
     L2D_ODOMETRY_LOST_STEPS: int = 3
     L2D_NOT_MOVING_STEPS: int = 60

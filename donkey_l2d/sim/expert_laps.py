@@ -68,7 +68,7 @@ def run_expert_demo(out: str | Path = "runs", track: str = "1", laps: int = 3, s
     settings = L2DSettings(SIM=True, SIM_TRACK=track, SIM_SEED=seed, SIM_REALTIME=realtime)
     world = sim_world(settings)
     task = replace(get_task("steer"), fixed_speed=speed)  # the expert holds the demo's speed
-    budget = int(laps * world.track.length / speed * 20 * 2)
+    budget = int(laps * world.track.length / speed * L2DSettings.DRIVE_LOOP_HZ * 2)
     veh = new_safe_vehicle()
     step = add_car_step(veh, replace(settings, L2D_MAX_EPISODE_STEPS=budget), None,
                         PilotPart(ExpertPolicy(world, task), task), task, world=world,
@@ -95,8 +95,8 @@ def _report(world: SimWorld, rec: RunRecorder, out: Path, seed: int, speed: floa
                              title=f"expert, {world.track.name}: {truth.laps} laps",
                              speeds=[np.array(rec.speeds)],
                              disengagements=[rec.poses[-1]] if truth.off_track else ())
-    keep = int(clip_seconds * 20 / rec.clip_every)
-    clip = write_clip(rec.frames[-keep:], run_dir / "camera.gif", fps=20 / rec.clip_every)
+    fps = L2DSettings.DRIVE_LOOP_HZ / rec.clip_every
+    clip = write_clip(rec.frames[-int(clip_seconds * fps):], run_dir / "camera.gif", fps=fps)
     summary = {
         "track": world.track.name, "seed": seed, "speed_setpoint_mps": speed,
         "laps": truth.laps, "lap_times_s": [round(x, 3) for x in truth.lap_times],
