@@ -80,6 +80,7 @@ from gymnasium import spaces
 
 from .. import channels as ch
 from ..config import L2DSettings
+from ..parts.pilot import PilotPart
 from ..safe_stop import new_safe_vehicle
 from ..sim.camera import CameraModel
 from ..sim.world import SimConfig, SimWorld, Truth
@@ -131,20 +132,22 @@ def truth_info(t: Truth) -> dict[str, Any]:
             "off_track": t.off_track, "lateral": t.lateral, "speed": t.speed}
 
 
-class _EnvAction:
-    """Part in the pilot's place: the env's action, taken as the pilot part takes a policy's
-    (steering clipped to [-1, 1], the speed component through the task's set-point), and
-    straight and stopped outside DRIVING, as the pilot."""
+class _EnvPolicy:
+    """The policy the car's pilot part drives in the env: the action the env was given. The
+    pilot part takes it as it takes any policy's (steering clipped to [-1, 1], the speed
+    component through the task's set-point; straight and stopped outside DRIVING)."""
 
-    def __init__(self, task: Task) -> None:
-        self.task = task
+    name = "env"
+    version = 0
+
+    def __init__(self) -> None:
         self.action = (0.0, 0.0)  #: (steering, speed) of the step being run
 
-    def run(self, image, speed, driving) -> tuple[float, float, int]:
-        if not driving or image is None:
-            return 0.0, 0.0, 0
-        steering, speed_action = self.action
-        return min(max(steering, -1.0), 1.0), self.task.speed_setpoint(speed_action), 0
+    def initial_state(self) -> None:
+        return None
+
+    def act(self, image, speed, state) -> tuple[tuple[float, float], None]:
+        return self.action, None
 
 
 def _run_parts(vehicle, entries: list) -> None:
@@ -275,8 +278,8 @@ class L2DEnv(gym.Env):
     def _new_car(self) -> CarStep:
         """The car's step on the env's world, with the env's action where the pilot acts."""
         veh = new_safe_vehicle()
-        car = add_car_step(veh, self._car_settings, None, _EnvAction(self.task), self.task,
-                           world=self.world)
+        car = add_car_step(veh, self._car_settings, None, PilotPart(_EnvPolicy(), self.task),
+                           self.task, world=self.world)
         pilot_at = next(i for i, e in enumerate(veh.parts) if e["part"] is car.driver)
         self._sense, self._act = veh.parts[:pilot_at], veh.parts[pilot_at:]
         self._act_pending = False
@@ -299,7 +302,7 @@ class L2DEnv(gym.Env):
         if self.car is None or self._ended:
             raise RuntimeError("L2DEnv.step: call reset() first (no episode is running"
                                + (": the last one ended)" if self.car is not None else ")"))
-        self.car.driver.action = self._check_action(action)
+        self.car.driver.policy.action = self._check_action(action)
         veh = self.car.vehicle
         _run_parts(veh, self._act)
         _run_parts(veh, self._sense)
