@@ -4,6 +4,7 @@ fake results folders shaped like the suites' run JSONs (results/task*/runs/*.jso
 import json
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from donkey_l2d import cli
@@ -203,3 +204,46 @@ def test_write_compare_returns_where_it_wrote(two_looks, tmp_path):
     got = write_compare(two_looks, tmp_path / "c.md")
     assert got["out"] == str(tmp_path / "c.md") and (tmp_path / "c.md").read_text().startswith(
         "# L2D: the real car")
+
+
+def _curve_run(out: Path, agent: str, track: str, seed: int, lengths: list[int]) -> None:
+    """A Task 1 run whose episodes lasted ``lengths`` steps, the last one full."""
+    cum = list(np.cumsum(lengths).tolist())
+    _write(out / "task1" / "runs" / f"{agent}-track{track}-seed{seed}.json",
+           {"bench": "task1", "agent": agent, "track": track, "seed": seed, "look": "room",
+            "max_steps": 6000, "budget_min": None, "preset": None,
+            "result": {"seed": seed, "episodes": len(lengths), "driving_steps": cum[-1],
+                       "steps_to_first_full": cum[-2], "episodes_to_first_full": len(lengths) - 1,
+                       "disengagements_to_first_full": len(lengths) - 1,
+                       "returns": [float(n) for n in lengths[:-1]] + [1000.0],
+                       "cumulative_steps": cum, "wall_s": 1.0}})
+
+
+def test_the_shape_of_learning_tells_gradual_runs_from_jumps(tmp_path):
+    gradual, jump = tmp_path / "gradual", tmp_path / "jump"
+    for agent in ("dreamer", "sac"):
+        for track in ("1", "2", "3"):
+            _curve_run(gradual, agent, track, 0, [60, 90, 240, 420, 1000])
+            _curve_run(jump, agent, track, 0, [60, 35, 40, 199, 1000])
+    result = compare({"gradual": gradual, "jump": jump})
+    (row,) = [r for r in result["shape"] if (r["agent"], r["track"]) == ("sac", "2")]
+    assert row["looks"] == {"gradual": "420 (420/2)", "jump": "199 (199/0)"}
+    check = _check(result, "Task 1: learning is gradual")
+    assert check["real"].startswith("yes")
+    assert check["looks"]["gradual"].startswith("yes (6 of 6 runs")
+    assert check["looks"]["jump"].startswith("no (0 of 6 runs")
+    _curve_run(tmp_path / "partial", "dreamer", "1", 0, [60, 1000])
+    partial = _check(compare({"p": tmp_path / "partial"}), "Task 1: learning is gradual")
+    assert partial["looks"]["p"].startswith("not yet (so far no")
+
+
+def test_the_page_draws_every_runs_episode_lengths(tmp_path):
+    _curve_run(tmp_path / "room", "dreamer", "1", 0, [60, 240, 1000])
+    result = write_compare({"room": tmp_path / "room"}, tmp_path / "out" / "CMP.md")
+    assert result["figure"] == "CMP_curves.png"
+    assert (tmp_path / "out" / "CMP_curves.png").stat().st_size > 10_000
+    assert "![episode lengths vs driving steps, every run](CMP_curves.png)" in \
+        (tmp_path / "out" / "CMP.md").read_text()
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    assert "figure" not in write_compare({"e": empty}, tmp_path / "out2" / "CMP.md")

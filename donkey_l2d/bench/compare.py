@@ -14,28 +14,25 @@ import tempfile
 from collections.abc import Callable
 from pathlib import Path
 
-from . import task1, task2, task3
-from .report import PAPER_TASK2
+import numpy as np
+
+from ..tasks import FULL_RETURN
+from . import paper, task1, task2, task3
 from .suite import L2D_TRACKS
 
-#: L2D_FACTS "Results to beat" (issue #13's table): the real car's steps to the first full
-#: episode, median of REAL_RUNS runs per track, as (median, low, high, runs that never got there)
-REAL_STEPS = {"dreamer": {"1": (900, 500, 1700, 0), "2": (1500, 800, 2300, 0),
-                          "3": (1700, 1600, 3700, 0)},
-              "sac": {"1": (4400, 1900, 7700, 0), "2": (5100, 4000, 5400, 2),
-                      "3": (3900, 1600, 8300, 0)}}
-REAL_RUNS = 5
-#: the facts give Dreamer's episodes to the first full one only as a range over all tracks,
-#: and no disengagement counts (only "SAC+VAE needs about twice as many as Dreamer")
-REAL_EPISODES = {"dreamer": (9, 20)}
-#: PAPER_TASK2's (SAC+VAE, Dreamer) pairs: which of the two an agent is
-PAPER_AGENT = {"sac": 0, "dreamer": 1}
 METRICS = {"steps": "steps_to_first_full", "episodes": "episodes_to_first_full",
            "disengagements": "disengagements_to_first_full"}
 #: the suites' agents (README's commands): always listed, so a look that lacks one says so
 AGENTS = ("dreamer", "sac", "sac-pixels")
 DRIVERS = ("expert", "imitation", "sac", "dreamer")
 REAL = "real"
+#: an episode "grew" when it lasted this long: 10 s of driving, 2-4x a random policy's episode
+#: (the real car's random seed episodes: medians 52-87 steps, real_early_episodes.json)
+GROWN_STEPS = 200
+#: a run learnt "gradually" when at least this many episodes grew before its first full one:
+#: the real car's episodes grow longer over many episodes (L2D_FACTS); a sim run that jumps
+#: from short failures to three laps has none or one
+GRADUAL_EPISODES = 2
 
 
 def parse_looks(spec: str) -> dict[str, Path]:
@@ -98,10 +95,6 @@ def _num(v: float) -> str:
     return f"{v:.0f}" if float(v).is_integer() else f"{v:.1f}"
 
 
-def _k(v: float) -> str:
-    return f"{v / 1000:.1f}k"
-
-
 def _look_cell(cell: dict | None, metric: str, seeds: list[int]) -> dict:
     """One look's value for one agent, track and metric: the median over the seeds that got
     there, each seed's value (">N": not within the N steps it drove; "-": not run yet)."""
@@ -128,14 +121,15 @@ def _look_cell(cell: dict | None, metric: str, seeds: list[int]) -> dict:
 def _real_cell(agent: str, track: str, metric: str) -> dict:
     """The real car's number from the facts file, as text, and what a ratio divides by: a
     median, or a (low, high) range where the facts give only a range."""
-    if metric == "steps" and agent in REAL_STEPS:
-        med, lo, hi, never = REAL_STEPS[agent][track]
+    if metric == "steps" and agent in paper.TASK1_STEPS:
+        med, lo, hi, never = paper.TASK1_STEPS[agent][track]
         extra = f", {never} never" if never else ""
-        return {"median": med, "text": f"{_k(med)} ({_k(lo)}-{_k(hi)}; {REAL_RUNS} runs{extra})"}
-    if metric == "episodes" and agent in REAL_EPISODES:
-        lo, hi = REAL_EPISODES[agent]
+        return {"median": med,
+                "text": f"{paper.k(med)} ({paper.k(lo)}-{paper.k(hi)}; {paper.RUNS} runs{extra})"}
+    if metric == "episodes" and agent in paper.TASK1_EPISODES:
+        lo, hi = paper.TASK1_EPISODES[agent]
         return {"range": [lo, hi], "text": f"{lo}-{hi} (all tracks)"}
-    return {"text": "-" if agent in PAPER_AGENT else "not run on the real car"}
+    return {"text": "-" if agent in paper.TASK2_COLUMN else "not run on the real car"}
 
 
 def _ratio(look: dict, real: dict) -> str:
@@ -173,6 +167,82 @@ def task1_rows(t1s: dict[str, dict | None], seeds: dict[str, list[int]]) -> list
     return rows
 
 
+# --- the shape of learning: how long the episodes before the first full one lasted ---
+
+def _task1_runs(folder: Path) -> list[dict]:
+    """The folder's Task 1 run JSONs (an unreadable one is skipped: the tables note it)."""
+    runs = []
+    for p in sorted((folder / task1.TASK / "runs").glob("*.json")):
+        try:
+            runs.append(json.loads(p.read_text()))
+        except (OSError, ValueError):
+            continue
+    return runs
+
+
+def episode_lengths(run: dict) -> tuple[list[int], bool]:
+    """A run's episode lengths (driving steps) before its first full episode, and whether it
+    got there (if not: every episode it drove)."""
+    r = run["result"]
+    cum = [0, *r["cumulative_steps"]]
+    lengths = [b - a for a, b in zip(cum, cum[1:])]
+    for i, ret in enumerate(r["returns"]):
+        if ret >= FULL_RETURN:
+            return lengths[:i], True
+    return lengths, False
+
+
+def _shape_of(runs: list[dict]) -> dict:
+    """Per (agent, track): per seed, the longest episode before the first full one and how
+    many grew (>= GROWN_STEPS); and whether that seed learnt gradually."""
+    cells: dict = {}
+    for run in runs:
+        lengths, reached = episode_lengths(run)
+        cells.setdefault((run["agent"], run["track"]), []).append({
+            "seed": run["seed"], "reached": reached, "longest": max(lengths, default=0),
+            "grown": sum(n >= GROWN_STEPS for n in lengths),
+            "gradual": reached and sum(n >= GROWN_STEPS for n in lengths) >= GRADUAL_EPISODES})
+    return {key: sorted(seeds, key=lambda c: c["seed"]) for key, seeds in cells.items()}
+
+
+def shape_rows(folders: dict[str, Path]) -> list[dict]:
+    """Per agent and track, per look: the longest earlier episode (median over the seeds
+    that got there) and each seed's "longest / grown" pair."""
+    shapes = {label: _shape_of(_task1_runs(f)) for label, f in folders.items()}
+    keys = sorted({k for s in shapes.values() for k in s})
+    rows = []
+    for agent, track in keys:
+        looks = {}
+        for label, shape in shapes.items():
+            seeds = shape.get((agent, track))
+            if not seeds:
+                looks[label] = "-"
+                continue
+            got = [c["longest"] for c in seeds if c["reached"]]
+            med = "never" if not got else _num(float(np.median(got)))
+            each = ", ".join(f"{c['longest']}/{c['grown']}" + ("" if c["reached"] else " never")
+                             for c in seeds)
+            looks[label] = f"{med} ({each})"
+        rows.append({"agent": agent, "track": track, "looks": looks})
+    return rows
+
+
+def _gradual(v: dict) -> tuple:
+    """Holds when most finished Dreamer and SAC runs of the look learnt gradually."""
+    shape = v.get("shape")
+    if not shape:
+        return None, False, ""
+    seeds = [c for (a, _), cs in shape.items() if a in paper.TASK2_COLUMN for c in cs
+             if c["reached"]]
+    if not seeds:
+        return None, False, ""
+    n = sum(c["gradual"] for c in seeds)
+    complete = all((a, t) in shape for a in paper.TASK2_COLUMN for t in L2D_TRACKS)
+    return 2 * n > len(seeds), complete, (f"{n} of {len(seeds)} runs had >= {GRADUAL_EPISODES} "
+                                      f"episodes of >= {GROWN_STEPS} steps before the first "
+                                      "full one")
+
+
 # --- the paper's orderings, as checks on a "view" of one source (the real car or a look) ---
 
 def _t1_view(summary: dict | None, seeds: dict[str, list[int]]) -> dict | None:
@@ -206,11 +276,11 @@ def _t3_view(summary: dict | None) -> dict | None:
 
 def real_view() -> dict:
     """The real car's numbers in the same shape as a look's, so one check reads both."""
-    t1 = {(a, t): {"median": med, "reached": REAL_RUNS - never, "done": True}
-          for a, tracks in REAL_STEPS.items() for t, (med, _, _, never) in tracks.items()}
+    t1 = {(a, t): {"median": med, "reached": paper.RUNS - never, "done": True}
+          for a, tracks in paper.TASK1_STEPS.items() for t, (med, _, _, never) in tracks.items()}
     t2 = {(a, train): {"pct": {t: pair[i] for t, pair in row.items()}, "done": True}
-          for a, i in PAPER_AGENT.items() for train, row in PAPER_TASK2.items()}
-    return {"t1": t1, "t2": t2, "t3": dict(task3.PAPER_LAPS)}
+          for a, i in paper.TASK2_COLUMN.items() for train, row in paper.TASK2.items()}
+    return {"t1": t1, "t2": t2, "t3": dict(paper.LAPS)}
 
 
 def _inf(v: float | None) -> float:
@@ -265,15 +335,16 @@ def _fails_off_track(v: dict) -> tuple:
     """Per paper agent, its lowest % off its training track; holds when every one is < 50."""
     t2 = v["t2"] or {}
     lowest = {}
-    for agent in PAPER_AGENT:
+    for agent in paper.TASK2_COLUMN:
         off = [(pct, train, t) for (a, train), c in t2.items() if a == agent
                for t, pct in c["pct"].items() if t != train]
         if off:
             lowest[agent] = min(off)
     if not lowest:
         return None, False, ""
-    complete = len(lowest) == len(PAPER_AGENT) and all(
-        (a, train) in t2 and t2[(a, train)]["done"] for a in PAPER_AGENT for train in L2D_TRACKS)
+    complete = len(lowest) == len(paper.TASK2_COLUMN) and all(
+        (a, train) in t2 and t2[(a, train)]["done"]
+        for a in paper.TASK2_COLUMN for train in L2D_TRACKS)
     return (all(p < 50 for p, _, _ in lowest.values()), complete,
             ", ".join(f"{a} {p:.0f} % (T{tr}→T{t})" for a, (p, tr, t) in lowest.items()))
 
@@ -292,6 +363,10 @@ def _sac_then_dreamer(v: dict) -> tuple:
 CHECKS: list[tuple[str, Callable[[dict], tuple], str | None]] = [
     ("Task 1: Dreamer needs fewer steps than SAC+VAE on every track", _dreamer_beats_sac, None),
     ("Task 1: Track 1 is the easiest for Dreamer (fewest steps)", _track1_easiest, None),
+    ("Task 1: learning is gradual, episodes grow longer over many episodes before the first "
+     f"full one (a run with >= {GRADUAL_EPISODES} episodes of >= {GROWN_STEPS} steps before "
+     "it; most Dreamer and SAC runs)", _gradual,
+     "yes (L2D_FACTS: the real car's episodes grow longer over many episodes)"),
     ("Task 1: SAC from pixels does not learn within the budget", _pixels_never_learn,
      "yes (the paper's sim finding; not tried on the real car)"),
     ("Task 2: a policy trained on one track fails on others (below 50 % somewhere off its "
@@ -358,8 +433,8 @@ def task3_rows(t3s: dict[str, dict | None]) -> list[dict]:
         for label, table in tables.items():
             row = (table or {}).get(d)
             looks[label] = "not run" if table is None else _t3_text(row)
-        paper = task3.PAPER_LAPS.get(d)
-        rows.append({"driver": d, "looks": looks, REAL: "-" if paper is None else f"{paper:.2f}"})
+        real = paper.LAPS.get(d)
+        rows.append({"driver": d, "looks": looks, REAL: "-" if real is None else f"{real:.2f}"})
     return rows
 
 
@@ -386,13 +461,15 @@ def compare(folders: dict[str, Path]) -> dict:
     views = {REAL: real_view()} | {
         label: {"t1": _t1_view(sums["task1"][label], seeds),
                 "t2": _t2_view(sums["task2"][label], seeds),
-                "t3": _t3_view(sums["task3"][label])} for label in folders}
+                "t3": _t3_view(sums["task3"][label]),
+                "shape": _shape_of(_task1_runs(folders[label]))} for label in folders}
     sources = {label: {"folder": str(folder), "looks": _looks_of(folder), "notes": notes[label],
                        "runs": {task: None if by[label] is None else by[label].get("runs", 0)
                                 for task, by in sums.items()}}
                for label, folder in folders.items()}
     return {"sources": sources, "seeds": seeds, "task1": task1_rows(sums["task1"], seeds),
-            "checks": checks(views), "task2": task2_rows(sums["task2"], seeds),
+            "checks": checks(views), "shape": shape_rows(folders),
+            "task2": task2_rows(sums["task2"], seeds),
             "task3": task3_rows(sums["task3"])}
 
 
@@ -410,7 +487,7 @@ def _sources_text(result: dict) -> list[str]:
     notes = [f"- {label}: {n}" for label, src in result["sources"].items()
              for n in src["notes"]]
     return ["The real car (the paper's public logs, L2D_FACTS \"Results to beat\": medians of "
-            f"{REAL_RUNS} runs per track) beside the simulator: " + "; ".join(parts) + ". "
+            f"{paper.RUNS} runs per track) beside the simulator: " + "; ".join(parts) + ". "
             "A run JSON without a \"look\" key is from before the room look existed, so it "
             "drove the clean look.", "", *notes, *([""] if notes else [])]
 
@@ -433,6 +510,18 @@ def _task1_md(result: dict, labels: list[str]) -> list[str]:
                 + [x for lb in labels for x in (r["looks"][lb]["text"], r["looks"][lb]["ratio"])]
                 for r in result["task1"] if r["metric"] == metric]
         lines += [f"### {metric} to the first full episode", "", *_table(head, rows)]
+    labels_head = ["agent", "track", *labels]
+    shape = [[r["agent"], f"T{r['track']}", *(r["looks"][lb] for lb in labels)]
+             for r in result["shape"]]
+    lines += ["### the shape of learning: episodes before the first full one", "",
+              "The longest episode before the first full one, in driving steps (median over "
+              "the seeds that got there); each seed as longest / how many episodes lasted "
+              f">= {GROWN_STEPS} steps (10 s; a random policy lasts 52-87 steps on the real "
+              "car). The real car's logs are not in the facts beyond their first 5 episodes; "
+              "the facts say its episodes grow longer over many episodes before the first "
+              "full one.", "", *_table(labels_head, shape)]
+    if result.get("figure"):
+        lines += [f"![episode lengths vs driving steps, every run]({result['figure']})", ""]
     return lines
 
 
@@ -459,10 +548,59 @@ def render_compare(result: dict) -> str:
          "## Task 3: mean flying lap on Track 1, seconds", "", *t3])
 
 
+def curves_figure(folders: dict[str, Path], path: Path) -> Path | None:
+    """Every Task 1 run's episode lengths against the driving steps before each (so a first
+    full episode sits at its run's steps to the first full episode), one panel per
+    agent and track, one colour per look, the real car's median (and range) of steps to the
+    first full episode as a dashed line (and band). None: no Task 1 runs to draw."""
+    runs = {label: _task1_runs(f) for label, f in folders.items()}
+    agents = [a for a in AGENTS if any(r["agent"] == a for rs in runs.values() for r in rs)]
+    if not agents:
+        return None
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(len(agents), len(L2D_TRACKS), dpi=100, squeeze=False,
+                             figsize=(4.2 * len(L2D_TRACKS), 3.0 * len(agents)), sharey=True)
+    colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    for i, agent in enumerate(agents):
+        for j, track in enumerate(L2D_TRACKS):
+            ax = axes[i][j]
+            real = paper.TASK1_STEPS.get(agent, {}).get(track)
+            if real:
+                ax.axvspan(real[1] / 1000, real[2] / 1000, color="0.9")
+                ax.axvline(real[0] / 1000, color="k", ls="--", lw=1)
+            for c, (label, rs) in enumerate(runs.items()):
+                for k, run in enumerate(r for r in rs if (r["agent"], r["track"]) == (agent,
+                                                                                     track)):
+                    cum = np.array([0, *run["result"]["cumulative_steps"]])
+                    ax.plot(cum[:-1] / 1000, np.diff(cum), ".-",
+                            color=colours[c % len(colours)], lw=0.8, ms=3, alpha=0.8,
+                            label=label if k == 0 else None)
+            ax.axhline(GROWN_STEPS, color="0.6", lw=0.6, ls=":")
+            ax.set_title(f"{agent}, Track {track}", fontsize=9)
+            if i == len(agents) - 1:
+                ax.set_xlabel("driving steps before the episode (k)")
+            if j == 0:
+                ax.set_ylabel("episode length (steps)")
+    axes[0][0].legend(fontsize=8, title="sim look (dashed: real car median)",
+                      title_fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+    return path
+
+
 def write_compare(folders: dict[str, Path], out_md: str | Path) -> dict:
-    """Compare the folders and write the Markdown page to ``out_md``; returns the data."""
+    """Compare the folders and write the Markdown page (and its figure, beside it: the same
+    name with ``_curves.png``) to ``out_md``; returns the data."""
     result = compare(folders)
     out_md = Path(out_md)
     out_md.parent.mkdir(parents=True, exist_ok=True)
+    figure = curves_figure(folders, out_md.with_name(out_md.stem + "_curves.png"))
+    if figure is not None:
+        result["figure"] = figure.name
     out_md.write_text(render_compare(result))
     return result | {"out": str(out_md)}

@@ -10,13 +10,9 @@ import json
 import re
 from pathlib import Path
 
+from . import paper
+
 BEGIN, END = "<!-- l2d-results:begin -->", "<!-- l2d-results:end -->"
-#: L2D_FACTS "Results to beat": real-car Task 2 (% of max return) as (SAC+VAE, Dreamer)
-PAPER_TASK2 = {"1": {"1": (100, 100), "2": (100, 100), "3": (100, 100)},
-               "2": {"1": (100, 100), "2": (50.6, 89.7), "3": (94.8, 47.8)},
-               "3": {"1": (21.7, 98.9), "2": (22.3, 25.0), "3": (100, 100)}}
-PAPER_TASK1 = {"dreamer": "1.2k-2.5k", "sac": "4.7k-5.4k (2 of 5 runs never)",
-               "sac-pixels": "never (sim)"}
 
 
 def _load(out: Path, task: str) -> dict | None:
@@ -48,13 +44,14 @@ def task1_section(out: Path, link: str) -> list[str]:
              "Median over the seeds that got there (each seed's value in brackets; >N: not "
              "within the run's budget, after N steps). Episodes and disengagements before it "
              "below. Real car (paper logs) for comparison.", "",
-             "| agent | " + " | ".join(f"Track {t}" for t in tracks) + " | real car, paper |",
+             "| agent | " + " | ".join(f"Track {t}" for t in tracks)
+             + " | real car, paper (T1 / T2 / T3) |",
              "|---|" + "---|" * len(tracks) + "---|"]
     for a in agents:
         row = [_fmt_counts(cells[(a, t)]["steps_to_first_full"],
                            cells[(a, t)].get("driving_steps")) if (a, t) in cells else "–"
                for t in tracks]
-        lines.append(f"| {a} | " + " | ".join(row) + f" | {PAPER_TASK1.get(a, '')} |")
+        lines.append(f"| {a} | " + " | ".join(row) + f" | {paper.task1_medians(a)} |")
     lines += ["", "| agent | " + " | ".join(f"T{t} episodes / disengagements" for t in tracks)
               + " |", "|---|" + "---|" * len(tracks)]
     for a in agents:
@@ -89,12 +86,12 @@ def task2_section(out: Path, link: str) -> list[str]:
         for train, cells in sorted(rows.items()):
             got = [f"{cells[c]['mean_pct']:.0f} ± {cells[c]['std_pct']:.0f}" if c in cells
                    else "–" for c in ("1", "2", "3")]
-            paper = [f"{PAPER_TASK2[train][c][0]:g} / {PAPER_TASK2[train][c][1]:g}"
+            real = [f"{paper.TASK2[train][c][0]:g} / {paper.TASK2[train][c][1]:g}"
                      for c in ("1", "2", "3")]
             extra = ", ".join("not yet" if x is None else str(x)
                               for x in cells.get("extra_episodes", []))
             lines.append(f"| {agent} | T{train} | " + " | ".join(got) + f" | {extra} | "
-                         + " | ".join(paper) + " |")
+                         + " | ".join(real) + " |")
     lines += ["", f"![Task 2 generalisation]({link}task2/task2_generalisation.png)", ""]
     return lines
 
@@ -116,10 +113,10 @@ def task3_section(out: Path, link: str) -> list[str]:
                                               if row["std_lap_s"] is not None else ""))
         per = ", ".join("off" if r["mean_lap_s"] is None else f"{r['mean_lap_s']:.2f}"
                         for r in row["runs"])
-        paper = "" if row["paper_s"] is None else f"{row['paper_s']:.2f}"
+        real = "" if row["paper_s"] is None else f"{row['paper_s']:.2f}"
         trained = "; ".join(r["training"] for r in row["runs"] if r.get("training")) or "–"
         lines.append(f"| {row['driver']} | {mean} | {row['completed']} | {per} | {trained} | "
-                     f"{paper} |")
+                     f"{real} |")
     return lines + ["", f"![Task 3 training and lap times]({link}task3/task3.png)", ""]
 
 

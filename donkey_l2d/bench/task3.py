@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from ..tasks import MAX_EPISODE_STEPS
-from . import task1
+from . import paper, task1
 from .evaluate import expert, lap_times, load_policy_file
 from .loop import POLICY_FILE, LoopConfig, car_config, converged, run_loop
 from .meta import run_meta, write_json
@@ -33,8 +33,6 @@ from .suite import RunKey, pending
 
 TASK = "task3"
 TRACK = "1"  #: the paper drove Task 3 on Track 1
-#: paper, Table II (real car, Track 1), seconds
-PAPER_LAPS = {"expert": 5.82, "imitation": 6.62, "sac": 4.92, "dreamer": 5.79}
 
 
 def _row_path(out: Path, name: str) -> Path:
@@ -161,7 +159,7 @@ def aggregate(out: str | Path) -> dict:
     table = {}
     for r in runs:
         row = table.setdefault(r["driver"], {"driver": r["driver"], "runs": [],
-                                             "paper_s": PAPER_LAPS.get(r["driver"])})
+                                             "paper_s": paper.LAPS.get(r["driver"])})
         row["runs"].append({"name": r["name"], "mean_lap_s": r["laps_result"]["mean_lap_s"],
                             "flying_laps": r["laps_result"]["flying_laps"],
                             "lap_times_s": r["laps_result"]["lap_times_s"],
