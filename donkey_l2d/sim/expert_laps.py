@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
@@ -38,7 +39,7 @@ class RunRecorder:
     manager: EpisodeManager
     laps: int
     clip_every: int = 2
-    stop: object = None
+    stop: Callable[[], None] | None = None  #: the vehicle's stop (set once it is built)
     poses: list = field(default_factory=list)
     speeds: list = field(default_factory=list)
     frames: list = field(default_factory=list)
