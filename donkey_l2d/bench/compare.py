@@ -180,13 +180,17 @@ def _task1_runs(folder: Path) -> list[dict]:
     return runs
 
 
+def _all_lengths(run: dict) -> list[int]:
+    """Every episode's length (driving steps), from the run's cumulative steps."""
+    cum = [0, *run["result"]["cumulative_steps"]]
+    return [b - a for a, b in zip(cum, cum[1:])]
+
+
 def episode_lengths(run: dict) -> tuple[list[int], bool]:
     """A run's episode lengths (driving steps) before its first full episode, and whether it
     got there (if not: every episode it drove)."""
-    r = run["result"]
-    cum = [0, *r["cumulative_steps"]]
-    lengths = [b - a for a, b in zip(cum, cum[1:])]
-    for i, ret in enumerate(r["returns"]):
+    lengths = _all_lengths(run)
+    for i, ret in enumerate(run["result"]["returns"]):
         if ret >= FULL_RETURN:
             return lengths[:i], True
     return lengths, False
@@ -198,17 +202,16 @@ def _shape_of(runs: list[dict]) -> dict:
     cells: dict = {}
     for run in runs:
         lengths, reached = episode_lengths(run)
+        grown = sum(n >= GROWN_STEPS for n in lengths)
         cells.setdefault((run["agent"], run["track"]), []).append({
             "seed": run["seed"], "reached": reached, "longest": max(lengths, default=0),
-            "grown": sum(n >= GROWN_STEPS for n in lengths),
-            "gradual": reached and sum(n >= GROWN_STEPS for n in lengths) >= GRADUAL_EPISODES})
+            "grown": grown, "gradual": reached and grown >= GRADUAL_EPISODES})
     return {key: sorted(seeds, key=lambda c: c["seed"]) for key, seeds in cells.items()}
 
 
-def shape_rows(folders: dict[str, Path]) -> list[dict]:
-    """Per agent and track, per look: the longest earlier episode (median over the seeds
-    that got there) and each seed's "longest / grown" pair."""
-    shapes = {label: _shape_of(_task1_runs(f)) for label, f in folders.items()}
+def shape_rows(shapes: dict[str, dict]) -> list[dict]:
+    """Per agent and track, per look (label -> ``_shape_of``): the longest earlier episode
+    (median over the seeds that got there) and each seed's "longest / grown" pair."""
     keys = sorted({k for s in shapes.values() for k in s})
     rows = []
     for agent, track in keys:
@@ -458,17 +461,18 @@ def compare(folders: dict[str, Path]) -> dict:
             sums[suite.TASK][label] = summary
             notes[label] += [note] if note else []
     seeds = _expected_seeds(sums["task1"])
+    shapes = {label: _shape_of(_task1_runs(folder)) for label, folder in folders.items()}
     views = {REAL: real_view()} | {
         label: {"t1": _t1_view(sums["task1"][label], seeds),
                 "t2": _t2_view(sums["task2"][label], seeds),
                 "t3": _t3_view(sums["task3"][label]),
-                "shape": _shape_of(_task1_runs(folders[label]))} for label in folders}
+                "shape": shapes[label]} for label in folders}
     sources = {label: {"folder": str(folder), "looks": _looks_of(folder), "notes": notes[label],
                        "runs": {task: None if by[label] is None else by[label].get("runs", 0)
                                 for task, by in sums.items()}}
                for label, folder in folders.items()}
     return {"sources": sources, "seeds": seeds, "task1": task1_rows(sums["task1"], seeds),
-            "checks": checks(views), "shape": shape_rows(folders),
+            "checks": checks(views), "shape": shape_rows(shapes),
             "task2": task2_rows(sums["task2"], seeds),
             "task3": task3_rows(sums["task3"])}
 
@@ -575,8 +579,8 @@ def curves_figure(folders: dict[str, Path], path: Path) -> Path | None:
             for c, (label, rs) in enumerate(runs.items()):
                 for k, run in enumerate(r for r in rs if (r["agent"], r["track"]) == (agent,
                                                                                      track)):
-                    cum = np.array([0, *run["result"]["cumulative_steps"]])
-                    ax.plot(cum[:-1] / 1000, np.diff(cum), ".-",
+                    lengths = _all_lengths(run)
+                    ax.plot(np.cumsum([0, *lengths])[:-1] / 1000, lengths, ".-",
                             color=colours[c % len(colours)], lw=0.8, ms=3, alpha=0.8,
                             label=label if k == 0 else None)
             ax.axhline(GROWN_STEPS, color="0.6", lw=0.6, ls=":")
