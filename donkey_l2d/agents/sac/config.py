@@ -9,7 +9,8 @@ Presets (``SACConfig.preset(name)``):
 - ``fast``: the same networks and update count (so the same weights spec on the car and the
   same training time), aimed at fewer driving steps: one random episode instead of two, Adam
   at 3e-4 and target networks at tau 0.01, so values propagate faster from the few
-  transitions of the first episodes; see ``_PRESETS`` for the evidence.
+  transitions of the first episodes, and SAC-AE's initial temperature 0.1 instead of the
+  original code's 1; see ``_PRESETS`` for the evidence.
 
 Network sizes are fields so the config records them, but every preset keeps the paper's
 sizes: the car builds its policy without a preset and validates weights against that spec.
@@ -31,8 +32,9 @@ _PRESETS: dict[str, dict] = {
     #   paper: runner seed 0: 387; env seeds 1-4: 2239, 363, 488, 298       (median 387)
     #   fast:  runner seed 0: 1379; env seeds 0-4: 342, 58, 765, 172, 208    (median 275)
     # a small sample with a wide spread: a hint, not a proven win.
+    # (those numbers were measured with init_alpha 0.1, the paper preset's until 2026-12-15)
     "fast": {"lr": 3e-4, "alpha_lr": 3e-4, "tau": 0.01, "encoder_tau": 0.01,
-             "random_episodes": 1},
+             "random_episodes": 1, "init_alpha": 0.1},
 }
 
 
@@ -61,10 +63,14 @@ class SACConfig(AgentConfig):
     target_entropy: float | None = None
     """Entropy target, nats. None = -action_dim (paper: -2 for its 2-d action; Task 1 here
     has a 1-d action (steering) and gets -1, Task 3 gets -2)."""
-    init_alpha: float = 0.1
-    """Initial temperature (not in the paper; ours, after SAC-AE (Yarats et al. 2019), the
-    same image SAC + autoencoder design on rewards of ~1 per step as here: with alpha=1 and
-    lr 1e-4 the temperature needs ~40 episodes to fall to 0.1)."""
+    init_alpha: float = 1.0
+    """Initial temperature (not in the paper; orig: log(alpha) starts at 0, so alpha = 1, and
+    moves at the networks' 1e-4; ari-viitala/RLDonkeyCar, models/ae_sac.py). Adam moves
+    log(alpha) by at most ~1e-4 an update, 0.06 an episode of 600, so alpha is still >= 0.5
+    after 10 episodes: the paper's SAC explores for longer than one started at SAC-AE's 0.1
+    (the value here until 2026-12-15, now the ``fast`` preset's). Measured in the sim (room
+    look, Track 1, Task 1): driving steps to the first full episode, seeds 0 / 1: 650 / 120 at
+    0.1, 1339 / 1593 at 1; real car 4.4k (1.9k-7.7k)."""
     lr: float = 1e-4
     """Adam learning rate of encoder, decoder, actor and critics (paper: all networks)."""
     alpha_lr: float = 1e-4
