@@ -107,6 +107,24 @@ def test_the_page_says_which_look_each_folder_is(two_looks):
         in page
 
 
+def test_the_page_says_which_commit_made_each_agents_runs(tmp_path):
+    """An agent rerun after a change sits beside older runs: the header names both commits."""
+    room = tmp_path / "room"
+    t1_run(room, "dreamer", "1", 0, 700, look="room")
+    t1_run(room, "sac", "1", 0, 1500, look="room")
+    t3_run(room, "expert", 5.5)
+    for name, commit in (("dreamer-track1-seed0", "73e0084aa"), ("sac-track1-seed0", "8f57cd1bb")):
+        path = room / "task1" / "runs" / f"{name}.json"
+        run = json.loads(path.read_text())
+        run["meta"] = {"git": {"commit": commit, "dirty": False}}
+        path.write_text(json.dumps(run))
+    result = compare({"room": room})
+    assert result["sources"]["room"]["commits"] == {
+        "dreamer": ["73e0084"], "expert": ["unknown"], "sac": ["8f57cd1"]}
+    assert "(commits: dreamer at 73e0084, expert at unknown, sac at 8f57cd1)" in \
+        render_compare(result)
+
+
 def test_compare_only_reads_the_results_folders(two_looks):
     """A benchmark may be filling a results folder: aggregating must not write into it."""
     before = sorted(p for f in two_looks.values() for p in f.rglob("*"))

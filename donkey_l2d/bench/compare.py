@@ -82,6 +82,21 @@ def _looks_of(folder: Path) -> dict[str, int]:
     return looks
 
 
+def _commits_of(folder: Path) -> dict[str, list[str]]:
+    """Per agent (a Task 3 driver too), the commits its run JSONs were made at: a look's
+    column can mix code versions (an agent rerun after a change), and this says which."""
+    commits: dict[str, set[str]] = {}
+    for p in sorted(folder.glob("task*/runs/*.json")):
+        try:
+            run = json.loads(p.read_text())
+            agent = run.get("agent") or run.get("driver") or "?"
+            commit = ((run.get("meta") or {}).get("git") or {}).get("commit")
+        except (OSError, ValueError, AttributeError):
+            continue
+        commits.setdefault(agent, set()).add(commit[:7] if commit else "unknown")
+    return {a: sorted(c) for a, c in sorted(commits.items())}
+
+
 def _expected_seeds(t1s: dict[str, dict | None]) -> dict[str, list[int]]:
     """Per agent, every seed any folder ran on any track: what a finished cell has."""
     seeds: dict[str, set[int]] = {}
@@ -468,6 +483,7 @@ def compare(folders: dict[str, Path]) -> dict:
                 "t3": _t3_view(sums["task3"][label]),
                 "shape": shapes[label]} for label in folders}
     sources = {label: {"folder": str(folder), "looks": _looks_of(folder), "notes": notes[label],
+                       "commits": _commits_of(folder),
                        "runs": {task: None if by[label] is None else by[label].get("runs", 0)
                                 for task, by in sums.items()}}
                for label, folder in folders.items()}
@@ -487,7 +503,9 @@ def _sources_text(result: dict) -> list[str]:
         mixed = " (mixed looks!)" if len(looks) > 1 else ""
         tasks = ", ".join(f"Task {t[-1]}: " + ("not run" if n is None else f"{n} runs")
                           for t, n in src["runs"].items())
-        parts.append(f"**{label}** = `{src['folder']}`, sim look {look}{mixed}; {tasks}")
+        made = ", ".join(f"{a} at {' + '.join(c)}" for a, c in src["commits"].items())
+        parts.append(f"**{label}** = `{src['folder']}`, sim look {look}{mixed}; {tasks}"
+                     + (f" (commits: {made})" if made else ""))
     notes = [f"- {label}: {n}" for label, src in result["sources"].items()
              for n in src["notes"]]
     return ["The real car (the paper's public logs, L2D_FACTS \"Results to beat\": medians of "

@@ -69,8 +69,8 @@ class SACConfig(AgentConfig):
     log(alpha) by at most ~1e-4 an update, 0.06 an episode of 600, so alpha is still >= 0.5
     after 10 episodes: the paper's SAC explores for longer than one started at SAC-AE's 0.1
     (the value here until 2026-12-15, now the ``fast`` preset's). Measured in the sim (room
-    look, Track 1, Task 1): driving steps to the first full episode, seeds 0 / 1: 650 / 120 at
-    0.1, 1339 / 1593 at 1; real car 4.4k (1.9k-7.7k)."""
+    look, Track 1, Task 1): driving steps to the first full episode, seeds 0 / 1 / 2: 650 / 120
+    / 695 at 0.1, 1339 / 1593 / 2992 at 1; real car 4.4k (1.9k-7.7k)."""
     lr: float = 1e-4
     """Adam learning rate of encoder, decoder, actor and critics (paper: all networks)."""
     alpha_lr: float = 1e-4
