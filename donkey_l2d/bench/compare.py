@@ -69,32 +69,24 @@ def _summary(folder: Path, suite) -> tuple[dict | None, str | None]:
         return None, f"{suite.TASK}: unreadable ({type(e).__name__}: {e})"
 
 
-def _looks_of(folder: Path) -> dict[str, int]:
-    """Runs per sim look in the folder; a run without the "look" key is from before the room
-    look existed, so it was the clean look."""
+def _provenance(folder: Path) -> tuple[dict[str, int], dict[str, list[str]]]:
+    """Runs per sim look (a run without the "look" key is from before the room look existed,
+    so it was the clean look) and, per agent (a Task 3 driver too), the commits its runs were
+    made at: a look's column can mix code versions (an agent rerun after a change)."""
     looks: dict[str, int] = {}
-    for p in sorted(folder.glob("task*/runs/*.json")):
-        try:
-            look = json.loads(p.read_text()).get("look", "clean")
-        except (OSError, ValueError, AttributeError):
-            look = "unreadable"
-        looks[look] = looks.get(look, 0) + 1
-    return looks
-
-
-def _commits_of(folder: Path) -> dict[str, list[str]]:
-    """Per agent (a Task 3 driver too), the commits its run JSONs were made at: a look's
-    column can mix code versions (an agent rerun after a change), and this says which."""
     commits: dict[str, set[str]] = {}
     for p in sorted(folder.glob("task*/runs/*.json")):
         try:
             run = json.loads(p.read_text())
+            look = run.get("look", "clean")
             agent = run.get("agent") or run.get("driver") or "?"
             commit = ((run.get("meta") or {}).get("git") or {}).get("commit")
         except (OSError, ValueError, AttributeError):
+            looks["unreadable"] = looks.get("unreadable", 0) + 1
             continue
+        looks[look] = looks.get(look, 0) + 1
         commits.setdefault(agent, set()).add(commit[:7] if commit else "unknown")
-    return {a: sorted(c) for a, c in sorted(commits.items())}
+    return looks, {a: sorted(c) for a, c in sorted(commits.items())}
 
 
 def _expected_seeds(t1s: dict[str, dict | None]) -> dict[str, list[int]]:
@@ -482,8 +474,9 @@ def compare(folders: dict[str, Path]) -> dict:
                 "t2": _t2_view(sums["task2"][label], seeds),
                 "t3": _t3_view(sums["task3"][label]),
                 "shape": shapes[label]} for label in folders}
-    sources = {label: {"folder": str(folder), "looks": _looks_of(folder), "notes": notes[label],
-                       "commits": _commits_of(folder),
+    made = {label: _provenance(folder) for label, folder in folders.items()}
+    sources = {label: {"folder": str(folder), "looks": made[label][0], "notes": notes[label],
+                       "commits": made[label][1],
                        "runs": {task: None if by[label] is None else by[label].get("runs", 0)
                                 for task, by in sums.items()}}
                for label, folder in folders.items()}
