@@ -18,6 +18,7 @@ import numpy as np
 
 from ..tasks import FULL_RETURN
 from . import paper, task1, task2, task3
+from .meta import short_commit
 from .suite import L2D_TRACKS
 
 METRICS = {"steps": "steps_to_first_full", "episodes": "episodes_to_first_full",
@@ -80,12 +81,12 @@ def _provenance(folder: Path) -> tuple[dict[str, int], dict[str, list[str]]]:
             run = json.loads(p.read_text())
             look = run.get("look", "clean")
             agent = run.get("agent") or run.get("driver") or "?"
-            commit = ((run.get("meta") or {}).get("git") or {}).get("commit")
+            commit = short_commit(run)
         except (OSError, ValueError, AttributeError):
             looks["unreadable"] = looks.get("unreadable", 0) + 1
             continue
         looks[look] = looks.get(look, 0) + 1
-        commits.setdefault(agent, set()).add(commit[:7] if commit else "unknown")
+        commits.setdefault(agent, set()).add(commit or "unknown")
     return looks, {a: sorted(c) for a, c in sorted(commits.items())}
 
 

@@ -38,6 +38,13 @@ def git_commit(where: Path | None = None) -> dict:
         return {"commit": None, "dirty": None}
 
 
+def short_commit(run: dict) -> str | None:
+    """A run JSON's commit as reports print it: git's 7-character short form, the same in
+    REPORT.md and COMPARE.md."""
+    commit = ((run.get("meta") or {}).get("git") or {}).get("commit")
+    return commit[:7] if commit else None
+
+
 def run_meta() -> dict:
     return {"versions": {p: _version(p) for p in _PACKAGES} | {"python": platform.python_version()},
             "git": git_commit(),

@@ -11,6 +11,7 @@ import re
 from pathlib import Path
 
 from . import paper
+from .meta import short_commit
 
 BEGIN, END = "<!-- l2d-results:begin -->", "<!-- l2d-results:end -->"
 
@@ -123,9 +124,11 @@ def task3_section(out: Path, link: str) -> list[str]:
 def provenance(out: Path) -> list[str]:
     commits, machines = set(), set()
     for p in sorted(out.glob("task*/runs/*.json")):
-        meta = json.loads(p.read_text()).get("meta", {})
-        if meta.get("git", {}).get("commit"):
-            commits.add(meta["git"]["commit"][:8])
+        run = json.loads(p.read_text())
+        meta = run.get("meta", {})
+        commit = short_commit(run)
+        if commit:
+            commits.add(commit)
         m = meta.get("machine", {})
         if m:
             machines.add(f"{m.get('cpus')} CPUs, {m.get('platform', '')}")
