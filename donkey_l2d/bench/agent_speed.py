@@ -13,11 +13,12 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+from typing import cast
 
 import numpy as np
 
 from ..agents import PolicyContext, make_learner, make_policy
-from ..agents.base import Episode
+from ..agents.base import Episode, TrainablePolicy
 from ..sim.world import SimConfig, SimWorld
 from ..tasks import MAX_EPISODE_STEPS, get_task
 
@@ -42,7 +43,8 @@ def _frames(n: int, seed: int = 0) -> list[np.ndarray]:
 def bench_latency(agent: str, steps: int = 1000, preset: str | None = None) -> dict:
     _one_thread()
     task = get_task("steer")
-    policy = make_policy(agent, PolicyContext(task=task, preset=preset))
+    # an agent with a learner has a trainable policy
+    policy = cast(TrainablePolicy, make_policy(agent, PolicyContext(task=task, preset=preset)))
     learner = make_learner(agent, task, preset=preset)
     policy.load_weights(learner.policy_weights(), 1)  # trained-size weights, not "untrained"
     state = policy.initial_state()

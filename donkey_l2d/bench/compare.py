@@ -13,6 +13,7 @@ import json
 import tempfile
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -398,7 +399,8 @@ def checks(views: dict[str, dict]) -> list[dict]:
     """Each ordering, per source (views: label -> view, the real car's included)."""
     out = []
     for claim, check, real_text in CHECKS:
-        row = {"claim": claim, REAL: real_text or _verdict(check(views[REAL])), "looks": {}}
+        row: dict[str, Any] = {"claim": claim,
+                               REAL: real_text or _verdict(check(views[REAL])), "looks": {}}
         for label, view in views.items():
             if label != REAL:
                 row["looks"][label] = _verdict(check(view))
@@ -456,6 +458,10 @@ def _t3_text(row: dict | None) -> str:
     return f"{lap} ({row['completed']} runs did all their laps)"
 
 
+def _runs(summary: dict | None) -> int | None:
+    return None if summary is None else summary.get("runs", 0)
+
+
 def compare(folders: dict[str, Path]) -> dict:
     """label -> results folder: every table and check of the comparison, as JSON-able data
     (``render_compare`` writes it as Markdown)."""
@@ -478,8 +484,7 @@ def compare(folders: dict[str, Path]) -> dict:
     made = {label: _provenance(folder) for label, folder in folders.items()}
     sources = {label: {"folder": str(folder), "looks": made[label][0], "notes": notes[label],
                        "commits": made[label][1],
-                       "runs": {task: None if by[label] is None else by[label].get("runs", 0)
-                                for task, by in sums.items()}}
+                       "runs": {task: _runs(by[label]) for task, by in sums.items()}}
                for label, folder in folders.items()}
     return {"sources": sources, "seeds": seeds, "task1": task1_rows(sums["task1"], seeds),
             "checks": checks(views), "shape": shape_rows(shapes),

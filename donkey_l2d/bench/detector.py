@@ -126,7 +126,7 @@ def _summarise(eps: list[_Episode]) -> dict:
     clean = [e for e in eps if e.kind == "clean"]
     caught = [e for e in dep if e.lead is not None and e.lead >= -CATCH_STEPS]
     leads = np.array([e.lead for e in caught], dtype=float)
-    early = [e for e in caught if e.lead > LEAD_WINDOW]
+    early = [e for e in caught if e.lead is not None and e.lead > LEAD_WINDOW]
     late = [e for e in dep if e.lead is not None and e.lead < -CATCH_STEPS]
     pert_on = sum(e.on_track_steps for e in pert)
     pert_fa = [e for e in pert if e.false_alarm]

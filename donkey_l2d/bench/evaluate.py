@@ -16,6 +16,7 @@ trim, friction, noise), so two methods meet the same conditions.
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -46,6 +47,7 @@ def run_episode(policy, env, seed: int, max_steps: int | None = None,
     if callable(policy) and not hasattr(policy, "act"):
         policy = policy(env)
     state = policy.initial_state()
+    truth: dict[str, Any]
     ret, steps, terminated, truth = 0.0, 0, False, {"laps": 0, "lap_times": ()}
     limit = max_steps or env.max_episode_steps
     while steps < limit:

@@ -135,7 +135,8 @@ def comparable_pose(worlds: dict[str, SimWorld]) -> dict:
     """The pose (over all tracks) whose wall straight ahead is nearest TARGET_WALL_M, the
     centerline preferred within a centimetre; a look whose wall distance never changes has
     nothing to match, so it takes Track 1's start pose, the pose every episode starts from."""
-    best, dists = None, []
+    best: tuple | None = None  # (key, track key, pose, arclength, lateral, wall distance)
+    dists: list[float] = []
     for name, world in worlds.items():
         for pose, s, lat in _candidates(world):
             d = float(world.renderer.wall_distance(pose.x, pose.y, pose.heading))
@@ -150,6 +151,7 @@ def comparable_pose(worlds: dict[str, SimWorld]) -> dict:
         proj = world.track.project(pose.x, pose.y)
         d = float(world.renderer.wall_distance(pose.x, pose.y, pose.heading))
         best = (None, TRACKS[0], pose, proj.s, proj.lateral, d)
+    assert best is not None  # worlds is never empty: np.ptp raises on no distances
     _, name, pose, s, lat, d = best
     return {"track": worlds[name].track.name, "track_key": name, "x": round(pose.x, 4),
             "y": round(pose.y, 4), "heading": round(pose.heading, 4), "s_m": round(s, 3),
@@ -343,7 +345,7 @@ def _steering_comparison(cal: dict) -> dict:
             "min_radius_m": {"sim_left": round(1.0 / knots["-1.00"]["sim"], 3),
                              "sim_right": round(-1.0 / knots["+1.00"]["sim"], 3),
                              "real": sc["nonlinearity"]["min_turning_radius_m"]},
-            "lag": {"sim_best_steps": min(xc, key=xc.get),
+            "lag": {"sim_best_steps": min(xc, key=xc.__getitem__),
                     "real_best_steps": sc["lag"]["best_lag_steps_forward_difference"],
                     "sim_xcorr": {str(k): round(v, 3) for k, v in xc.items()},
                     "real_xcorr": {str(k): sc["lag"]["xcorr_forward_difference"][str(k)]

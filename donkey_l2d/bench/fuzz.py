@@ -32,7 +32,7 @@ import warnings
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 
@@ -153,7 +153,12 @@ def tub_members(name: str, files: dict[str, bytes]) -> list[Member]:
             + [Member(f"{name}/{p}", data=data) for p, data in sorted(files.items())])
 
 
-def tar_bytes(members: list[Member], fmt: int = tarfile.USTAR_FORMAT, end: bool = True) -> bytes:
+#: a tarfile format: USTAR_FORMAT, GNU_FORMAT or PAX_FORMAT
+TarFormat = Literal[0, 1, 2]
+
+
+def tar_bytes(members: list[Member], fmt: TarFormat = tarfile.USTAR_FORMAT,
+              end: bool = True) -> bytes:
     """The members as a tar, written block by block (``tarfile.addfile`` would refuse the lies);
     a member no tar format can encode is left out."""
     out = bytearray()
@@ -170,7 +175,7 @@ def tar_bytes(members: list[Member], fmt: int = tarfile.USTAR_FORMAT, end: bool 
     return bytes(out)
 
 
-def _tar_header(info: tarfile.TarInfo, fmt: int) -> bytes | None:
+def _tar_header(info: tarfile.TarInfo, fmt: TarFormat) -> bytes | None:
     for f in (fmt, tarfile.GNU_FORMAT, tarfile.PAX_FORMAT):
         try:
             return info.tobuf(f, "utf-8", "surrogateescape")
@@ -341,7 +346,7 @@ class Strategies:
                          st.sampled_from([tarfile.USTAR_FORMAT, tarfile.GNU_FORMAT,
                                           tarfile.PAX_FORMAT]), st.booleans())
 
-    def _edited_tar(self, edits: list[tuple], fmt: int, end: bool) -> bytes:
+    def _edited_tar(self, edits: list[tuple], fmt: TarFormat, end: bool) -> bytes:
         members = tub_members(self.c.tub_name, self.c.tub_files)
         for kind, i, *args in edits:
             m = members[i % len(members)] if members else Member("x")
@@ -561,7 +566,7 @@ def check_weights(msg: bytes) -> None:
         raise Finding(f"weights accepted against the expected spec with {spec_of(got[1])}")
 
 
-def _check_json(cls: type, data: bytes) -> None:
+def _check_json(cls: type[Ack | Status], data: bytes) -> None:
     decoded = _only((ProtocolError,), cls.decode, data)
     if decoded is not None and cls.decode(decoded.encode()) != decoded:
         raise Finding(f"{cls.__name__} does not survive its own round trip: {decoded}")
@@ -644,7 +649,7 @@ def bench_fuzz(minutes: float, out: str | Path | None = None, only: list[str] | 
     if not minutes > 0:
         raise ValueError(f"--minutes must be > 0, got {minutes}")
     out = Path(out or f"runs/fuzz-{time.strftime('%Y%m%d-%H%M%S')}")
-    stats = {n: {"examples": 0, "failure": None} for n in names}
+    stats: dict[str, dict[str, Any]] = {n: {"examples": 0, "failure": None} for n in names}
     t0 = time.monotonic()
     deadline = t0 + minutes * 60
     live = list(names)

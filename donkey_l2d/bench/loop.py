@@ -19,6 +19,7 @@ import threading
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
+from typing import cast
 
 from ..carfolder import template_config
 from ..config import L2DSettings
@@ -100,7 +101,7 @@ def run_loop(cfg: LoopConfig, workdir: str | Path, on_progress=None) -> LoopResu
     workdir.mkdir(parents=True, exist_ok=True)
     broker = None if cfg.broker else EmbeddedBroker().start()
     try:
-        url = cfg.broker or broker.url
+        url = cfg.broker or cast(EmbeddedBroker, broker).url  # the embedded one: none given
         core = trainer_core(cfg, workdir)
         cars = [ThreadCar(cfg, i, track, url, workdir) for i, track in enumerate(cfg.tracks)]
         t0 = time.monotonic()
@@ -252,6 +253,7 @@ class ProcessCar:
 
     def check(self) -> None:
         """A car process that ended before the run did is an error: its log says why."""
+        assert self.proc is not None  # run_loop checks a car only after starting it
         tail = self.log.read_text()[-2000:]
         raise LoopError(f"the car process exited with code {self.proc.returncode}:\n{tail}")
 

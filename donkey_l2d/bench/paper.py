@@ -16,9 +16,10 @@ TASK1_EPISODES = {"dreamer": (9, 20)}
 #: what the paper says of an agent it did not run on the real car
 TASK1_ELSEWHERE = {"sac-pixels": "never (the paper's sim)"}
 #: Task 2, % of the maximum return, trained on (row) x driven on (column): (SAC+VAE, Dreamer)
-TASK2 = {"1": {"1": (100, 100), "2": (100, 100), "3": (100, 100)},
-         "2": {"1": (100, 100), "2": (50.6, 89.7), "3": (94.8, 47.8)},
-         "3": {"1": (21.7, 98.9), "2": (22.3, 25.0), "3": (100, 100)}}
+TASK2: dict[str, dict[str, tuple[float, float]]] = {
+    "1": {"1": (100, 100), "2": (100, 100), "3": (100, 100)},
+    "2": {"1": (100, 100), "2": (50.6, 89.7), "3": (94.8, 47.8)},
+    "3": {"1": (21.7, 98.9), "2": (22.3, 25.0), "3": (100, 100)}}
 #: which of TASK2's pair an agent is
 TASK2_COLUMN = {"sac": 0, "dreamer": 1}
 #: Task 3, mean flying lap on Track 1 in seconds (the paper's expert is a human)

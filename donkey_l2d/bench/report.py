@@ -21,7 +21,7 @@ def _load(out: Path, task: str) -> dict | None:
     return json.loads(path.read_text()) if path.exists() else None
 
 
-def _fmt_counts(stats: dict, driven: list[int] | None = None) -> str:
+def _fmt_counts(stats: dict, driven: list[int | None] | None = None) -> str:
     """Median (every seed); a seed that stopped at its budget shows as > its driven steps."""
     vals = stats["values"]
     if not vals:

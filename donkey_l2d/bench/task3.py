@@ -20,6 +20,7 @@ import functools
 import json
 import math
 import shutil
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -52,8 +53,9 @@ def run_task3(agents: list[str], seeds: int = 1, first_seed: int = 0, max_steps:
     task1.require(out, keys, "Task 3 starts from Task 1's Track 1 weights",
                   "run `donkey-l2d bench task1 --tracks 1` first")
     look = _task1_look(out, keys)
-    rows = {k.name: functools.partial(_agent_row, k, work, max_steps, budget_min, converge,
-                                      laps, progress, threads, look) for k in keys}
+    rows: dict[str, Callable[[], dict]] = {
+        k.name: functools.partial(_agent_row, k, work, max_steps, budget_min, converge, laps,
+                                  progress, threads, look) for k in keys}
     rows["expert"] = lambda: _expert_row(laps, look)
     rows["imitation"] = lambda: _imitation_row(work, laps, imitation_steps, progress, log, look)
     for label, path in pending([(name, _row_path(out, name)) for name in rows], log):
@@ -156,7 +158,7 @@ def _training_note(r: dict) -> str | None:
 def aggregate(out: str | Path) -> dict:
     out = Path(out)
     runs = [json.loads(p.read_text()) for p in sorted((out / TASK / "runs").glob("*.json"))]
-    table = {}
+    table: dict[str, dict] = {}
     for r in runs:
         row = table.setdefault(r["driver"], {"driver": r["driver"], "runs": [],
                                              "paper_s": paper.LAPS.get(r["driver"])})

@@ -57,7 +57,9 @@ class _LocalMosquitto:
         conf = self.dir / "mosquitto.conf"
         conf.write_text(f"listener {self.port} 127.0.0.1\nallow_anonymous true\n"
                         "persistence false\nmessage_size_limit 0\n")
-        self.proc = subprocess.Popen([shutil.which("mosquitto"), "-c", str(conf)],
+        exe = shutil.which("mosquitto")
+        assert exe is not None  # bench_transfer starts one only where there is one
+        self.proc = subprocess.Popen([exe, "-c", str(conf)],
                                      stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
         if not _wait_for_port(self.port, 10.0):
             self.stop()
@@ -79,6 +81,7 @@ def bench_transfer(rounds: int = 30, broker: str | None = None) -> dict:
     rng = np.random.default_rng(0)
     tensors = _tensors(rng)
     spec = spec_of(tensors)
+    server: _LocalMosquitto | EmbeddedBroker | None
     if broker:
         server, url, kind = None, broker, "given"
     elif shutil.which("mosquitto"):

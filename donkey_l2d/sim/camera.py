@@ -224,6 +224,12 @@ def _finite_pose(x: float, y: float, heading: float) -> tuple[float, float, floa
 
 
 # --- lighting ----------------------------------------------------------------------------
+def rgb_floats(values: np.ndarray) -> tuple[float, float, float]:
+    """A colour's three channels as plain floats, the triple the colour fields are typed as."""
+    r, g, b = (float(v) for v in values)
+    return r, g, b
+
+
 @dataclass(frozen=True)
 class Lighting:
     """One episode's lighting and sensor state.
@@ -282,7 +288,7 @@ class Lighting:
         """Draw one episode's lighting (ranges in the class docstring)."""
         r = float(rng.random())
         dc = rng.uniform(-0.06, 0.06, size=3)
-        cast = tuple(float(c) for c in 1.0 + dc - dc.mean())
+        cast = rgb_floats(1.0 + dc - dc.mean())
         vignette = float(rng.uniform(0.15, 0.35))
         sigma = float(rng.uniform(1.5, 3.0))
         if r < cls.P_GLARE:
@@ -369,7 +375,7 @@ def build_floor_texture(track: Track, rng: np.random.Generator,
 
     colour = _FLOOR_PALETTE[rng.integers(len(_FLOOR_PALETTE))] + rng.uniform(-5.0, 5.0, size=3)
     luma = float(colour @ _LUMA)
-    chroma = tuple(float(c) for c in colour / luma)
+    chroma = rgb_floats(colour / luma)
     floor_level = luma * float(rng.uniform(0.86, 1.04))  # ~150-200 DN
 
     grain = rng.standard_normal((h, w), dtype=np.float32)
@@ -379,8 +385,10 @@ def build_floor_texture(track: Track, rng: np.random.Generator,
     scuffs = np.zeros((h, w), np.float32)
     for _ in range(int(6.0 * (x1 - x0) * (y1 - y0))):
         centre = (int(rng.integers(w)), int(rng.integers(h)))
-        cv2.circle(scuffs, centre, int(rng.integers(2, 9)), float(rng.uniform(8.0, 18.0)), -1,
-                   cv2.LINE_AA)
+        # a scalar colour: OpenCV takes it, its stubs do not
+        cv2.circle(  # type: ignore[call-overload]
+            scuffs, centre, int(rng.integers(2, 9)), float(rng.uniform(8.0, 18.0)), -1,
+            cv2.LINE_AA)
     floor -= cv2.GaussianBlur(scuffs, (0, 0), 2.0)
 
     track_level = float(rng.uniform(25.0, 40.0))
@@ -391,7 +399,9 @@ def build_floor_texture(track: Track, rng: np.random.Generator,
     pts_fixed = np.rint(pts * (1 << shift)).astype(np.int32).reshape(-1, 1, 2)
     mask = np.zeros((h, w), np.uint8)
     thickness = max(1, int(round(track.width * px_per_m)))
-    cv2.polylines(mask, [pts_fixed], True, 255, thickness, cv2.LINE_AA, shift)
+    # a scalar colour: OpenCV takes it, its stubs do not
+    cv2.polylines(  # type: ignore[call-overload]
+        mask, [pts_fixed], True, 255, thickness, cv2.LINE_AA, shift)
     m = mask.astype(np.float32) * np.float32(1.0 / 255.0)
     tex = floor + m * (band - floor)
     lum = np.clip(np.rint(tex), 0, 255).astype(np.uint8)
@@ -421,7 +431,7 @@ def build_wall_panorama(rng: np.random.Generator | None, rows: int, width: int,
                   base * rng.uniform(0.65, 1.25) + rng.uniform(-25.0, 25.0, size=3))
                  for _ in range(int(rng.integers(3, 11)))]
     grad = np.linspace(top_gain, 0.92, rows)
-    pano = np.empty((rows, period, 3), np.float32)
+    pano: np.ndarray = np.empty((rows, period, 3), np.float32)
     pano[:] = (base[None, :] * grad[:, None])[:, None, :]
     for c0, bw, top, colour in bands:
         pano[top:, np.arange(c0, c0 + bw) % period] = colour.astype(np.float32)
@@ -582,9 +592,10 @@ class CameraRenderer:
                        [a[1, 1] * s, a[1, 1] * c, a[1, 1] * y + a[1, 2]],
                        [0.0, 0.0, 1.0]])
         for k, to_level, pix, dst in self._bands:
-            cv2.warpPerspective(self._mips_lit[k], to_level @ ap @ pix, (W, dst.shape[0]),
-                                dst=dst, flags=self._flags, borderMode=cv2.BORDER_CONSTANT,
-                                borderValue=self._border)
+            # a scalar border value: OpenCV takes it, its stubs do not
+            cv2.warpPerspective(  # type: ignore[call-overload]
+                self._mips_lit[k], to_level @ ap @ pix, (W, dst.shape[0]), dst=dst,
+                flags=self._flags, borderMode=cv2.BORDER_CONSTANT, borderValue=self._border)
         scene = self._scene
         cv2.cvtColor(self._gray, cv2.COLOR_GRAY2RGB, dst=scene)
         if self.wall_row:

@@ -86,7 +86,7 @@ def write_clip(frames: Sequence[np.ndarray], path: str | Path, fps: float = 10.0
     images = [Image.fromarray(np.asarray(f, dtype=np.uint8)) for f in frames]
     if scale != 1:
         w, h = images[0].size
-        images = [im.resize((w * scale, h * scale), Image.NEAREST) for im in images]
+        images = [im.resize((w * scale, h * scale), Image.Resampling.NEAREST) for im in images]
     path = Path(path)
     images[0].save(path, save_all=True, append_images=images[1:],
                    duration=int(round(1000 / fps)), loop=0, optimize=False)

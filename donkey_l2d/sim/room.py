@@ -36,6 +36,7 @@ from __future__ import annotations
 import math
 import zlib
 from dataclasses import dataclass, field
+from typing import cast
 
 import cv2
 import numpy as np
@@ -170,8 +171,10 @@ def _glints(wrinkles: np.ndarray) -> np.ndarray:
 def _sheet_mask(track: Track, a: np.ndarray, h: int, w: int) -> np.ndarray:
     pts = np.hstack([track.centerline, np.ones((len(track.centerline), 1))]) @ a[:2].T
     mask = np.zeros((h, w), np.uint8)
-    cv2.polylines(mask, [np.rint(pts * 16).astype(np.int32).reshape(-1, 1, 2)], True, 255,
-                  max(1, int(round(track.width * FLOOR_PX_PER_M))), cv2.LINE_AA, 4)
+    # a scalar colour: OpenCV takes it, its stubs do not
+    cv2.polylines(  # type: ignore[call-overload]
+        mask, [np.rint(pts * 16).astype(np.int32).reshape(-1, 1, 2)], True, 255,
+        max(1, int(round(track.width * FLOOR_PX_PER_M))), cv2.LINE_AA, 4)
     return mask.astype(np.float32) / 255.0
 
 
@@ -189,7 +192,9 @@ def _tape(track: Track, a: np.ndarray, rng: np.random.Generator, h: int, w: int)
             centre = a[:2] @ np.array([cx, cy, 1.0])
             box = cv2.boxPoints(((float(centre[0]), float(centre[1])), (size, size * 0.6),
                                  math.degrees(-p.heading) + rng.normal(0.0, 10.0)))
-            cv2.fillConvexPoly(tape, np.rint(box).astype(np.int32), 255, cv2.LINE_AA)
+            # a scalar colour: OpenCV takes it, its stubs do not
+            cv2.fillConvexPoly(  # type: ignore[call-overload]
+                tape, np.rint(box).astype(np.int32), 255, cv2.LINE_AA)
         s += float(rng.uniform(1.2, 1.8))
     return tape.astype(np.float32) / 255.0
 
@@ -216,6 +221,10 @@ def build_floor(track: Track, room: RoomLayout, fx: RoomEffects,
     gloss = np.full((h, w), 12.0, np.float32)  # varnished oak: a tenth of the sheet's
     sheet_level = float(rng.uniform(*SHEET_LEVEL))
     band = _sheet_mask(track, a, h, w)
+    # images with the sheet; without it plain numbers (and the tape unused)
+    sheet: np.ndarray | float
+    sheet_gloss: np.ndarray | float
+    tape: np.ndarray | float
     if fx.sheet:
         wrinkles = _noise(rng, (h, w), 0.06 * ppm) + 0.5 * _noise(rng, (h, w), 0.015 * ppm)
         sheet = sheet_level * (1.0 + 0.12 * wrinkles) + GLINT_DN * _glints(wrinkles)
@@ -228,7 +237,7 @@ def build_floor(track: Track, room: RoomLayout, fx: RoomEffects,
     rgb = rgb + band[..., None] * (sheet_rgb - rgb)
     gloss = gloss + band * (sheet_gloss - gloss)
     if fx.sheet:
-        rgb = rgb + tape[..., None] * (tape_level - rgb)
+        rgb = rgb + cast(np.ndarray, tape)[..., None] * (tape_level - rgb)
         gloss = gloss * (1.0 - tape) + 25.0 * tape
     if not fx.gloss:
         gloss[:] = 0.0

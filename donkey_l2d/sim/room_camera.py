@@ -19,6 +19,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from .camera import rgb_floats
 from .lens import FisheyeLens
 from .room import (
     FLOOR_PX_PER_M,
@@ -69,8 +70,8 @@ class RoomLighting:
         jitter = rng.uniform(-0.04, 0.04, 3)
         awb = rng.uniform(-0.06, 0.06, 3)
         return cls(level=float(rng.uniform(0.75, 1.25)), ev0=float(rng.normal(0.0, 0.3)),
-                   cast=tuple(float(c) for c in CAMERA_CAST * (1.0 + jitter - jitter.mean())),
-                   awb0=tuple(float(a) for a in 1.0 + awb - awb.mean()),
+                   cast=rgb_floats(CAMERA_CAST * (1.0 + jitter - jitter.mean())),
+                   awb0=rgb_floats(1.0 + awb - awb.mean()),
                    noise_sigma=float(rng.uniform(1.5, 3.0)))
 
 
