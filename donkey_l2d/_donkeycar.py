@@ -16,6 +16,7 @@ import logging
 import os
 import sys
 import threading
+from collections.abc import Callable
 
 _IMPORT_LOCK = threading.Lock()
 
@@ -50,7 +51,7 @@ class _ManifestExitHooks:
     Hooks are still registered; :func:`close_tub` removes a closed tub's."""
 
     def __init__(self) -> None:
-        self._hooks: dict[int, object] = {}  #: id(manifest) -> its exit hook
+        self._hooks: dict[int, Callable[..., object]] = {}  #: id(manifest) -> its exit hook
         self._lock = threading.Lock()
 
     def register(self, hook, *args, **kwargs):

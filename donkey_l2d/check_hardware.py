@@ -87,10 +87,11 @@ def check_camera(frames: Frames, framerate: float) -> Result:
     """Size, frame rate and colour order. The colour order is a heuristic: the L2D room's
     oak floor is warm, so an RGB frame has mean red above mean blue; a clearly bluer frame
     means BGR, the classic OpenCV mix-up that makes sim-trained policies see a wrong world."""
-    shape = np.shape(frames.last)
-    if shape != (IMAGE_H, IMAGE_W, IMAGE_DEPTH):
+    last = frames.last
+    shape = () if last is None else np.shape(last)
+    if last is None or shape != (IMAGE_H, IMAGE_W, IMAGE_DEPTH):
         return Result("camera", False, f"frames are {shape}, not {(IMAGE_H, IMAGE_W, IMAGE_DEPTH)}")
-    red, blue = (float(frames.last[..., c].mean()) for c in (0, 2))
+    red, blue = (float(last[..., c].mean()) for c in (0, 2))
     problems = []
     if frames.fps < MIN_FPS_FRACTION * framerate:
         problems.append(f"{frames.fps:.1f} fps is below {MIN_FPS_FRACTION} x CAMERA_FRAMERATE "
@@ -140,7 +141,11 @@ def camera_results(cfg: Any, s: L2DSettings, chosen: list[str],
     if "camera" in chosen:
         out.append(check_camera(frames, float(getattr(cfg, "CAMERA_FRAMERATE", None) or 20)))
     if "detector" in chosen:
-        out.append(_guarded("detector", lambda: check_detector(frames.last, s)))
+        image = frames.last
+        if image is None:  # the camera's fault, not the detector settings' (exit status 1)
+            out.append(Result("detector", False, "the camera handed over no frame to check"))
+        else:
+            out.append(_guarded("detector", lambda: check_detector(image, s)))
     return out
 
 

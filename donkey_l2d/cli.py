@@ -160,9 +160,9 @@ def _add_fidelity(bsub) -> None:
 def _cmd_fidelity(args) -> int:
     from .bench.fidelity import bench_fidelity, check_looks, describe
 
-    looks = None if args.looks is None else [s.strip() for s in args.looks.split(",")
+    asked = None if args.looks is None else [s.strip() for s in args.looks.split(",")
                                               if s.strip()]
-    looks = check_looks(looks)  # an unknown look fails before any driving
+    looks = check_looks(asked)  # an unknown look fails before any driving
     result = bench_fidelity(looks=looks, episodes=args.episodes, seed=args.seed, out=args.out)
     print(json.dumps(result) if args.json else describe(result))
     return 0
@@ -650,8 +650,8 @@ def _describe(parser: argparse.ArgumentParser) -> None:
         if isinstance(action, argparse._SubParsersAction):
             helps = {a.dest: a.help for a in action._choices_actions}
             for name, sub in action.choices.items():
-                if not sub.description and helps.get(name):
-                    sub.description = helps[name].replace("%%", "%")
+                if not sub.description and (text := helps.get(name)):
+                    sub.description = text.replace("%%", "%")
                 _describe(sub)
 
 

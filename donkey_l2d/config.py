@@ -75,7 +75,7 @@ class L2DSettings:
 
     @classmethod
     def from_cfg(cls, cfg: Any, **overrides: Any) -> L2DSettings:
-        values = {}
+        values: dict[str, Any] = {}
         for f in fields(cls):
             value = overrides.get(f.name)
             if value is None:

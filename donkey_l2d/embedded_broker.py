@@ -62,8 +62,9 @@ class _CarTopicsPlugin(BaseTopicPlugin):
     async def topic_filtering(self, *, session: Any = None, topic: str | None = None,
                               action: Action | None = None) -> bool:
         user = session.username if session else None
-        return bool(topic) and allowed(user, topic, action == Action.PUBLISH,
-                                       self.config.trainer_user)
+        if not topic:
+            return False
+        return allowed(user, topic, action == Action.PUBLISH, self.config.trainer_user)
 
 
 class _Broker(Broker):
@@ -203,15 +204,16 @@ class EmbeddedBroker:
                     target=self._run_loop, args=(self._loop,), name="l2d-mqtt-broker", daemon=True
                 )
                 self._thread.start()
-                self._broker, self._port = self._wait_started(config, timeout)
+                self._broker, self._port = self._wait_started(self._loop, config, timeout)
             except BaseException:
                 self._stop_locked(timeout)
                 raise
             return self
 
-    def _wait_started(self, config: dict[str, Any], timeout: float) -> tuple[Any, int]:
+    def _wait_started(self, loop: asyncio.AbstractEventLoop, config: dict[str, Any],
+                      timeout: float) -> tuple[Any, int]:
         where = f"{self.host}:{self._requested_port}"
-        future = asyncio.run_coroutine_threadsafe(self._astart(config), self._loop)
+        future = asyncio.run_coroutine_threadsafe(self._astart(config), loop)
         try:
             return future.result(timeout)
         except TimeoutError:
@@ -243,7 +245,7 @@ class EmbeddedBroker:
     # -- internals -------------------------------------------------------------------------
     def _config(self) -> dict[str, Any]:
         if self._users is None:
-            auth = {f"{__name__}._AcceptAllAuthPlugin": {}}
+            auth: dict[str, dict[str, str]] = {f"{__name__}._AcceptAllAuthPlugin": {}}
         else:
             self._tmpdir = Path(tempfile.mkdtemp(prefix="l2d-amqtt-"))
             pwfile = self._tmpdir / "passwd"

@@ -16,6 +16,7 @@ import os
 import re
 import stat
 from pathlib import Path
+from typing import cast
 
 from PIL import Image
 
@@ -110,6 +111,7 @@ def _number(i: int, record: dict, key: str, lo: float = -math.inf, hi: float = m
     value = record.get(key)
     if type(value) not in (int, float):  # bool is an int subclass: refused
         raise BadEpisode(f"record {i}: {key} is {_show(value)}, not a number")
+    value = cast(float, value)  # the exact type test above does not narrow
     if not math.isfinite(value):
         raise BadEpisode(f"record {i}: {key} is {value}, not a finite number")
     if not lo - _TOLERANCE <= value <= hi + _TOLERANCE:

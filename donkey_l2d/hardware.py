@@ -81,7 +81,7 @@ def make_camera(cfg: Any) -> list[tuple[Any, list, list, bool]]:
     # CvCam hands over OpenCV's BGR frames; donkeycar converts them only when BGR2RGB is set
     bgr = kind == "CVCAM" or bool(_setting(cfg, "BGR2RGB", False))
     _check_first_frame(camera, kind)
-    parts = [(camera, [], [ch.CAM_IMAGE], True)]
+    parts: list[tuple[Any, list, list, bool]] = [(camera, [], [ch.CAM_IMAGE], True)]
     if bgr:
         from donkeycar.parts.cv import ImgBGR2RGB
 

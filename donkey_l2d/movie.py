@@ -40,7 +40,9 @@ def make_movie(tub: str | Path, out: str | Path | None = None, scale: int = 4, s
     out = Path(out) if out else Path(f"{tub.resolve().name}.mp4")  # not in the tub: it is sent
     first = _frame(tub, records[start])
     h, w = first.shape[0] * scale, first.shape[1] * scale
-    writer = cv2.VideoWriter(str(out), cv2.VideoWriter_fourcc(*"mp4v"), fps, (w, h + HUD_H))
+    # VideoWriter_fourcc exists at runtime (every OpenCV 4 build) but not in its stubs
+    fourcc = cv2.VideoWriter_fourcc(*"mp4v")  # type: ignore[attr-defined]
+    writer = cv2.VideoWriter(str(out), fourcc, fps, (w, h + HUD_H))
     if not writer.isOpened():
         raise ValueError(f"--out {out}: cannot write a video there (does its folder exist?)")
     total = sum(_num(r.get(ch.REWARD)) for r in records[:start])

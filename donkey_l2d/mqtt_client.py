@@ -119,7 +119,9 @@ def make_client(
         clean_session=clean_session,
         protocol=mqtt.MQTTv311,
     )
-    client.reconnect_delay_set(min_delay=RECONNECT_MIN_DELAY_S, max_delay=RECONNECT_MAX_DELAY_S)
+    # paho annotates the delays int; it only doubles, caps and adds them to a time: floats work
+    client.reconnect_delay_set(min_delay=RECONNECT_MIN_DELAY_S,  # type: ignore[arg-type]
+                               max_delay=RECONNECT_MAX_DELAY_S)  # type: ignore[arg-type]
     if url.tls:
         client.tls_set(ca_certs=tls_ca)
     if username is not None:

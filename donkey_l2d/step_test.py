@@ -174,8 +174,9 @@ class OdometryLoop:
     def _poll(self, throttle: float) -> float:
         mem = self.loop.step({ch.THROTTLE: throttle})
         speed, confidence = mem.get(ch.SPEED), mem.get(ch.CONFIDENCE)
-        fresh = (confidence or 0) > 0 and speed is not None and math.isfinite(speed)
-        return float(speed) if fresh else NAN
+        if (confidence or 0) > 0 and speed is not None and math.isfinite(speed):
+            return float(speed)
+        return NAN
 
     def read(self, throttle: float) -> float:
         """Speed, m/s; NaN while the source has nothing fresh, and OdometryLost once that has

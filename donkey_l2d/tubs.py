@@ -100,10 +100,10 @@ def tub_facts(name: str, files: Mapping[str, bytes]) -> tuple[str, int, str | No
     records = 0
     for path in paths:
         ok = isinstance(path, str) and PATH_PART.fullmatch(path)
-        data = files.get(f"{name}/{path}") if ok else None
-        if data is None:
+        catalog = files.get(f"{name}/{path}") if ok else None
+        if catalog is None:
             raise ProtocolError(f"the tub's manifest names a missing catalog {show(path)}")
-        records += sum(1 for line in data.split(b"\n") if line.strip())
+        records += sum(1 for line in catalog.split(b"\n") if line.strip())
     if records != index:
         raise ProtocolError(f"the tub's catalogs hold {records} records, its manifest {index}")
     if records < 1:

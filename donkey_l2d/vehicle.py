@@ -202,6 +202,7 @@ def add_car_step(veh, s: L2DSettings, cfg: Any, driver, task: Task, *, world=Non
 
 def _add_sources(veh, s: L2DSettings, cfg: Any, world, started: list):
     """Camera and odometry (and the real car's buttons); returns the odometry part."""
+    sensors: list[tuple[Any, list, list, bool]]  # (part, inputs, outputs, threaded)
     if world is not None:
         from .sim.devices import SimCamera, SimOdometry
 
@@ -430,7 +431,7 @@ def _report_episodes(manager: EpisodeManager, recorder: EpisodeRecorder, veh, qu
 
 # --- running -----------------------------------------------------------------------------
 def _run(built: _Built, rate_hz: float) -> DriveResult:
-    interrupted = {"signal": None, "count": 0}
+    interrupted: dict[str, Any] = {"signal": None, "count": 0}
 
     def on_signal(signum, frame):  # SIGTERM must stop the car like Ctrl-C does
         interrupted["count"] += 1

@@ -246,3 +246,25 @@ def test_a_setting_one_check_cannot_use_fails_that_check_and_exits_2(fake_hw, tm
     assert check(car, "--only", "camera") == 2
     assert lines(capsys) == ["FAIL camera: config: CAMERA_TYPE = 'LEOPARD': the l2d template "
                              "supports PICAM, CSIC, WEBCAM, CVCAM, MOCK"]
+
+
+class _SilentCamera:
+    """A camera part whose thread runs but hands over no frame (a reset frame, a failed
+    colour conversion): the lowest layer, below donkeycar's own part classes."""
+
+    def update(self):
+        pass
+
+    def run_threaded(self):
+        return None
+
+    def shutdown(self):
+        pass
+
+
+def test_a_camera_that_hands_over_no_frame_is_blamed_not_the_detector_settings(monkeypatch):
+    monkeypatch.setattr(check_hardware, "DETECTOR_GRAB_S", 0.05)
+    [result] = check_hardware.camera_results(object(), L2DSettings(), ["detector"],
+                                             lambda cfg: [(_SilentCamera(),)])
+    assert not result.ok and not result.config_error
+    assert result.text == "the camera handed over no frame to check"

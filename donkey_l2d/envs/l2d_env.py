@@ -231,8 +231,9 @@ class L2DEnv(gym.Env):
 
     def _make_observation_space(self) -> spaces.Dict:
         cam = CameraModel()
-        obs = {"image": spaces.Box(0, 255, (cam.height, cam.width, 3), np.uint8),
-               "speed": spaces.Box(0.0, SPEED_HIGH, (1,), np.float32)}
+        obs: dict[str, spaces.Space] = {
+            "image": spaces.Box(0, 255, (cam.height, cam.width, 3), np.uint8),
+            "speed": spaces.Box(0.0, SPEED_HIGH, (1,), np.float32)}
         if self.include_view:
             size = self.preprocess.size
             obs["view"] = spaces.Box(0, 255, (1, size, size), np.uint8)  # channel first
@@ -288,6 +289,7 @@ class L2DEnv(gym.Env):
     def _drive_to_first_step(self) -> None:
         """Run the car's loops (the start, the warm-up standing still, the start check) until
         the manager's first driving step: its frame is the first observation."""
+        assert self.car is not None  # reset() built it
         veh = self.car.vehicle
         while True:
             if self._act_pending:
@@ -340,6 +342,7 @@ class L2DEnv(gym.Env):
         return steering, speed
 
     def _observation(self) -> dict[str, np.ndarray]:
+        assert self.car is not None  # reset() built it
         mem = self.car.vehicle.mem
         image = mem[ch.CAM_IMAGE]
         speed = min(mem[ch.SPEED], SPEED_HIGH)  # a guard: never reached (see SPEED_HIGH)
@@ -349,6 +352,7 @@ class L2DEnv(gym.Env):
         return out
 
     def _info(self, k: int) -> dict[str, Any]:
+        assert self.car is not None and self.world is not None  # reset() made both
         mem = self.car.vehicle.mem
         return {INFO_STEP: k, INFO_DARK_FRACTION: float(mem[ch.DARK_FRACTION]),
                 INFO_SPEED_SETPOINT: mem[ch.PILOT_SPEED], INFO_ANGLE: mem[ch.ANGLE],
