@@ -18,8 +18,7 @@ $(STAMP): setup.cfg setup.py pyproject.toml
 lint: typecheck
 	$(BIN)/ruff check donkey_l2d tests templates
 
-# the contracts between car and trainer (agents, parts, protocol, trainer), the sim and the
-# benchmarks; [tool.mypy]
+# the whole package; [tool.mypy]
 typecheck: $(STAMP)
 	$(BIN)/python -m mypy
 
