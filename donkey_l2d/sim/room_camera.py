@@ -14,11 +14,14 @@ source).
 from __future__ import annotations
 
 import math
+import struct
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import cv2
 import numpy as np
 
+from . import kernels
 from .camera import rgb_floats
 from .lens import FisheyeLens
 from .room import (
@@ -92,6 +95,9 @@ class RoomRenderer:
         self.walls = build_walls(self.room, effects, tex_rng)
         self._walls4 = cv2.GaussianBlur(_with_ceiling(self.walls), (0, 0), 0.7)
         self._walls4_blur = cv2.GaussianBlur(self._walls4, (0, 0), 0.12 * WALL_PX_PER_M)
+        # the kernels look texels up as one uint32 each
+        self._floor32 = [_texels32(t) for t in self.floor.rgba]
+        self._walls32, self._walls_blur32 = _texels32(self._walls4), _texels32(self._walls4_blur)
         self._setup_rays()
         self._setup_camera(np.random.default_rng(noise_ss))
         self.new_episode(np.random.default_rng(ep_ss))
@@ -125,6 +131,7 @@ class RoomRenderer:
         self._n_floor = int(np.count_nonzero(g <= MIP_LEVELS))
         self._cand0 = int(np.count_nonzero(g == 0))
         a = self.floor.world_to_texel
+        self._texel_affine = (float(a[0, 0]), float(a[0, 2]), float(a[1, 1]), float(a[1, 2]))
         p = self._perm
         self._slices = []
         for k in range(MIP_LEVELS):
@@ -155,8 +162,14 @@ class RoomRenderer:
         self._row_floor = np.float32(top)
         self._row_refl = (-self._slope[:self._n_floor - c0] * WALL_PX_PER_M).astype(np.float32)
         self._fresnel8 = np.rint(self._fresnel * 255).astype(np.uint8)
+        # per-frame buffers; the near floor mirrors the ceiling, the kernels fill the rest
         self._spec = np.full((self._n_floor, 4), CEILING_DN, np.uint8)
         self._out = np.empty((len(p), 4), np.uint8)
+        self._floor_px = np.empty((self._n_floor, 4), np.uint8)
+        self._floor_px32 = self._floor_px.view(np.uint32)[:, 0]
+        self._mx, self._my = np.empty(nf, np.float32), np.empty(nf, np.float32)
+        self._walls_px = np.empty(len(p) - c0, np.uint32)
+        self._behind = np.empty(nf - c0, np.bool_)
 
     def _mip_levels(self, rays: np.ndarray, t: np.ndarray, down: np.ndarray) -> np.ndarray:
         """Per pixel, the mip level its footprint on the floor needs (fixed by the lens: the
@@ -185,10 +198,12 @@ class RoomRenderer:
         self.lighting = RoomLighting.sample(rng) if self.lighting_variation else RoomLighting()
         lt = self.lighting
         self._ev = lt.ev0 if self.effects.auto_exposure else 0.0
-        self._awb = np.asarray(lt.awb0, np.float32) if self.effects.auto_exposure \
-            else np.ones(3, np.float32)
+        # white balance in float32 until its first update, as the episode's state comes
+        self._awb = tuple(_f32(v) for v in lt.awb0) if self.effects.auto_exposure \
+            else (1.0, 1.0, 1.0)
+        self._awb_f32 = True
         self._frame_rng = np.random.default_rng(int(rng.integers(2**63)))
-        self._gains: np.ndarray | None = None  #: the gains _gain_img holds (see GAIN_STEP)
+        self._gains: tuple[float, ...] | None = None  #: what _gain_img holds (see GAIN_STEP)
         self._prev_heading: float | None = None
         sigma = np.float32(lt.noise_sigma)
         self._noise_pos = np.clip(np.rint(self._bank * sigma), 0, 255).astype(np.uint8)
@@ -198,14 +213,10 @@ class RoomRenderer:
     # --- frames -----------------------------------------------------------------------------
     def wall_distance(self, x: float, y: float, heading: float) -> float:
         """Horizontal distance (m) from the lens to the wall straight ahead."""
-        hits = _wall_hits(_direction_constants(self.room, np.array([heading])), self.room, x, y)
-        return float(hits[0, 0])
-
-    def _azimuth_table(self, x: float, y: float) -> np.ndarray:
-        """(AZIMUTH_BINS, 2): distance to the wall and its atlas column for world directions from
-        (x, y): a pixel's direction is its lens azimuth plus the heading, so a frame looks
-        its rays up here instead of intersecting each with the room."""
-        return _wall_hits(self._dir_table, self.room, x, y)
+        dist, col = np.empty(1, np.float32), np.empty(1, np.float32)
+        kernels.wall_table(_direction_constants(self.room, np.array([heading])), float(x),
+                           float(y), self.room.x0, self.room.y0, dist, col)
+        return float(dist[0])
 
     def render(self, x: float, y: float, heading: float, rng: np.random.Generator | None = None,
                speed: float = 0.0, yaw_rate: float | None = None) -> np.ndarray:
@@ -213,6 +224,7 @@ class RoomRenderer:
         ``yaw_rate`` (rad/s; None: from the last frame's heading) give the motion blur."""
         lens = self.model
         H, W = lens.height, lens.width
+        x, y, heading = float(x), float(y), float(heading)
         c, s = np.float32(math.cos(heading)), np.float32(math.sin(heading))
         floor = self._floor(x, y, c, s)
         self._walls_and_gloss(floor, x, y, c, s)
@@ -228,82 +240,91 @@ class RoomRenderer:
         if not self.noise:
             return img
         r = int((rng if rng is not None else self._frame_rng).integers(NOISE_BANK_ROWS - H + 1))
-        img = cv2.add(img, self._noise_pos[r:r + H])
-        return cv2.subtract(img, self._noise_neg[r:r + H])
+        cv2.add(img, self._noise_pos[r:r + H], dst=img)
+        return cv2.subtract(img, self._noise_neg[r:r + H], dst=img)
 
     def render_pose(self, pose, rng: np.random.Generator | None = None) -> np.ndarray:
         x, y, heading = (pose.x, pose.y, pose.heading) if hasattr(pose, "x") else pose
         return self.render(float(x), float(y), float(heading), rng=rng)
 
-    def _floor(self, x, y, c, s) -> np.ndarray:
-        """(n_floor, 4) float32: RGB reflectance x 255 and gloss 0-1 of the floor pixels."""
-        a = self.floor.world_to_texel
-        mx = c * self._Fx - s * self._Lx
-        my = s * self._Fy + c * self._Ly
-        out = np.empty((self._n_floor, 4), np.uint8)
+    def _floor(self, x: float, y: float, c: np.float32, s: np.float32) -> np.ndarray:
+        """(n_floor, 4) uint8: RGB reflectance and gloss of the floor pixels (lens order)."""
+        ax, bx, ay, by = self._texel_affine
+        out = self._floor_px
         for k, a0, a1 in self._slices:
             sk = 2.0 ** -k
-            mx[a0:a1] += np.float32((a[0, 0] * x + a[0, 2]) * sk - 0.5 + 0.5 * sk)
-            my[a0:a1] += np.float32((a[1, 1] * y + a[1, 2]) * sk - 0.5 + 0.5 * sk)
-            out[a0:a1] = cv2.remap(self.floor.rgba[k], mx[None, a0:a1], my[None, a0:a1],
-                                   cv2.INTER_LINEAR if k < 2 else cv2.INTER_NEAREST,
-                                   borderMode=cv2.BORDER_REPLICATE)[0]
+            ox = np.float32((ax * x + bx) * sk - 0.5 + 0.5 * sk)
+            oy = np.float32((ay * y + by) * sk - 0.5 + 0.5 * sk)
+            if k < 2:
+                kernels.floor_coords(c, s, self._Fx, self._Lx, self._Fy, self._Ly, a0, a1,
+                                     ox, oy, self._mx, self._my)
+                cv2.remap(self.floor.rgba[k], self._mx[None, a0:a1], self._my[None, a0:a1],
+                          cv2.INTER_LINEAR, dst=out[None, a0:a1],
+                          borderMode=cv2.BORDER_REPLICATE)
+            else:
+                kernels.floor_nearest(c, s, self._Fx, self._Lx, self._Fy, self._Ly, a0, a1,
+                                      ox, oy, self._floor32[k], self._floor_px32)
         return out
 
-    def _walls_and_gloss(self, floor: np.ndarray, x, y, c, s) -> None:
+    def _walls_and_gloss(self, floor: np.ndarray, x: float, y: float, c: np.float32,
+                         s: np.float32) -> None:
         """Into ``self._out`` (uint8 RGBx, lens order): the floor plus its mirror image of the
         room (gloss x Fresnel), and the walls (and ceiling) where a ray meets a wall before
         the floor."""
         c0, nf = self._cand0, self._n_floor
         nfar = nf - c0
-        out = self._out
         shift = int(round(math.atan2(s, c) * (AZIMUTH_BINS / math.tau)))
-        idx = (self._bin + shift) & (AZIMUTH_BINS - 1)
-        du = np.take(self._azimuth_table(x, y), idx, axis=0)
-        d, u = du[:, 0], du[:, 1]
-        rows = self._row0 - d * self._row_slope
-        walls = _sample(self._walls4, u, rows, cv2.INTER_NEAREST)
-        # the far floor mirrors the wall its reflected ray meets; the near floor the ceiling
-        rows_r = self._row_floor - (d[:nfar] - self._rf[:nfar]) * self._row_refl
-        spec = self._spec
-        spec[c0:] = _sample(self._walls4_blur, u[:nfar], rows_r, cv2.INTER_NEAREST)
+        walls, spec, behind = self._walls_px, self._spec, self._behind
+        kernels.wall_rays(self._dir_table, x, y, self.room.x0, self.room.y0, shift, self._bin,
+                          self._row0, self._row_slope, self._row_floor, self._rf,
+                          self._row_refl, self._walls32, self._walls_blur32, walls,
+                          spec.view(np.uint32)[c0:, 0], behind)
         gloss = np.ascontiguousarray(floor[:, 3])
         w = cv2.multiply(gloss, self._fresnel8, scale=1.0 / 255.0)
         glare = cv2.multiply(spec, cv2.merge([w, w, w, w]).reshape(-1, 4), scale=1.0 / 255.0)
+        out = self._out
         cv2.add(floor, glare, dst=out[:nf])
-        out[nf:] = walls[nfar:]
-        o32, w32 = out[c0:nf].view(np.uint32), walls[:nfar].view(np.uint32)
-        np.copyto(o32, w32, where=self._rf[:nfar, None] > d[:nfar, None])
+        out32 = out.view(np.uint32)[:, 0]
+        out32[nf:] = walls[nfar:]
+        np.copyto(out32[c0:nf], walls[:nfar], where=behind)
 
     # --- the camera -----------------------------------------------------------------------
     def _expose(self) -> np.ndarray:
         """Light level, vignetting, colour response, auto-exposure and white balance on the
         lens-ordered frame, one multiply by a per-pixel gain image that is rebuilt when the
         gains move by 1 %; the controls act on the frame they measured (one frame's lag, as
-        a camera's control loop does)."""
-        gains = (2.0 ** self._ev) * self.lighting.level * self._awb * np.asarray(
-            self.lighting.cast)
-        if self._gains is None or np.abs(gains / self._gains - 1.0).max() > GAIN_STEP:
-            self._gains, top = gains, float(gains.max())
+        a camera's control loop does). The three gains are plain floats: as numpy arrays
+        their bookkeeping cost a tenth of the frame."""
+        k = (2.0 ** self._ev) * self.lighting.level
+        if self._awb_f32:  # a float32 product, as the numpy original computed it
+            k = _f32(k)
+            gains = tuple(_f32(k * a) * c for a, c in zip(self._awb, self.lighting.cast))
+        else:
+            gains = tuple(k * a * c for a, c in zip(self._awb, self.lighting.cast))
+        old = self._gains
+        if old is None or max(abs(g / o - 1.0) for g, o in zip(gains, old)) > GAIN_STEP:
+            self._gains, top = gains, max(gains)
             g4 = np.zeros(4, np.float32)
-            g4[:3] = gains / top
+            g4[:3] = np.array(gains) / top
             np.multiply(self._vignette, g4, out=self._gain_f)
             self._gain_img = self._gain_f.astype(np.uint8)
             self._gain_scale = top / 255.0
         img = cv2.multiply(self._out, self._gain_img, scale=self._gain_scale)
         if self.effects.auto_exposure:
-            self._adapt(np.array(cv2.mean(img.reshape(-1, 1, 4))[:3]))
+            self._adapt(cv2.mean(img.reshape(-1, 1, 4))[:3])
         return img
 
-    def _adapt(self, mean: np.ndarray) -> None:
-        grey = float(mean.mean())
+    def _adapt(self, mean: Sequence[float]) -> None:
+        grey = (mean[0] + mean[1] + mean[2]) / 3
         a_e = 1.0 - math.exp(-FRAME_S / AE_TAU_S)
         self._ev = min(max(self._ev + a_e * math.log2(AE_TARGET_DN / max(grey, 1.0)), -3.0),
                        3.0)
         a_w = 1.0 - math.exp(-FRAME_S / AWB_TAU_S)
-        cast = mean / max(grey, 1.0) / np.asarray(self.lighting.cast)
-        awb = self._awb * (1.0 + a_w * (1.0 / np.maximum(cast, 0.2) - 1.0) * 0.5)
-        self._awb = awb / awb.mean()
+        g = max(grey, 1.0)
+        awb = [a * (1.0 + a_w * (1.0 / max(m / g / c, 0.2) - 1.0) * 0.5)
+               for a, m, c in zip(self._awb, mean, self.lighting.cast)]
+        mean_awb = (awb[0] + awb[1] + awb[2]) / 3
+        self._awb, self._awb_f32 = tuple(a / mean_awb for a in awb), False
 
     def exposure_s(self) -> float:
         """Exposure time: ~12 ms at the target, longer as the auto-exposure opens up."""
@@ -320,13 +341,15 @@ class RoomRenderer:
         return img
 
 
-def _sample(atlas: np.ndarray, cols: np.ndarray, rows: np.ndarray,
-            interpolation: int = cv2.INTER_LINEAR) -> np.ndarray:
-    """Samples (N, 4) of a (rows, cols, 4) uint8 atlas at float positions (nearest is enough
-    for the blurred reflection)."""
-    return cv2.remap(atlas, cols.astype(np.float32, copy=False)[None, :],
-                     rows.astype(np.float32, copy=False)[None, :], interpolation,
-                     borderMode=cv2.BORDER_REPLICATE).reshape(-1, 4)
+def _f32(v: float) -> float:
+    """``v`` rounded to float32."""
+    return struct.unpack("f", struct.pack("f", v))[0]
+
+
+def _texels32(rgba: np.ndarray) -> np.ndarray:
+    """A (rows, cols, 4) uint8 image as (rows, cols) uint32, one texel per word."""
+    rgba = np.ascontiguousarray(rgba)
+    return rgba.view(np.uint32).reshape(rgba.shape[:2])
 
 
 def _with_ceiling(walls: np.ndarray) -> np.ndarray:
@@ -352,16 +375,3 @@ def _direction_constants(room, angles: np.ndarray) -> tuple[np.ndarray, ...]:
     py = np.where(wys > 0, 2 * w + h, 0.0) * ppm  # wall 2 runs from x1 back; wall 0 from x0
     qy = np.where(wys > 0, -1.0, 1.0) * ppm
     return tuple(v.astype(np.float32) for v in (inv_x, inv_y, kx, ky, px, qx, py, qy, wx, wy))
-
-
-def _wall_hits(consts: tuple[np.ndarray, ...], room, x: float, y: float) -> np.ndarray:
-    """(N, 2): horizontal distance from (x, y) to the wall each direction of ``consts`` meets
-    (the room is a box: the nearer of the x and y walls it faces), and that point's atlas
-    column."""
-    inv_x, inv_y, kx, ky, px, qx, py, qy, wx, wy = consts
-    tx = kx - np.float32(x) * inv_x  # (wall x - x) / wx
-    ty = ky - np.float32(y) * inv_y
-    d = np.minimum(tx, ty)
-    u_x = px + qx * (np.float32(y - room.y0) + d * wy)
-    u_y = py + qy * (np.float32(x - room.x0) + d * wx)
-    return np.stack([d, np.where(tx < ty, u_x, u_y)], axis=1)

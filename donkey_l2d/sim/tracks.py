@@ -98,15 +98,13 @@ class Track:
 
     def project(self, x: float, y: float) -> Projection:
         """Closest point of the centerline to (x, y) (global search: safe on any loop)."""
-        p = self.centerline
-        dx, dy = x - p[:, 0], y - p[:, 1]
-        t = np.clip((dx * self._seg[:, 0] + dy * self._seg[:, 1]) / self._seg_len2, 0.0, 1.0)
-        ex, ey = dx - t * self._seg[:, 0], dy - t * self._seg[:, 1]
-        d2 = ex * ex + ey * ey
-        i = int(np.argmin(d2))
-        cross = self._seg[i, 0] * dy[i] - self._seg[i, 1] * dx[i]
-        lateral = math.copysign(math.sqrt(d2[i]), cross)
-        s = float(self._cum_s[i] + t[i] * self._seg_len[i])
+        from .kernels import nearest_segment  # compiled: the sim projects every step
+
+        i, t, d2, dx, dy = nearest_segment(self.centerline, self._seg, self._seg_len2,
+                                           float(x), float(y))
+        cross = self._seg[i, 0] * dy - self._seg[i, 1] * dx
+        lateral = math.copysign(math.sqrt(d2), cross)
+        s = float(self._cum_s[i] + t * self._seg_len[i])
         s = s - self.length if s >= self.length else s
         return Projection(s=s, lateral=lateral, heading=float(self._seg_heading[i]))
 

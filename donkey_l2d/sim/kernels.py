@@ -1,0 +1,113 @@
+"""The simulator's per-step loops, compiled with numba: the room look's per-ray lookups
+and the track projection every step makes.
+
+Why compiled: a room frame turns 19 200 lens rays into floor-texture and wall-atlas
+lookups. As numpy expressions that was ~35 array passes over a few thousand floats each, so
+the frame paid more in call overhead and trips through memory than in arithmetic; here each
+group of rays is one loop. Likewise the projection onto the 256-point centerline was a dozen
+array operations of 256 elements. OpenCV stays where it beats a scalar loop (the bilinear
+floor remap, the glare blend, exposure, blur, noise).
+
+These loops reproduce the arithmetic they replaced bit for bit, so the frames, and with
+them every seeded result in ``results/``, do not change: the same precision (float32 for
+rays, float64 for the track), the operations in the same order (numba fuses no
+multiply-adds without ``fastmath``), the first of equal minima, and a nearest-neighbour
+lookup that rounds half to even and clamps, as ``cv2.remap`` with ``INTER_NEAREST`` and
+``BORDER_REPLICATE`` does. ``tests/test_sim_kernels.py`` holds them against the numpy and
+OpenCV formulation.
+
+Compiled code is cached next to this file (``cache=True``): only the first run after an
+install pays the few seconds of compiling.
+"""
+
+from __future__ import annotations
+
+import numba
+import numpy as np
+
+
+@numba.njit(cache=True, nogil=True)
+def _nearest(v, hi):
+    """Texel index of coordinate ``v`` in [0, hi]: round half to even, then clamp."""
+    r = np.int64(np.rint(v))
+    return 0 if r < 0 else (hi if r > hi else r)
+
+
+@numba.njit(cache=True, nogil=True)
+def floor_coords(c, s, fx, lx, fy, ly, a0, a1, ox, oy, mx, my):
+    """Texture coordinates of floor rays ``a0:a1`` for heading (cos ``c``, sin ``s``):
+    the ray's floor point in the car frame turned into the world, plus the pose's offset
+    ``(ox, oy)`` (texels, at the slice's mip level)."""
+    for j in range(a0, a1):
+        mx[j] = (c * fx[j] - s * lx[j]) + ox
+        my[j] = (s * fy[j] + c * ly[j]) + oy
+
+
+@numba.njit(cache=True, nogil=True)
+def floor_nearest(c, s, fx, lx, fy, ly, a0, a1, ox, oy, texels, out):
+    """``floor_coords`` and a nearest lookup in ``texels`` (a mip level as uint32 RGBA),
+    into ``out[a0:a1]``: the far mip levels, where bilinear filtering adds nothing."""
+    hr, hc = texels.shape[0] - 1, texels.shape[1] - 1
+    for j in range(a0, a1):
+        mx = (c * fx[j] - s * lx[j]) + ox
+        my = (s * fy[j] + c * ly[j]) + oy
+        out[j] = texels[_nearest(my, hr), _nearest(mx, hc)]
+
+
+@numba.njit(cache=True, nogil=True)
+def wall_table(consts, x, y, x0, y0, dist, col):
+    """Per tabulated world direction, the horizontal distance from (x, y) to the wall it
+    meets (the room is a box: the nearer of the two walls it faces) and that point's wall
+    atlas column. ``consts`` from ``room_camera._direction_constants``; (x0, y0) the room's
+    corner; all four in float64, as the pose comes."""
+    inv_x, inv_y, kx, ky, px, qx, py, qy, wx, wy = consts
+    cx, cy = np.float32(x - x0), np.float32(y - y0)
+    fx, fy = np.float32(x), np.float32(y)
+    for i in range(inv_x.shape[0]):
+        tx = kx[i] - fx * inv_x[i]  # (wall x - x) / wx
+        ty = ky[i] - fy * inv_y[i]
+        d = min(tx, ty)
+        dist[i] = d
+        if tx < ty:
+            col[i] = px[i] + qx[i] * (cy + d * wy[i])
+        else:
+            col[i] = py[i] + qy[i] * (cx + d * wx[i])
+
+
+@numba.njit(cache=True, nogil=True)
+def wall_rays(consts, x, y, x0, y0, shift, bins, row0, row_slope, row_floor, rf, row_refl,
+              atlas, atlas_blur, walls, spec, behind):
+    """For the rays that may meet a wall: the wall atlas's texel where they do (``walls``),
+    and for the far-floor rays (the first ``len(spec)``) the blurred atlas's texel their
+    mirror image meets (``spec``) and whether the wall is nearer than the floor
+    (``behind``). ``shift``: the heading in azimuth bins (a power of two of them);
+    atlases as uint32 RGBA."""
+    nb = consts[0].shape[0]
+    dist = np.empty(nb, np.float32)
+    col = np.empty(nb, np.float32)
+    wall_table(consts, x, y, x0, y0, dist, col)
+    hr, hc = atlas.shape[0] - 1, atlas.shape[1] - 1
+    nfar = spec.shape[0]
+    for j in range(bins.shape[0]):
+        k = (bins[j] + shift) & (nb - 1)
+        d = dist[k]
+        u = _nearest(col[k], hc)
+        walls[j] = atlas[_nearest(row0 - d * row_slope[j], hr), u]
+        if j < nfar:
+            spec[j] = atlas_blur[_nearest(row_floor - (d - rf[j]) * row_refl[j], hr), u]
+            behind[j] = rf[j] > d
+
+
+@numba.njit(cache=True, nogil=True)
+def nearest_segment(points, seg, seg_len2, x, y):
+    """The centerline segment nearest to (x, y) over the whole loop: its index, how far
+    along it (0-1), the squared distance, and (x, y) minus its start point."""
+    best, best_t, best_d2, best_dx, best_dy = 0, 0.0, np.inf, 0.0, 0.0
+    for i in range(points.shape[0]):
+        dx, dy = x - points[i, 0], y - points[i, 1]
+        t = min(max((dx * seg[i, 0] + dy * seg[i, 1]) / seg_len2[i], 0.0), 1.0)
+        ex, ey = dx - t * seg[i, 0], dy - t * seg[i, 1]
+        d2 = ex * ex + ey * ey
+        if d2 < best_d2:
+            best, best_t, best_d2, best_dx, best_dy = i, t, d2, dx, dy
+    return best, best_t, best_d2, best_dx, best_dy
