@@ -19,7 +19,7 @@ import numpy as np
 
 from ..tasks import FULL_RETURN
 from . import paper, task1, task2, task3
-from .meta import short_commit
+from .meta import run_origins
 from .suite import L2D_TRACKS
 
 METRICS = {"steps": "steps_to_first_full", "episodes": "episodes_to_first_full",
@@ -77,17 +77,11 @@ def _provenance(folder: Path) -> tuple[dict[str, int], dict[str, list[str]]]:
     made at: a look's column can mix code versions (an agent rerun after a change)."""
     looks: dict[str, int] = {}
     commits: dict[str, set[str]] = {}
-    for p in sorted(folder.glob("task*/runs/*.json")):
-        try:
-            run = json.loads(p.read_text())
-            look = run.get("look", "clean")
-            agent = run.get("agent") or run.get("driver") or "?"
-            commit = short_commit(run)
-        except (OSError, ValueError, AttributeError):
-            looks["unreadable"] = looks.get("unreadable", 0) + 1
-            continue
+    for o in run_origins(folder):
+        look = "unreadable" if o is None else o.look
         looks[look] = looks.get(look, 0) + 1
-        commits.setdefault(agent, set()).add(commit or "unknown")
+        if o is not None:
+            commits.setdefault(o.agent, set()).add(o.commit or "unknown")
     return looks, {a: sorted(c) for a, c in sorted(commits.items())}
 
 

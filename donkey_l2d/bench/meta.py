@@ -8,6 +8,8 @@ import os
 import platform
 import subprocess
 import time
+from collections.abc import Iterator
+from dataclasses import dataclass
 from importlib import metadata
 from pathlib import Path
 
@@ -43,6 +45,31 @@ def short_commit(run: dict) -> str | None:
     REPORT.md and COMPARE.md."""
     commit = ((run.get("meta") or {}).get("git") or {}).get("commit")
     return commit[:7] if commit else None
+
+
+@dataclass(frozen=True)
+class RunOrigin:
+    """Where one suite run came from, as REPORT.md and COMPARE.md print it."""
+
+    look: str  #: a run without the "look" key predates the room look, so it was the clean one
+    agent: str  #: a Task 3 driver too
+    commit: str | None
+    machine: str | None
+
+
+def run_origins(folder: Path) -> Iterator[RunOrigin | None]:
+    """One per run JSON under ``folder/task*/runs``, None for a file that cannot be read."""
+    for p in sorted(folder.glob("task*/runs/*.json")):
+        try:
+            run = json.loads(p.read_text())
+            m = (run.get("meta") or {}).get("machine") or {}
+            yield RunOrigin(look=run.get("look", "clean"),
+                            agent=run.get("agent") or run.get("driver") or "?",
+                            commit=short_commit(run),
+                            machine=f"{m.get('cpus')} CPUs, {m.get('platform', '')}" if m
+                            else None)
+        except (OSError, ValueError, AttributeError):
+            yield None
 
 
 def run_meta() -> dict:

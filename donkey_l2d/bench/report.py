@@ -11,7 +11,7 @@ import re
 from pathlib import Path
 
 from . import paper
-from .meta import short_commit
+from .meta import run_origins
 
 BEGIN, END = "<!-- l2d-results:begin -->", "<!-- l2d-results:end -->"
 
@@ -122,16 +122,9 @@ def task3_section(out: Path, link: str) -> list[str]:
 
 
 def provenance(out: Path) -> list[str]:
-    commits, machines = set(), set()
-    for p in sorted(out.glob("task*/runs/*.json")):
-        run = json.loads(p.read_text())
-        meta = run.get("meta", {})
-        commit = short_commit(run)
-        if commit:
-            commits.add(commit)
-        m = meta.get("machine", {})
-        if m:
-            machines.add(f"{m.get('cpus')} CPUs, {m.get('platform', '')}")
+    origins = [o for o in run_origins(out) if o is not None]
+    commits = {o.commit for o in origins if o.commit}
+    machines = {o.machine for o in origins if o.machine}
     return [f"Runs from commits {', '.join(sorted(commits)) or 'unknown'}; machines: "
             f"{'; '.join(sorted(machines)) or 'unknown'}.", ""]
 
