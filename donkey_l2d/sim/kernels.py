@@ -87,11 +87,14 @@ def wall_rays(consts, x, y, x0, y0, shift, bins, row0, row_slope, row_floor, rf,
     col = np.empty(nb, np.float32)
     wall_table(consts, x, y, x0, y0, dist, col)
     hr, hc = atlas.shape[0] - 1, atlas.shape[1] - 1
+    texel_col = np.empty(nb, np.int64)  # a direction's atlas column, once for all its rays
+    for i in range(nb):
+        texel_col[i] = _nearest(col[i], hc)
     nfar = spec.shape[0]
     for j in range(bins.shape[0]):
         k = (bins[j] + shift) & (nb - 1)
         d = dist[k]
-        u = _nearest(col[k], hc)
+        u = texel_col[k]
         walls[j] = atlas[_nearest(row0 - d * row_slope[j], hr), u]
         if j < nfar:
             spec[j] = atlas_blur[_nearest(row_floor - (d - rf[j]) * row_refl[j], hr), u]

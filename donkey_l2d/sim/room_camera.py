@@ -279,7 +279,7 @@ class RoomRenderer:
                           self._row0, self._row_slope, self._row_floor, self._rf,
                           self._row_refl, self._walls32, self._walls_blur32, walls,
                           spec.view(np.uint32)[c0:, 0], behind)
-        gloss = np.ascontiguousarray(floor[:, 3])
+        gloss = cv2.extractChannel(floor.reshape(-1, 1, 4), 3)
         w = cv2.multiply(gloss, self._fresnel8, scale=1.0 / 255.0)
         glare = cv2.multiply(spec, cv2.merge([w, w, w, w]).reshape(-1, 4), scale=1.0 / 255.0)
         out = self._out
