@@ -143,7 +143,7 @@ def test_nearest_lookup_rounds_and_clamps_as_opencv_does():
     zeros = np.zeros(n, np.float32)
     c, s, ox, oy = np.float32(1.0), np.float32(0.0), np.float32(0.25), np.float32(-0.5)
     out = np.empty(n, np.uint32)
-    kernels.floor_nearest(c, s, fx, zeros, zeros, fy, 0, n, ox, oy,
+    kernels.floor_nearest(c, s, fx, zeros, zeros, fy, ox, oy,
                           tex.view(np.uint32).reshape(37, 53), out)
     want = _remap(tex, fx + ox, fy + oy, cv2.INTER_NEAREST)
     assert np.array_equal(out.view(np.uint8).reshape(n, 4), want)

@@ -34,21 +34,22 @@ def _nearest(v, hi):
 
 
 @numba.njit(cache=True, nogil=True)
-def floor_coords(c, s, fx, lx, fy, ly, a0, a1, ox, oy, mx, my):
-    """Texture coordinates of floor rays ``a0:a1`` for heading (cos ``c``, sin ``s``):
+def floor_coords(c, s, fx, lx, fy, ly, ox, oy, mx, my):
+    """Texture coordinates of a slice of floor rays for heading (cos ``c``, sin ``s``):
     the ray's floor point in the car frame turned into the world, plus the pose's offset
-    ``(ox, oy)`` (texels, at the slice's mip level)."""
-    for j in range(a0, a1):
+    ``(ox, oy)`` (texels, at the slice's mip level). The arrays are the slice's own views:
+    a loop from 0 is one LLVM vectorises (from an offset it did not, 5x slower)."""
+    for j in range(mx.shape[0]):
         mx[j] = (c * fx[j] - s * lx[j]) + ox
         my[j] = (s * fy[j] + c * ly[j]) + oy
 
 
 @numba.njit(cache=True, nogil=True)
-def floor_nearest(c, s, fx, lx, fy, ly, a0, a1, ox, oy, texels, out):
+def floor_nearest(c, s, fx, lx, fy, ly, ox, oy, texels, out):
     """``floor_coords`` and a nearest lookup in ``texels`` (a mip level as uint32 RGBA),
-    into ``out[a0:a1]``: the far mip levels, where bilinear filtering adds nothing."""
+    into ``out``: the far mip levels, where bilinear filtering adds nothing."""
     hr, hc = texels.shape[0] - 1, texels.shape[1] - 1
-    for j in range(a0, a1):
+    for j in range(out.shape[0]):
         mx = (c * fx[j] - s * lx[j]) + ox
         my = (s * fy[j] + c * ly[j]) + oy
         out[j] = texels[_nearest(my, hr), _nearest(mx, hc)]

@@ -166,8 +166,11 @@ class RoomRenderer:
         self._spec = np.full((self._n_floor, 4), CEILING_DN, np.uint8)
         self._out = np.empty((len(p), 4), np.uint8)
         self._floor_px = np.empty((self._n_floor, 4), np.uint8)
-        self._floor_px32 = self._floor_px.view(np.uint32)[:, 0]
-        self._mx, self._my = np.empty(nf, np.float32), np.empty(nf, np.float32)
+        mx, my = np.empty(nf, np.float32), np.empty(nf, np.float32)
+        #: per mip level, its rays' constants, coordinates and texels as views of their own
+        self._floor_slices = [(k, self._Fx[a0:a1], self._Lx[a0:a1], self._Fy[a0:a1],
+                               self._Ly[a0:a1], mx[a0:a1], my[a0:a1], self._floor_px[a0:a1])
+                              for k, a0, a1 in self._slices]
         self._walls_px = np.empty(len(p) - c0, np.uint32)
         self._behind = np.empty(nf - c0, np.bool_)
 
@@ -250,21 +253,18 @@ class RoomRenderer:
     def _floor(self, x: float, y: float, c: np.float32, s: np.float32) -> np.ndarray:
         """(n_floor, 4) uint8: RGB reflectance and gloss of the floor pixels (lens order)."""
         ax, bx, ay, by = self._texel_affine
-        out = self._floor_px
-        for k, a0, a1 in self._slices:
+        for k, fx, lx, fy, ly, mx, my, out in self._floor_slices:
             sk = 2.0 ** -k
             ox = np.float32((ax * x + bx) * sk - 0.5 + 0.5 * sk)
             oy = np.float32((ay * y + by) * sk - 0.5 + 0.5 * sk)
             if k < 2:
-                kernels.floor_coords(c, s, self._Fx, self._Lx, self._Fy, self._Ly, a0, a1,
-                                     ox, oy, self._mx, self._my)
-                cv2.remap(self.floor.rgba[k], self._mx[None, a0:a1], self._my[None, a0:a1],
-                          cv2.INTER_LINEAR, dst=out[None, a0:a1],
-                          borderMode=cv2.BORDER_REPLICATE)
+                kernels.floor_coords(c, s, fx, lx, fy, ly, ox, oy, mx, my)
+                cv2.remap(self.floor.rgba[k], mx[None], my[None], cv2.INTER_LINEAR,
+                          dst=out[None], borderMode=cv2.BORDER_REPLICATE)
             else:
-                kernels.floor_nearest(c, s, self._Fx, self._Lx, self._Fy, self._Ly, a0, a1,
-                                      ox, oy, self._floor32[k], self._floor_px32)
-        return out
+                kernels.floor_nearest(c, s, fx, lx, fy, ly, ox, oy, self._floor32[k],
+                                      out.view(np.uint32)[:, 0])
+        return self._floor_px
 
     def _walls_and_gloss(self, floor: np.ndarray, x: float, y: float, c: np.float32,
                          s: np.float32) -> None:
