@@ -8,7 +8,7 @@ pixel, fixed by the lens), the walls from the room's wall atlas, and the floor's
 the room's mirror image (a blurred atlas at the reflected ray's wall hit, times Schlick's
 Fresnel term). Then the camera: auto-exposure and auto white balance adapting frame to frame,
 its colour response, vignetting, motion blur, noise (``sim/room.py`` has each effect's
-source).
+source). The per-ray loops are compiled (``sim/kernels.py``); OpenCV does the rest.
 """
 
 from __future__ import annotations
