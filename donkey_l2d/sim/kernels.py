@@ -81,8 +81,9 @@ def wall_rays(consts, x, y, x0, y0, shift, bins, row0, row_slope, row_floor, rf,
     """For the rays that may meet a wall: the wall atlas's texel where they do (``walls``),
     and for the far-floor rays (the first ``len(spec)``) the blurred atlas's texel their
     mirror image meets (``spec``) and whether the wall is nearer than the floor
-    (``behind``). ``shift``: the heading in azimuth bins (a power of two of them);
-    atlases as uint32 RGBA."""
+    (``behind``). A ray's world direction is its lens azimuth (``bins``) plus the heading
+    (``shift``, in bins; a power of two of them), so the rays look their wall up in one
+    table per frame instead of each meeting the room. Atlases as uint32 RGBA."""
     nb = consts[0].shape[0]
     dist = np.empty(nb, np.float32)
     col = np.empty(nb, np.float32)
