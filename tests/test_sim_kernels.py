@@ -77,8 +77,7 @@ class ArrayRoomRenderer(RoomRenderer):
             self._gains, top = gains, float(gains.max())
             g4 = np.zeros(4, np.float32)
             g4[:3] = gains / top
-            np.multiply(self._vignette, g4, out=self._gain_f)
-            self._gain_img = self._gain_f.astype(np.uint8)
+            self._gain_img = (self._vignette[:, None] * g4).astype(np.uint8)
             self._gain_scale = top / 255.0
         img = cv2.multiply(self._out, self._gain_img, scale=self._gain_scale)
         if self.effects.auto_exposure:

@@ -104,6 +104,17 @@ def wall_rays(consts, x, y, x0, y0, shift, bins, row0, row_slope, row_floor, rf,
 
 
 @numba.njit(cache=True, nogil=True)
+def gain_image(vignette, gains, out):
+    """The exposure's per-pixel gain image: vignette x channel gain, cut to uint8 (numpy's
+    broadcast of a column by 4 channels took 0.18 ms, a tenth of a frame, on every
+    exposure step)."""
+    for j in range(out.shape[0]):
+        v = vignette[j]
+        for ch in range(out.shape[1]):
+            out[j, ch] = np.uint8(v * gains[ch])
+
+
+@numba.njit(cache=True, nogil=True)
 def nearest_segment(points, seg, seg_len2, x, y):
     """The centerline segment nearest to (x, y) over the whole loop: its index, how far
     along it (0-1), the squared distance, and (x, y) minus its start point."""

@@ -191,9 +191,9 @@ class RoomRenderer:
         lens = self.model
         v, u = np.mgrid[0:lens.height, 0:lens.width].astype(np.float64)
         r2 = ((u - lens.cx) ** 2 + (v - lens.cy) ** 2) / (lens.cx ** 2 + lens.cy ** 2)
-        self._vignette = ((1.0 - 0.4 * r2).ravel()[self._perm][:, None] * 255.0 + 0.5).astype(
+        self._vignette = ((1.0 - 0.4 * r2).ravel()[self._perm] * 255.0 + 0.5).astype(
             np.float32)  # + 0.5: the gain image's cast to uint8 rounds
-        self._gain_f = np.empty((len(self._perm), 4), np.float32)
+        self._gain_img = np.empty((len(self._perm), 4), np.uint8)
         self._bank = rng.standard_normal((NOISE_BANK_ROWS, lens.width, 3)).astype(np.float32)
 
     # --- episodes ---------------------------------------------------------------------------
@@ -306,8 +306,7 @@ class RoomRenderer:
             self._gains, top = gains, max(gains)
             g4 = np.zeros(4, np.float32)
             g4[:3] = np.array(gains) / top
-            np.multiply(self._vignette, g4, out=self._gain_f)
-            self._gain_img = self._gain_f.astype(np.uint8)
+            kernels.gain_image(self._vignette, g4, self._gain_img)
             self._gain_scale = top / 255.0
         img = cv2.multiply(self._out, self._gain_img, scale=self._gain_scale)
         if self.effects.auto_exposure:
