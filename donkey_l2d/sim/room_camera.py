@@ -52,8 +52,9 @@ NOISE_BANK_ROWS = 960
 #: world directions the wall distance is tabulated at per frame (0.18 degrees apart; a pixel
 #: spans ~0.8 degrees)
 AZIMUTH_BINS = 2048
-#: the exposure's gains move in steps of this (rebuilding the per-pixel gain image each frame
-#: costs a tenth of the frame; a camera's exposure moves in steps too)
+#: the exposure's gains move in steps of this, as a camera's exposure does (the step also kept
+#: the gain image's rebuilds rare when numpy's took a tenth of the frame; it stays, and with it
+#: the frames)
 GAIN_STEP = 0.02
 
 
@@ -292,7 +293,7 @@ class RoomRenderer:
     def _expose(self) -> np.ndarray:
         """Light level, vignetting, colour response, auto-exposure and white balance on the
         lens-ordered frame, one multiply by a per-pixel gain image that is rebuilt when the
-        gains move by 1 %; the controls act on the frame they measured (one frame's lag, as
+        gains move by GAIN_STEP; the controls act on the frame they measured (one frame's lag, as
         a camera's control loop does). The three gains are plain floats: as numpy arrays
         their bookkeeping cost a tenth of the frame."""
         k = (2.0 ** self._ev) * self.lighting.level
