@@ -183,3 +183,18 @@ def test_projection_is_the_array_formulation_to_the_bit(track_name):
                         track.centerline])
     for x, y in points:
         assert track.project(float(x), float(y)) == _array_project(track, float(x), float(y))
+
+
+@pytest.mark.parametrize("track_name", ["1", "2", "3"])
+def test_distances_are_the_array_formulation_to_the_bit(track_name):
+    track = load_track(track_name)
+    x0, y0, x1, y1 = track.bounds(0.5)
+    rng = np.random.default_rng(10 + int(track_name))
+    points = np.column_stack([rng.uniform(x0, x1, 2000), rng.uniform(y0, y1, 2000)])
+    p, seg = track.centerline, track._seg
+    d = points[:, None, :] - p[None, :, :]
+    t = np.clip((d * seg[None]).sum(-1) / track._seg_len2[None], 0.0, 1.0)
+    e = d - t[..., None] * seg[None]
+    want = np.sqrt((e * e).sum(-1).min(axis=1))
+    assert np.array_equal(track.distances(points), want)
+    assert track.distances(points[:0]).shape == (0,)

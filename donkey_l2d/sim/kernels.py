@@ -127,3 +127,12 @@ def nearest_segment(points, seg, seg_len2, x, y):
         if d2 < best_d2:
             best, best_t, best_d2, best_dx, best_dy = i, t, d2, dx, dy
     return best, best_t, best_d2, best_dx, best_dy
+
+
+@numba.njit(cache=True, nogil=True)
+def distances(points, centerline, seg, seg_len2, out):
+    """Unsigned distance of each of (M, 2) points to the centerline: the car's outline,
+    checked every step its centre is off the band."""
+    for m in range(points.shape[0]):
+        d2 = nearest_segment(centerline, seg, seg_len2, points[m, 0], points[m, 1])[2]
+        out[m] = np.sqrt(d2)

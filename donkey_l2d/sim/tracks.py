@@ -98,10 +98,10 @@ class Track:
 
     def project(self, x: float, y: float) -> Projection:
         """Closest point of the centerline to (x, y) (global search: safe on any loop)."""
-        from .kernels import nearest_segment  # compiled: the sim projects every step
+        from . import kernels  # compiled (the sim projects every step); not on a real car's path
 
-        i, t, d2, dx, dy = nearest_segment(self.centerline, self._seg, self._seg_len2,
-                                           float(x), float(y))
+        i, t, d2, dx, dy = kernels.nearest_segment(self.centerline, self._seg,
+                                                   self._seg_len2, float(x), float(y))
         cross = self._seg[i, 0] * dy - self._seg[i, 1] * dx
         lateral = math.copysign(math.sqrt(d2), cross)
         s = float(self._cum_s[i] + t * self._seg_len[i])
@@ -110,11 +110,12 @@ class Track:
 
     def distances(self, points: np.ndarray) -> np.ndarray:
         """Unsigned distance of each of (M, 2) points to the centerline."""
-        p = self.centerline
-        d = points[:, None, :] - p[None, :, :]
-        t = np.clip((d * self._seg[None]).sum(-1) / self._seg_len2[None], 0.0, 1.0)
-        e = d - t[..., None] * self._seg[None]
-        return np.sqrt((e * e).sum(-1).min(axis=1))
+        from . import kernels
+
+        points = np.ascontiguousarray(points, dtype=np.float64)
+        out = np.empty(len(points))
+        kernels.distances(points, self.centerline, self._seg, self._seg_len2, out)
+        return out
 
     def point_at(self, s: float) -> Pose:
         """Centerline point and direction at arclength ``s`` (wraps around)."""
