@@ -11,7 +11,15 @@ import pytest
 from donkey_l2d.sim import kernels
 from donkey_l2d.sim.expert import ExpertDriver
 from donkey_l2d.sim.room import RoomEffects
-from donkey_l2d.sim.room_camera import AZIMUTH_BINS, GAIN_STEP, RoomRenderer
+from donkey_l2d.sim.room_camera import (
+    AE_TARGET_DN,
+    AE_TAU_S,
+    AWB_TAU_S,
+    AZIMUTH_BINS,
+    FRAME_S,
+    GAIN_STEP,
+    RoomRenderer,
+)
 from donkey_l2d.sim.tracks import Projection, load_track
 from donkey_l2d.sim.world import SimConfig, SimWorld
 
@@ -83,10 +91,10 @@ class ArrayRoomRenderer(RoomRenderer):
         if self.effects.auto_exposure:
             mean = np.array(cv2.mean(img.reshape(-1, 1, 4))[:3])
             grey = float(mean.mean())
-            self._ev = min(max(self._ev + (1.0 - math.exp(-0.05 / 0.25)) * math.log2(
-                135.0 / max(grey, 1.0)), -3.0), 3.0)
+            self._ev = min(max(self._ev + (1.0 - math.exp(-FRAME_S / AE_TAU_S)) * math.log2(
+                AE_TARGET_DN / max(grey, 1.0)), -3.0), 3.0)
             cast = mean / max(grey, 1.0) / np.asarray(self.lighting.cast)
-            awb = self._awb * (1.0 + (1.0 - math.exp(-0.05)) * (
+            awb = self._awb * (1.0 + (1.0 - math.exp(-FRAME_S / AWB_TAU_S)) * (
                 1.0 / np.maximum(cast, 0.2) - 1.0) * 0.5)
             self._awb = awb / awb.mean()
         return img
