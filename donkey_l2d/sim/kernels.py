@@ -34,24 +34,30 @@ def _nearest(v, hi):
 
 
 @numba.njit(cache=True, nogil=True)
+def _floor_point(c, s, fx, lx, fy, ly, ox, oy, j):
+    """Texture coordinates of floor ray ``j`` for heading (cos ``c``, sin ``s``): the ray's
+    floor point in the car frame turned into the world, plus the pose's offset ``(ox, oy)``
+    (texels, at the slice's mip level). One definition for both floor kernels: their texels
+    must come from the same float32 arithmetic."""
+    return (c * fx[j] - s * lx[j]) + ox, (s * fy[j] + c * ly[j]) + oy
+
+
+@numba.njit(cache=True, nogil=True)
 def floor_coords(c, s, fx, lx, fy, ly, ox, oy, mx, my):
-    """Texture coordinates of a slice of floor rays for heading (cos ``c``, sin ``s``):
-    the ray's floor point in the car frame turned into the world, plus the pose's offset
-    ``(ox, oy)`` (texels, at the slice's mip level). The arrays are the slice's own views:
-    a loop from 0 is one LLVM vectorises (from an offset it did not, 5x slower)."""
+    """``_floor_point`` of a slice of floor rays, for OpenCV's bilinear remap. The arrays
+    are the slice's own views: a loop from 0 is one LLVM vectorises (from an offset it did
+    not, 5x slower)."""
     for j in range(mx.shape[0]):
-        mx[j] = (c * fx[j] - s * lx[j]) + ox
-        my[j] = (s * fy[j] + c * ly[j]) + oy
+        mx[j], my[j] = _floor_point(c, s, fx, lx, fy, ly, ox, oy, j)
 
 
 @numba.njit(cache=True, nogil=True)
 def floor_nearest(c, s, fx, lx, fy, ly, ox, oy, texels, out):
-    """``floor_coords`` and a nearest lookup in ``texels`` (a mip level as uint32 RGBA),
+    """``_floor_point`` and a nearest lookup in ``texels`` (a mip level as uint32 RGBA),
     into ``out``: the far mip levels, where bilinear filtering adds nothing."""
     hr, hc = texels.shape[0] - 1, texels.shape[1] - 1
     for j in range(out.shape[0]):
-        mx = (c * fx[j] - s * lx[j]) + ox
-        my = (s * fy[j] + c * ly[j]) + oy
+        mx, my = _floor_point(c, s, fx, lx, fy, ly, ox, oy, j)
         out[j] = texels[_nearest(my, hr), _nearest(mx, hc)]
 
 
