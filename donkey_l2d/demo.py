@@ -28,6 +28,7 @@ from .agents import get_agent
 from .bench.loop import LoopConfig, ProcessCar, serve, stop_reason, trainer_core
 from .bench.task1 import CONTROL_HZ, first_full, plot_learning_curves
 from .carfolder import create_car
+from .cpu import cpu_info
 from .embedded_broker import EmbeddedBroker
 from .sim.report import plot_trajectories, write_clip
 from .sim.tracks import load_track
@@ -57,7 +58,7 @@ def run_demo(agent: str = "dreamer", track: str = "1", out: str | Path = "runs",
          f"{broker.url}\ncar: {car}/manage.py drive --model {agent} --sim --track {track}")
     process = ProcessCar(car, ["--model", agent, "--sim", "--track", track,
                                "--broker", broker.url], run_dir / "car.log")
-    t0 = time.monotonic()
+    t0, t0_epoch = time.monotonic(), time.time()
     try:
         reason = serve(core, broker.url, [process], lambda: stop_reason(cfg, core, t0),
                        _episode_lines(core, t0, echo))
@@ -65,7 +66,8 @@ def run_demo(agent: str = "dreamer", track: str = "1", out: str | Path = "runs",
         reason = "interrupted (Ctrl-C)"
     finally:
         broker.stop()
-    return write_report(run_dir, car, core, track, agent, reason, time.monotonic() - t0, echo)
+    return write_report(run_dir, car, core, track, agent, reason, time.monotonic() - t0, echo,
+                        started=t0_epoch)
 
 
 def _write_myconfig(car: Path, track: str, seed: int, preset: str | None) -> None:
@@ -75,11 +77,25 @@ def _write_myconfig(car: Path, track: str, seed: int, preset: str | None) -> Non
 
 
 def _episode_lines(core: TrainerCore, t0: float, echo):
-    """The loop's tick: one line per episode the trainer has trained on."""
+    """The loop's tick: a bar while the trainer trains (updates done of due, seconds left),
+    then one line per episode it has trained on."""
+    from tqdm import tqdm
+
     shown = 0
+    bar, burst = None, None
 
     def tick() -> None:
-        nonlocal shown
+        nonlocal shown, bar, burst
+        p = core.progress
+        if bar is not None and p is not burst:  # that burst is over
+            bar.close()
+            bar = None
+        if p is not None and p.due:
+            if bar is None:
+                burst = p
+                bar = tqdm(total=p.due, desc=f"training on episode {shown + 1}", unit="update",
+                           leave=False, dynamic_ncols=True)
+            bar.update(p.done - bar.n)
         for h in core.history[shown:]:
             shown += 1
             mins = core.total_steps / CONTROL_HZ / 60.0
@@ -102,8 +118,57 @@ def _episode_paths(tub_dirs: list[Path], track) -> dict[str, dict]:
     return out
 
 
+def _time_spans(history: list[dict], ordered: list[dict], started: float) -> list[dict]:
+    """Per episode, in seconds since the run started: when the car drove it (its first to
+    last record) and when the trainer trained on it."""
+    spans = []
+    for h, p in zip(history, ordered):
+        times = [r[ch.OBS_TIME_MS] / 1000.0 for r in p["records"] if ch.OBS_TIME_MS in r]
+        if not times or "train_started" not in h:
+            continue
+        spans.append({"return": h["return"], "drive": (min(times) - started, max(times) - started),
+                      "train": (h["train_started"] - started,
+                                h["train_started"] - started + h["train_s"])})
+    return spans
+
+
+def _wall_split(spans: list[dict], wall_s: float) -> dict:
+    """The wall clock as driving, training and the rest (the car waiting for weights, its
+    start, uploads): the three add up to the run's wall clock."""
+    driving = sum(b - a for a, b in (s["drive"] for s in spans))
+    training = sum(b - a for a, b in (s["train"] for s in spans))
+    return {"driving": round(driving, 1), "training": round(training, 1),
+            "waiting": round(max(0.0, wall_s - driving - training), 1)}
+
+
+def plot_wall_clock(spans: list[dict], path: Path, title: str) -> Path:
+    """Return against wall-clock minutes, driving and training shaded (white: waiting)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(8, 4))
+    for i, s in enumerate(spans):
+        for (a, b), colour, label in ((s["drive"], "tab:green", "driving"),
+                                      (s["train"], "tab:orange", "training")):
+            ax.axvspan(a / 60, b / 60, color=colour, alpha=0.25, lw=0,
+                       label=label if i == 0 else None)
+    ends = [s["drive"][1] / 60 for s in spans]
+    ax.plot(ends, [s["return"] for s in spans], "o-", color="tab:blue",
+            label="episode return")
+    ax.set_xlabel("wall clock (min); white: the car waits for weights")
+    ax.set_ylabel("return")
+    ax.set_title(title)
+    ax.legend(loc="upper left")
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
+
+
 def write_report(run_dir: Path, car: Path, core: TrainerCore, track_name: str, agent: str,
-                 reason: str, wall_s: float, echo=print) -> dict:
+                 reason: str, wall_s: float, echo=print, started: float | None = None) -> dict:
     from PIL import Image
 
     track = load_track(track_name)
@@ -133,14 +198,21 @@ def write_report(run_dir: Path, car: Path, core: TrainerCore, track_name: str, a
                   for r in last["records"][-200::2]]
         write_clip(frames, run_dir / "last_episode.gif", fps=CONTROL_HZ / 2)
         files["clip"] = "last_episode.gif"
+    spans = _time_spans(history, ordered, started if started is not None else
+                        time.time() - wall_s)
     split = {"training_s": round(sum(e["train_s"] or 0 for e in episodes), 1),
-             "driving_min_at_20hz": round(sum(e["steps"] for e in episodes) / CONTROL_HZ / 60, 2)}
+             "driving_min_at_20hz": round(sum(e["steps"] for e in episodes) / CONTROL_HZ / 60, 2),
+             "wall_split_s": _wall_split(spans, wall_s)}
+    if spans:
+        plot_wall_clock(spans, run_dir / "wall_clock.png",
+                        f"{agent} on Track {track_name}: return vs wall clock")
+        files["wall_clock"] = "wall_clock.png"
     summary = {"agent": agent, "track": track_name, "stop_reason": reason,
                "episodes": len(episodes), "driving_steps": int(cum[-1]) if cum else 0,
                "steps_to_first_full": ff["steps"], "episodes_to_first_full": ff["episodes"],
                "disengagements_to_first_full": ff["disengagements"],
                "returns": [e["return"] for e in episodes], "wall_s": round(wall_s, 1), **split,
-               "car": str(car), "files": files}
+               "car": str(car), "cpu": cpu_info(threads=core.threads), "files": files}
     (run_dir / "summary.json").write_text(json.dumps(summary, indent=2))
     files["summary"] = "summary.json"
     summary["run_dir"] = str(run_dir)

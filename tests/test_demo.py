@@ -23,7 +23,12 @@ def test_learning_demo_runs_the_whole_loop_and_writes_the_report(tmp_path, capsy
     assert (run_dir / "mycar" / "manage.py").is_file()
     assert "SIM = True" in (run_dir / "mycar" / "myconfig.py").read_text()
     assert list((run_dir / "mycar" / "data").glob("episode-*"))
-    for name in ("learning_curve.png", "trajectories.png"):
+    # the wall clock split three ways adds up to the run's, and says what it ran on
+    split = summary["wall_split_s"]
+    assert set(split) == {"driving", "training", "waiting"} and min(split.values()) >= 0
+    assert abs(sum(split.values()) - summary["wall_s"]) <= 0.2 + 1e-6 * summary["wall_s"]
+    assert split["driving"] > 0 and summary["cpu"]["threads"] >= 1
+    for name in ("learning_curve.png", "trajectories.png", "wall_clock.png"):
         assert (run_dir / name).stat().st_size > 10_000, name
     assert (run_dir / "last_episode.gif").read_bytes()[:6] == b"GIF89a"
     assert "episode   1: return" in out and str(run_dir) in out

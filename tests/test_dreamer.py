@@ -233,3 +233,27 @@ def test_presets_and_config_errors():
         DreamerConfig.preset("cpu", hiden=3)
     with pytest.raises(ValueError, match="imag_precision"):
         DreamerConfig(imag_precision="fp16")
+
+
+def _grads(module: torch.nn.Module, loss: torch.Tensor) -> list[torch.Tensor]:
+    return list(torch.autograd.grad(loss, list(module.parameters())))
+
+
+def test_fast_decoder_and_channels_last_convs_compute_the_conv_stack():
+    """The decoder's first transposed conv as a matrix product, and every learner conv run
+    channels-last, are the same function and gradients as the plain NCHW modules."""
+    from donkey_l2d.agents.dreamer.networks import Decoder, Encoder
+    from donkey_l2d.agents.torch_utils import run_convs
+
+    torch.manual_seed(0)
+    dec, enc = Decoder(feat=40, depth=4), Encoder(depth=4, embed=32)
+    feat, img = torch.randn(7, 40), torch.rand(7, 1, 40, 40) - 0.5
+    plain = dec.deconvs(dec.fc(feat).view(7, -1, 1, 1))
+    fast = run_convs(dec.deconvs[1:], dec.first_map(feat), bf16=False)
+    assert fast.shape == plain.shape == (7, 1, 40, 40)
+    torch.testing.assert_close(fast, plain, rtol=1e-5, atol=1e-6)
+    target = torch.randn_like(plain)
+    for a, b in zip(_grads(dec, (fast * target).sum()), _grads(dec, (plain * target).sum())):
+        torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-5)
+    torch.testing.assert_close(enc.head(run_convs(enc.convs, img, bf16=False)), enc(img),
+                               rtol=1e-5, atol=1e-6)

@@ -102,6 +102,14 @@ class Episode:
         return float(self.rewards.sum())
 
 
+#: ``progress(done, due)``: updates done so far of the ``due`` this ``train`` call runs
+Progress = Callable[[int, int], None]
+
+
+def no_progress(done: int, due: int) -> None:
+    """The ``progress`` of a caller that shows none."""
+
+
 class Learner(abc.ABC):
     """Trainer side: owns the replay, the networks and their optimisers."""
 
@@ -116,13 +124,14 @@ class Learner(abc.ABC):
     def add_episode(self, episode: Episode) -> None: ...
 
     @abc.abstractmethod
-    def train(self, updates: int | None = None,
-              stop: Callable[[], bool] | None = None) -> dict[str, float]:
+    def train(self, updates: int | None = None, stop: Callable[[], bool] | None = None,
+              progress: Progress | None = None) -> dict[str, float]:
         """Run ``updates`` gradient/fit steps (the agent's default when None); returns
         namespaced metrics (``losses/...``, ``train/...``). ``stop`` is asked before each
         step: True ends the call after the steps done so far (a trainer told to stop must
         not finish an episode's minutes of updates first), with the learner as consistent
-        as after a full call."""
+        as after a full call. ``progress(done, due)`` is called before the first step and
+        after each (progress bars: a minute of updates must not look like a hang)."""
 
     @abc.abstractmethod
     def policy_weights(self) -> dict[str, np.ndarray]:

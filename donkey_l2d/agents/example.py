@@ -29,7 +29,16 @@ import numpy as np
 from ..tasks import Preprocess
 from ..tensor_spec import TensorSpec, spec_of
 from . import register_agent
-from .base import Action, AgentConfig, AgentSpec, Episode, Learner, PolicyContext
+from .base import (
+    Action,
+    AgentConfig,
+    AgentSpec,
+    Episode,
+    Learner,
+    PolicyContext,
+    Progress,
+    no_progress,
+)
 
 POOL = 4  #: 40x40 view -> 10x10 features
 N_FEATURES = (40 // POOL) ** 2 + 2  #: pooled pixels + speed + bias
@@ -126,12 +135,15 @@ class ExampleLearner(Learner):
         self.X, self.Y, self.G = (np.concatenate([self.X, X]), np.concatenate([self.Y, Y]),
                                   np.concatenate([self.G, G]))
 
-    def train(self, updates: int | None = None,
-              stop: Callable[[], bool] | None = None) -> dict[str, float]:
+    def train(self, updates: int | None = None, stop: Callable[[], bool] | None = None,
+              progress: Progress | None = None) -> dict[str, float]:
         c = self.config
         if len(self.G) == 0:
             return {}
-        for _ in range(c.updates if updates is None else updates):
+        due = c.updates if updates is None else updates
+        tell = progress or no_progress
+        tell(0, due)
+        for done in range(1, due + 1):
             if stop is not None and stop():
                 break
             idx = self.rng.integers(0, len(self.G), size=min(c.batch, len(self.G)))
@@ -143,6 +155,7 @@ class ExampleLearner(Learner):
             fit = np.linalg.solve(A, Xw.T @ Y).T
             self.weights["W"] = ((1 - c.step_size) * self.weights["W"]
                                  + c.step_size * fit).astype(np.float32)
+            tell(done, due)
         std = np.maximum(np.exp(self.weights["log_std"]) * c.std_decay, c.min_std)
         self.weights["log_std"] = np.log(std).astype(np.float32)
         self._version += 1

@@ -14,6 +14,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from ..cpu import has_bf16
 from ..tensor_spec import TensorSpec
 
 
@@ -56,13 +57,25 @@ def rng_from_json(rng, state: dict[str, Any]) -> None:
 
 
 def cpu_has_bf16() -> bool:
-    """AVX512-BF16 or AMX: bf16 dot products in hardware (Linux; False elsewhere)."""
-    try:
-        with open("/proc/cpuinfo") as f:
-            flags = next((line for line in f if line.startswith("flags")), "").split()
-    except OSError:
-        return False
-    return "avx512_bf16" in flags or "amx_bf16" in flags
+    """AVX512-BF16 or AMX that PyTorch may use (``donkey_l2d.cpu``: an ISA cap set to emulate
+    a smaller CPU turns bf16 off too, or an "avx2" timing would still run bf16 kernels)."""
+    return has_bf16()
+
+
+def run_convs(convs: torch.nn.Module, x: torch.Tensor, bf16: bool) -> torch.Tensor:
+    """A learner's conv stack over a batch, float32 out. Channels-last always on the CPU:
+    oneDNN's NCHW kernels are slow where a layer has one channel in or out (a Dreamer
+    update's first conv took 57 ms forward + backward NCHW, 10 ms channels-last; its last
+    transposed conv 104 ms and 45 ms; 2-core EPYC, avx2, one thread). ``bf16``: autocast the
+    convs to bfloat16 (only worth it with AVX512-BF16 or AMX)."""
+    if x.device.type != "cpu":
+        return convs(x)
+    x = x.contiguous(memory_format=torch.channels_last)
+    if not bf16:
+        return convs(x)
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        out = convs(x)
+    return out.float()
 
 
 def linear_at(net: torch.nn.Sequential, index: int) -> torch.nn.Linear:

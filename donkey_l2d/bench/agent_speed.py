@@ -19,6 +19,7 @@ import numpy as np
 
 from ..agents import PolicyContext, make_learner, make_policy
 from ..agents.base import Episode, TrainablePolicy
+from ..cpu import cpu_info
 from ..sim.world import SimConfig, SimWorld
 from ..tasks import MAX_EPISODE_STEPS, get_task
 
@@ -57,6 +58,7 @@ def bench_latency(agent: str, steps: int = 1000, preset: str | None = None) -> d
         times[i] = time.perf_counter() - t0
     ms = times[10:] * 1000  # the first calls warm caches
     return {"bench": "latency", "agent": agent, "steps": steps, "threads": 1,
+            "cpu": cpu_info(threads=1),
             "p50_ms": round(float(np.median(ms)), 4),
             "p99_ms": round(float(np.percentile(ms, 99)), 4), "max_ms": round(float(ms.max()), 4)}
 
@@ -83,7 +85,7 @@ def bench_updates(agent: str, preset: str | None = None, updates: int = 50,
     drives for the whole timing, as in the README's one-machine setup."""
     from ..torch_threads import use_trainer_threads
 
-    n = use_trainer_threads(threads)
+    n = use_trainer_threads(threads, car_beside=beside_car)
     learner = make_learner(agent, get_task("steer"), preset=preset)
     learner.add_episode(synthetic_episode(MAX_EPISODE_STEPS))
     with sim_car_beside(agent) if beside_car else contextlib.nullcontext() as car:
@@ -95,6 +97,7 @@ def bench_updates(agent: str, preset: str | None = None, updates: int = 50,
     per_episode = learner.updates_for(MAX_EPISODE_STEPS)
     return {"bench": "updates", "agent": agent, "preset": preset or "default",
             "updates_timed": updates, "threads": n, "beside_car": beside_car,
+            "cpu": cpu_info(threads=n),
             "car_steps_while_timed": car_steps,
             "s_per_update": round(s_per_update, 5), "updates_per_full_episode": per_episode,
             "train_s_per_full_episode": round(s_per_update * per_episode, 3)}

@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .meta import run_meta
 from .suite import RunKey
 from .task1 import plot_learning_curves, run_cell
 
@@ -40,7 +41,7 @@ def bench_learn(agent: str, track: str = "1", seeds: int = 3, max_steps: int = 1
         "disengagements_to_first_full": [s["disengagements_to_first_full"] for s in per_seed],
         "median_steps_to_first_full": float(np.median(reached)) if len(reached) == seeds
         else None,
-        "per_seed": per_seed, "out": str(out),
+        "per_seed": per_seed, "out": str(out), "meta": run_meta(),
     }
     (out / "learn.json").write_text(json.dumps(summary, indent=2))
     plot_learning_curves(per_seed, out / "learning_curve.png",

@@ -23,6 +23,7 @@ from typing import cast
 
 from ..carfolder import template_config
 from ..config import L2DSettings
+from ..cpu import cpu_info
 from ..embedded_broker import EmbeddedBroker
 from ..tasks import FULL_RETURN, MAX_EPISODE_STEPS
 from ..trainer.core import TrainerCore
@@ -70,6 +71,7 @@ class LoopResult:
     episodes: list[dict] = field(default_factory=list)
     wall_s: float = 0.0
     first_full: dict | None = None
+    cpu: dict = field(default_factory=dict)  #: where the trainer ran (``donkey_l2d.cpu``)
 
     def to_json(self) -> str:
         return json.dumps(asdict(self), indent=2)
@@ -86,8 +88,10 @@ def car_config(cfg: LoopConfig, index: int, track: str, url: str, car: str | Pat
 
 
 def trainer_core(cfg: LoopConfig, workdir: Path) -> TrainerCore:
+    # the cars are on this machine: they drive during training only with train-while-driving
     core = TrainerCore(cfg.agent, workdir / "trainer", task=cfg.task, preset=cfg.preset,
-                       updates=cfg.updates, seed=cfg.seed, threads=cfg.threads)
+                       updates=cfg.updates, seed=cfg.seed, threads=cfg.threads,
+                       car_beside=cfg.train_while_driving)
     if cfg.init_from is not None and not core.index:
         core.learner.init_from(Path(cfg.init_from))
     return core
@@ -291,7 +295,7 @@ def _summarise(cfg, core, results, wall_s) -> LoopResult:
                          "train_s": _round(t.get("train_s"))})
     first = next((r for r in rows if r["return"] >= FULL_RETURN), None)
     return LoopResult(config=asdict(cfg), episodes=rows, wall_s=round(wall_s, 2),
-                      first_full=first)
+                      first_full=first, cpu=cpu_info(threads=core.threads))
 
 
 def _upload_s(ack_s: float | None, train_s: float | None) -> float | None:

@@ -13,6 +13,8 @@ from dataclasses import dataclass
 from importlib import metadata
 from pathlib import Path
 
+from ..cpu import cpu_info
+
 _PACKAGES = ("donkey-l2d", "donkeycar", "torch", "numpy", "gymnasium", "opencv-python-headless",
              "paho-mqtt")
 
@@ -77,6 +79,7 @@ def run_meta() -> dict:
             "git": git_commit(),
             "machine": {"platform": platform.platform(), "cpus": os.cpu_count(),
                         "omp_num_threads": os.environ.get("OMP_NUM_THREADS")},
+            "cpu": cpu_info(),
             "finished_at": time.strftime("%Y-%m-%dT%H:%M:%S%z")}
 
 

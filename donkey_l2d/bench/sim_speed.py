@@ -6,6 +6,7 @@ import time
 
 import numpy as np
 
+from ..cpu import cpu_info
 from ..parts.speed_controller import PDSpeedController
 from ..sim.expert import ExpertDriver
 from ..sim.world import SimConfig, SimWorld
@@ -51,6 +52,7 @@ def bench_sim(steps: int = 5000, track: str = "1", seed: int = 0,
     total = step_s + render_s
     return {
         "bench": "sim", "track": world.track.name, "look": look, "steps": steps, "threads": 1,
+        "cpu": cpu_info(threads=1),
         "steps_per_s": round(steps / float(total.sum()), 1),
         "step_ms_p50": round(float(np.median(total)) * 1e3, 4),
         "step_ms_p99": round(float(np.percentile(total, 99)) * 1e3, 4),

@@ -47,6 +47,32 @@ logger = logging.getLogger(__name__)
 
 
 @dataclass
+class TrainProgress:
+    """The update burst under way: what the demo, the trainer's bar and the car show instead
+    of a silent minute."""
+
+    done: int = 0
+    due: int = 0
+    started: float = field(default_factory=time.monotonic)
+
+    @property
+    def elapsed_s(self) -> float:
+        return time.monotonic() - self.started
+
+    @property
+    def seconds_left(self) -> float | None:
+        """From the pace so far (None before the first update is done)."""
+        if self.done == 0:
+            return None
+        return max(0.0, (self.due - self.done) * self.elapsed_s / self.done)
+
+    def describe(self) -> str:
+        left = self.seconds_left
+        return (f"training {self.done}/{self.due} updates, "
+                + ("timing the first" if left is None else f"{left:.0f} s left"))
+
+
+@dataclass
 class Outcome:
     """What handling one episode message produced."""
 
@@ -63,10 +89,12 @@ class TrainerCore:
 
     def __init__(self, agent: str, data_dir: str | os.PathLike, task: Task | str = "steer",
                  preset: str | None = None, updates: int | None = None, seed: int = 0,
-                 limits: Limits | None = None, threads: int | None = None) -> None:
-        #: torch threads for training (:mod:`donkey_l2d.torch_threads`); set here, on the
-        #: thread that builds the core, which is the thread that trains
-        self.threads = use_trainer_threads(threads)
+                 limits: Limits | None = None, threads: int | None = None,
+                 car_beside: bool = False) -> None:
+        #: torch threads for training (:mod:`donkey_l2d.torch_threads`: every core, less one
+        #: with ``car_beside``, a car on this machine that drives while this trains); set
+        #: here, on the thread that builds the core, which is the thread that trains
+        self.threads = use_trainer_threads(threads, car_beside=car_beside)
         self.agent = agent
         self.task = get_task(task) if isinstance(task, str) else task
         self.data_dir = Path(data_dir)
@@ -77,6 +105,9 @@ class TrainerCore:
         self.updates = updates
         #: asked between updates: True ends training on the current episode early (SIGTERM)
         self.should_stop: Callable[[], bool] | None = None
+        #: the burst under way (None between bursts); ``on_progress`` is told of each update
+        self.progress: TrainProgress | None = None
+        self.on_progress: Callable[[TrainProgress], None] | None = None
         self.limits = limits or Limits()
         self.preset, self.seed = preset, seed
         self.history: list[dict] = []  #: one row per episode trained on in this process
@@ -167,12 +198,24 @@ class TrainerCore:
     def _train(self) -> tuple[dict, bytes | None, str | None]:
         """(metrics, weights message, None), or (metrics, None, what broke the learner): an
         update that raised, or what :meth:`_publishable` finds."""
+        self.progress = TrainProgress()
         try:
-            metrics = self.learner.train(self.updates, stop=self.should_stop)
+            metrics = self.learner.train(self.updates, stop=self.should_stop,
+                                         progress=self._tell_progress)
         except Exception as e:  # a learner bug must not kill the trainer at every resend
             logger.exception("training failed")
             return {}, None, f"training raised {type(e).__name__}: {e}"
+        finally:
+            self.progress = None
         return (metrics, *self._publishable(metrics))
+
+    def _tell_progress(self, done: int, due: int) -> None:
+        p = self.progress
+        if p is None:
+            return
+        p.done, p.due = done, due
+        if self.on_progress is not None:
+            self.on_progress(p)
 
     def _publishable(self, metrics: dict) -> tuple[bytes | None, str | None]:
         """(weights message, None), or (None, what makes the learner unusable): NaN or inf in
@@ -267,7 +310,7 @@ class TrainerCore:
             shutil.rmtree(tub, ignore_errors=True)
             return _rejected(header.episode_id,
                              str(e) if isinstance(e, BadEpisode) else f"unreadable tub: {e}")
-        t0 = time.perf_counter()
+        t0, started = time.perf_counter(), time.time()
         metrics, weights, broken = self._train()
         train_s = time.perf_counter() - t0
         if broken is not None:
@@ -275,6 +318,7 @@ class TrainerCore:
         self.checkpoint()
         self.history.append({"episode_id": header.episode_id, "car_id": header.car_id,
                              "return": ret, "steps": header.steps, "train_s": train_s,
+                             "train_started": started,  # epoch s, as the tubs' obs times
                              "drove_with": header.policy_version,
                              "policy_version": self.policy_version})
         return Outcome(Ack(header.episode_id, "stored"), weights=weights,

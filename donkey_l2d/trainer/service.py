@@ -9,6 +9,7 @@ connection stays alive during long updates.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import logging
 import os
 import queue
@@ -172,7 +173,8 @@ class TrainerService:
                 if kind == "hello" or self._car_online(payload):
                     self._publish_weights(car_id, self.core.weights_message())
                 continue
-            out = self.core.handle_episode(payload, car_id)
+            with self._progress_bar(car_id):
+                out = self.core.handle_episode(payload, car_id)
             self.client.publish(ack_topic(car_id), out.ack.encode(), qos=QOS)
             if out.weights is not None:
                 self._publish_weights(car_id, out.weights)
@@ -180,6 +182,32 @@ class TrainerService:
                 self._report(car_id, out)
                 if self.max_episodes and self.episodes_trained >= self.max_episodes:
                     self.stopped.set()
+
+    @contextlib.contextmanager
+    def _progress_bar(self, car_id: str):
+        """A bar on stderr while an episode trains (updates done of due, seconds left), gone
+        once its one-line report is printed; none with ``quiet``."""
+        if self.quiet:
+            yield
+            return
+        from tqdm import tqdm
+
+        bar = None
+
+        def show(p) -> None:
+            nonlocal bar
+            if bar is None:
+                bar = tqdm(total=p.due, desc=f"[{car_id}] training", unit="update",
+                           leave=False, file=sys.stderr, dynamic_ncols=True)
+            bar.update(p.done - bar.n)
+
+        self.core.on_progress = show
+        try:
+            yield
+        finally:
+            self.core.on_progress = None
+            if bar is not None:
+                bar.close()
 
     @staticmethod
     def _car_online(payload: bytes) -> bool:
@@ -284,6 +312,9 @@ def _parser() -> argparse.ArgumentParser:
                    help="largest episode or weights message accepted (MiB)")
     p.add_argument("--seed", type=int, default=0, help="the learner's random seed (default 0)")
     p.add_argument("--threads", type=int, default=None, metavar="N", help=describe_default())
+    p.add_argument("--car-beside", action="store_true",
+                   help="a car on this machine drives while the trainer trains (the sim car "
+                   "with TRAIN_WHILE_DRIVING = True): leave it a core")
     p.add_argument("--quiet", action="store_true", help="no line per trained episode")
     return p
 
@@ -362,7 +393,7 @@ def main(argv: list[str] | None = None) -> int:
         limits = Limits(max_episode_bytes=mib, max_weights_bytes=mib)
         core = TrainerCore(args.agent, args.data_dir, task=args.task, preset=args.preset,
                            updates=args.updates, seed=args.seed, limits=limits,
-                           threads=args.threads)
+                           threads=args.threads, car_beside=args.car_beside)
         service = TrainerService(core, broker.url if broker else args.broker,
                                  car_id=None if args.all_cars else args.car_id,
                                  username=args.username, password=password,

@@ -37,9 +37,9 @@ import torch.nn.functional as F
 from torch import nn
 
 from ...tasks import Task
-from ..base import Episode
+from ..base import Episode, Progress, no_progress
 from ..torch_learner import TorchLearner
-from ..torch_utils import cpu_has_bf16, linear_at
+from ..torch_utils import cpu_has_bf16, linear_at, run_convs
 from .config import DreamerConfig
 from .networks import VIEW, Decoder, mlp
 from .policy import PREPROCESS, export_weights, policy_modules, zero_state
@@ -99,8 +99,8 @@ class DreamerLearner(TorchLearner[DreamerConfig]):
         return export_weights(self.encoder, self.rssm, self.actor, self.random_actions,
                               self.config.expl_noise)
 
-    def train(self, updates: int | None = None,
-              stop: Callable[[], bool] | None = None) -> dict[str, float]:
+    def train(self, updates: int | None = None, stop: Callable[[], bool] | None = None,
+              progress: Progress | None = None) -> dict[str, float]:
         """Run ``updates`` updates (default: ``config.updates_for(last episode's steps)``),
         then refresh the target value net. The policy version goes up by one per call once
         an episode is in: the car waits for a newer version to drive again."""
@@ -111,9 +111,12 @@ class DreamerLearner(TorchLearner[DreamerConfig]):
         sums = torch.zeros(len(_METRICS))
         done = 0
         if length >= 2:
+            tell = progress or no_progress
+            tell(0, n)
             while done < n and not (stop is not None and stop()):
                 sums += self._update(self._batch(length)).cpu()
                 done += 1
+                tell(done, n)
             self.value_target.load_state_dict(self.value.state_dict())
         self._count_train_call(done)
         out = {k: float(v) / done for k, v in zip(_METRICS, sums.tolist())} if done else {}
@@ -139,29 +142,16 @@ class DreamerLearner(TorchLearner[DreamerConfig]):
     def _randn(self, like: torch.Tensor) -> torch.Tensor:
         return torch.randn(like.shape, generator=self.gen, device=self.device)
 
-    def _convs(self):
-        return (torch.autocast("cpu", dtype=torch.bfloat16) if self.bf16
-                else contextlib.nullcontext())
-
     def _imag_ctx(self):
         return (torch.autocast("cpu", dtype=torch.bfloat16) if self.imag_bf16
                 else contextlib.nullcontext())
 
     def _encode(self, x: torch.Tensor) -> torch.Tensor:
-        if not self.bf16:
-            return self.encoder(x)
-        with self._convs():
-            h = self.encoder.convs(x.contiguous(memory_format=torch.channels_last))
-        return self.encoder.head(h.float())
+        return self.encoder.head(run_convs(self.encoder.convs, x, self.bf16))
 
     def _decode(self, feat: torch.Tensor) -> torch.Tensor:
         d = self.decoder
-        h = d.fc(feat).view(feat.shape[0], -1, 1, 1)
-        if not self.bf16:
-            return d.deconvs(h)
-        with self._convs():
-            out = d.deconvs(h.contiguous(memory_format=torch.channels_last))
-        return out.float()
+        return run_convs(d.deconvs[1:], d.first_map(feat), self.bf16)
 
     def observe(self, b: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
         """Filter a batch of sequences: posterior samples, prior and posterior statistics."""

@@ -26,7 +26,6 @@ rebuilds it exactly, episode counter (and so the random-exploration phase) inclu
 
 from __future__ import annotations
 
-import contextlib
 import copy
 import math
 from collections.abc import Callable
@@ -38,9 +37,9 @@ import torch
 from torch import nn
 
 from ...tasks import Preprocess, Task
-from ..base import Episode
+from ..base import Episode, Progress, no_progress
 from ..torch_learner import TorchLearner
-from ..torch_utils import cpu_has_bf16, linear_at
+from ..torch_utils import cpu_has_bf16, linear_at, run_convs
 from .config import SACConfig
 from .networks import CONTROL, HISTORY, Decoder, Encoder, TwinCritic
 from .policy import export_weights, policy_modules
@@ -111,8 +110,8 @@ class SACLearner(TorchLearner[SACConfig]):
     def policy_weights(self) -> dict[str, np.ndarray]:
         return export_weights(self.encoder, self.actor, self.random_actions)
 
-    def train(self, updates: int | None = None,
-              stop: Callable[[], bool] | None = None) -> dict[str, float]:
+    def train(self, updates: int | None = None, stop: Callable[[], bool] | None = None,
+              progress: Progress | None = None) -> dict[str, float]:
         """Run ``updates`` updates (default: ``config.updates_for(last episode's steps)``).
         The policy version goes up by one per call once an episode is in, even with no
         transition to learn from yet: the car waits for a newer version to drive again."""
@@ -122,9 +121,12 @@ class SACLearner(TorchLearner[SACConfig]):
         sums = torch.zeros(len(_METRICS))
         done = 0
         if self.replay.transitions > 0:
+            tell = progress or no_progress
+            tell(0, n)
             while done < n and not (stop is not None and stop()):
                 sums += self._update(self._batch())
                 done += 1
+                tell(done, n)
         self._count_train_call(done)
         out = {k: float(v) / done for k, v in zip(_METRICS, sums.tolist())} if done else {}
         if self.decoder is None:
@@ -152,25 +154,12 @@ class SACLearner(TorchLearner[SACConfig]):
                 "reward": torch.from_numpy(r.rewards[idx]),
                 "done": torch.from_numpy(r.done[idx])}
 
-    def _convs(self):
-        return (torch.autocast("cpu", dtype=torch.bfloat16) if self.bf16
-                else contextlib.nullcontext())
-
     def _encode(self, encoder: Encoder, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """Encoder.forward with the convs in bf16 when enabled (the head stays float32)."""
-        if not self.bf16:
-            return encoder(x)
-        with self._convs():
-            h = encoder.convs(x.contiguous(memory_format=torch.channels_last))
-        return encoder.head(h.float()).chunk(2, dim=1)
+        """Encoder.forward through :func:`run_convs` (channels-last, bf16 when enabled)."""
+        return encoder.head(run_convs(encoder.convs, x, self.bf16)).chunk(2, dim=1)
 
     def _decode(self, decoder: Decoder, z: torch.Tensor) -> torch.Tensor:
-        if not self.bf16:
-            return decoder(z)
-        h = decoder.fc(z).view(-1, *decoder.grid)
-        with self._convs():
-            out = decoder.deconvs(h.contiguous(memory_format=torch.channels_last))
-        return out.float()
+        return run_convs(decoder.deconvs, decoder.fc(z).view(-1, *decoder.grid), self.bf16)
 
     def _target(self, b: dict[str, torch.Tensor], alpha: torch.Tensor) -> torch.Tensor:
         c = self.config
