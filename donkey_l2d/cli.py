@@ -65,6 +65,9 @@ def _add_bench(sub) -> None:
                     help="preset, or several to compare in one run: cpu,paper")
     up.add_argument("--updates", type=int, default=50, help="updates to time (per preset)")
     _threads_arg(up)
+    up.add_argument("--device", choices=("auto", "cpu", "cuda"), default=None,
+                    help="where the learner trains (default: the preset's, auto: CUDA when "
+                    "torch sees a GPU)")
     up.add_argument("--beside-car", action="store_true",
                     help="time the updates while a sim car drives beside them (its own process, "
                     "unpaced: one busy core)")
@@ -92,6 +95,17 @@ def _add_bench(sub) -> None:
     lp.add_argument("--train-while-driving", action="store_true",
                     help="the trainer updates while the cars drive (default: between episodes)")
     lp.add_argument("--realtime", action="store_true", help="sim cars at 20 Hz, like real ones")
+    lp.add_argument("--reset-s", type=float, default=0.0, metavar="S",
+                    help="after each disengagement the car stands still S s, as while a person "
+                    "puts it back (default 0)")
+    lp.add_argument("--drive-ahead", type=int, default=1, metavar="N",
+                    help="train-while-driving: episodes a car may have awaiting training "
+                    "(default 1)")
+    lp.add_argument("--modes", default=None, metavar="LIST",
+                    help="instead: run each of these loops, alternating,train-while-driving, on "
+                    "--seeds seeds side by side (each stops at the first full episode or "
+                    "--max-steps, default there 4000)")
+    lp.add_argument("--seeds", type=int, default=1, help="with --modes: seeds per mode")
     lp.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     lp.add_argument("--out", default=None, help="run folder (default: runs/loop-<time>)")
     lp.add_argument("--json", action="store_true", help="print the summary JSON")
@@ -102,6 +116,16 @@ def _add_bench(sub) -> None:
                         "and figures (and the README's results block with --readme)")
     r.add_argument("--out", default="results", help="the results folder")
     r.add_argument("--readme", default=None, help="also fill this README's results block")
+    gp = bsub.add_parser("gpu", allow_abbrev=False,
+                         help="check a GPU machine end to end: Dreamer's two presets' and SAC's "
+                         "s per update on CUDA (and on this CPU), then a short Task 1 cell "
+                         "trained on CUDA")
+    gp.add_argument("--task1-steps", type=int, default=3000,
+                    help="driving-step budget of the Task 1 cell (default 3000)")
+    gp.add_argument("--budget-min", type=float, default=10.0,
+                    help="wall-clock budget of the Task 1 cell (default 10)")
+    gp.add_argument("--no-cpu", action="store_true", help="skip the CPU column")
+    gp.add_argument("--json", action="store_true", help="print one JSON object")
     st = bsub.add_parser("startup", allow_abbrev=False,
                          help="the car's start-up: seconds to built, peak memory, modules")
     st.add_argument("--agent", default="dreamer", help="the agent the car drives")
@@ -522,16 +546,28 @@ def _detector_settings(car: str | None):
 
 def _cmd_loop(args) -> int:
     import time
+    from dataclasses import replace
     from pathlib import Path
 
     from .bench.loop import LoopConfig, run_loop
 
     tracks = tuple(t.strip() for t in args.tracks.split(",") if t.strip())
     out = Path(args.out or f"runs/loop-{args.agent}-{time.strftime('%Y%m%d-%H%M%S')}")
+    if args.reset_s < 0 or args.drive_ahead < 1:
+        raise ValueError("--reset-s must be >= 0 and --drive-ahead >= 1")
     cfg = LoopConfig(agent=args.agent, tracks=tracks, episodes=args.episodes,
                      max_steps=args.max_steps, updates=args.updates, seed=args.seed,
                      train_while_driving=args.train_while_driving, realtime=args.realtime,
-                     threads=args.threads)
+                     threads=args.threads, reset_s=args.reset_s, drive_ahead=args.drive_ahead)
+    if args.modes:
+        from .bench.modes import compare_modes
+
+        modes = [m.strip() for m in args.modes.split(",") if m.strip()]
+        cfg = replace(cfg, episodes=1_000_000, max_steps=args.max_steps or 4000)
+        summary = compare_modes(cfg, modes, args.seeds, out,
+                                log=(lambda *a: None) if args.json else print)
+        print(json.dumps(summary) if args.json else f"summary: {out}/modes.json")
+        return 0
     result = run_loop(cfg, out)
     if args.json:
         print(result.to_json())
@@ -540,7 +576,8 @@ def _cmd_loop(args) -> int:
         print(f"{e['car_id']} v{e['policy_version']}: return {e['return']:.0f} in {e['steps']} "
               f"steps; drive {e['driving_s']:.1f} s, wait {e['waiting_s']:.1f} s, upload "
               f"{e['upload_s']} s, train {e['train_s']} s")
-    print(f"{len(result.episodes)} episodes in {result.wall_s} s; summary: {out}/summary.json")
+    print(f"{len(result.episodes)} episodes in {result.wall_s} s, car idle "
+          f"{result.car_idle_share:.0%} of it; summary: {out}/summary.json")
     return 0
 
 
@@ -567,6 +604,18 @@ def _cmd_learn(args) -> int:
     return 0
 
 
+def _cmd_gpu(args) -> int:
+    from .bench.gpu_check import bench_gpu, print_gpu
+
+    result = bench_gpu(args.task1_steps, args.budget_min, cpu_too=not args.no_cpu,
+                       progress=not args.json)
+    if args.json:
+        print(json.dumps(result))
+    else:
+        print_gpu(result)
+    return 0
+
+
 def _cmd_bench(args) -> int:
     if args.bench in ("latency", "updates"):
         from .bench.agent_speed import bench_latency, bench_updates
@@ -574,8 +623,8 @@ def _cmd_bench(args) -> int:
         if args.bench == "latency":
             return _print_result(bench_latency(args.agent, args.steps, args.preset), args.json)
         presets = args.preset.split(",") if args.preset else [None]
-        results = [bench_updates(args.agent, p, args.updates, args.threads, args.beside_car)
-                   for p in presets]
+        results = [bench_updates(args.agent, p, args.updates, args.threads, args.beside_car,
+                                 args.device) for p in presets]
         return _print_result(results[0] if len(results) == 1 else
                              {"bench": "updates", "agent": args.agent, "presets": results},
                              args.json)
@@ -598,9 +647,9 @@ def _cmd_bench(args) -> int:
         from .bench.startup import bench_startup
 
         return _print_result(bench_startup(args.agent, args.runs), args.json)
-    if args.bench in ("fuzz", "soak", "fidelity", "compare"):
+    if args.bench in ("fuzz", "soak", "fidelity", "compare", "gpu"):
         return {"fuzz": _cmd_fuzz, "soak": _cmd_soak, "fidelity": _cmd_fidelity,
-                "compare": _cmd_compare}[args.bench](args)
+                "compare": _cmd_compare, "gpu": _cmd_gpu}[args.bench](args)
     if args.bench == "detector":
         from .bench.detector import bench_detector
 

@@ -27,6 +27,7 @@ class L2DSettings:
     SIM_SEED: int = 0
     SIM_REALTIME: bool = False
     SIM_LOOK: str = "room"
+    SIM_RESET_S: float = 0.0
     # episodes and task
     L2D_TASK: str = "steer"
     L2D_MAX_EPISODE_STEPS: int = MAX_EPISODE_STEPS
@@ -69,6 +70,7 @@ class L2DSettings:
     L2D_BROKER_PASSWORD_FILE: str = ""
     L2D_BROKER_TLS_CA: str = ""
     TRAIN_WHILE_DRIVING: bool = False
+    L2D_DRIVE_AHEAD: int = 1
     L2D_RESEND_AFTER_S: float = 30.0
     L2D_MAX_MESSAGE_MB: int = 64
     L2D_WEIGHTS_WAIT_S: float = 600.0
@@ -116,6 +118,8 @@ class L2DSettings:
              "must be in (0, 1)")
         need(self.L2D_MAX_MESSAGE_MB >= 1, "L2D_MAX_MESSAGE_MB", "must be >= 1")
         need(self.L2D_WEIGHTS_WAIT_S > 0, "L2D_WEIGHTS_WAIT_S", "must be > 0 (seconds)")
+        need(self.L2D_DRIVE_AHEAD >= 1, "L2D_DRIVE_AHEAD", "must be >= 1 (episodes)")
+        need(self.SIM_RESET_S >= 0, "SIM_RESET_S", "must be >= 0 (seconds)")
         need(self.L2D_ODOMETRY in ("t265", "wheel"), "L2D_ODOMETRY", "must be 't265' or 'wheel'")
         need(self.T265_DISCOVER_S >= 0, "T265_DISCOVER_S", "must be >= 0")
         need(self.ENCODER_STALL_S > 0, "ENCODER_STALL_S", "must be > 0")

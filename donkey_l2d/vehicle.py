@@ -183,7 +183,8 @@ def add_car_step(veh, s: L2DSettings, cfg: Any, driver, task: Task, *, world=Non
                              min_dark_fraction=detector.min_dark_fraction,
                              odometry_lost_steps=s.L2D_ODOMETRY_LOST_STEPS,
                              not_moving_steps=s.L2D_NOT_MOVING_STEPS,
-                             on_refuse=None if quiet else lambda line: print(line, flush=True))
+                             on_refuse=None if quiet else lambda line: print(line, flush=True),
+                             reset_s=s.SIM_RESET_S if world is not None else 0.0)
     veh.add(detector, inputs=[ch.CAM_IMAGE, ch.USER_STOP],
             outputs=[ch.DISENGAGED, ch.DARK_FRACTION])
     veh.add(manager, inputs=[ch.DISENGAGED, ch.SPEED, ch.USER_START, ch.USER_STOP,
@@ -281,10 +282,11 @@ class _LinkGate:
     FIRST_WORD_S, EVERY_S = 3.0, 10.0
 
     def __init__(self, link, pilot: PilotPart, train_while_driving: bool, quiet: bool,
-                 vehicle, wait_s: float) -> None:
+                 vehicle, wait_s: float, drive_ahead: int = 1) -> None:
         self.link = link
         self.pilot = pilot
         self.train_while_driving = train_while_driving
+        self.drive_ahead = drive_ahead
         self.quiet = quiet
         self.vehicle = vehicle
         self.wait_s = wait_s
@@ -300,10 +302,18 @@ class _LinkGate:
             self.gave_up, self.vehicle.on = self.link.refused, False
             return False
         ok = self.link.weights_version >= 0 and (
-            self.train_while_driving or self.pilot.newest_weights_id != self.driven
+            self._ahead_ok() or self.pilot.newest_weights_id != self.driven
             or self._last_rejected())
         self._tell_while_waiting(ok)
         return ok
+
+    def _ahead_ok(self) -> bool:
+        """TRAIN_WHILE_DRIVING: drive on with the weights at hand while at most
+        ``drive_ahead`` of this car's episodes await training (unacked: the trainer acks an
+        episode once trained on). A car that outran its trainer further would collect data
+        with an ever staler policy, fewer updates per driving step than either loop's
+        schedule."""
+        return self.train_while_driving and self.link.pending <= self.drive_ahead
 
     def _last_rejected(self) -> bool:
         """The trainer refused the last episode (a check failed, or training on it diverged
@@ -343,7 +353,10 @@ class _LinkGate:
     def _awaited(self) -> str:
         """What the car waits for, and whether it can hear the trainer at all."""
         what = "the first weights"
-        if self.driven is not None:
+        if self.train_while_driving and self.driven is not None:
+            what = (f"the trainer to catch up ({self.link.pending} episodes await training, "
+                    f"L2D_DRIVE_AHEAD = {self.drive_ahead})")
+        elif self.driven is not None:
             run, version = self.driven
             what = f"weights newer than v{version}" + (f" of run {run}" if run else "")
         where = f"{self.link.url.host}:{self.link.url.port}"
@@ -409,7 +422,8 @@ def _add_link(veh, s: L2DSettings, agent: str, policy, pilot: PilotPart, car_pat
     started.append(link)
     veh.add_last(link, outputs=[ch.LINK_CONNECTED, ch.LINK_WEIGHTS_VERSION, ch.LINK_PENDING],
                  threaded=True)  # shut down last: its flush may take seconds
-    return _LinkGate(link, pilot, s.TRAIN_WHILE_DRIVING, quiet, veh, s.L2D_WEIGHTS_WAIT_S)
+    return _LinkGate(link, pilot, s.TRAIN_WHILE_DRIVING, quiet, veh, s.L2D_WEIGHTS_WAIT_S,
+                     s.L2D_DRIVE_AHEAD)
 
 
 def _report_episodes(manager: EpisodeManager, recorder: EpisodeRecorder, veh, quiet: bool,

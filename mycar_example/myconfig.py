@@ -32,6 +32,8 @@ SIM_TRACK = "1"
 # SIM_TRACK = "1"        # "1", "2", "3" (the L2D tracks) or "random:<seed>"
 # SIM_SEED = 0           # seeds lighting, trim, friction and the random policy
 # SIM_REALTIME = False   # True: pace the sim at DRIVE_LOOP_HZ; False: as fast as the CPU allows
+# SIM_RESET_S = 0.0      # after leaving the track the sim car stands still this long, as while a
+#                        # person puts a real car back (wall-clock benchmarks: 10)
 # 
 # # --- episodes and task -----------------------------------------------------------------------
 # L2D_MODEL = "random"           # default policy for `manage.py drive` (--model overrides it)
@@ -113,5 +115,7 @@ SIM_TRACK = "1"
 # L2D_BROKER_TLS_CA = ""         # CA certificate for mqtts://
 # TRAIN_WHILE_DRIVING = False    # True: drive the next episode with the weights at hand while the
 #                                # trainer trains (swap at the next episode); False: wait for them
+# L2D_DRIVE_AHEAD = 1            # TRAIN_WHILE_DRIVING: start an episode only while at most this many
+#                                # of this car's episodes await training (more: wait for the trainer)
 # L2D_RESEND_AFTER_S = 30.0      # re-send an episode the trainer has not acked after this long
 # L2D_MAX_MESSAGE_MB = 64        # largest episode or weights message sent or accepted (MiB)

@@ -30,3 +30,19 @@ def test_stops_at_a_step_budget(tmp_path):
     result = run_loop(cfg, tmp_path)
     steps = sum(e["steps"] for e in result.episodes)
     assert 120 <= steps < 120 + 2 * 150 and len(result.episodes) < 50
+
+
+def test_reset_pauses_are_not_counted_as_waiting_for_weights(tmp_path):
+    """--reset-s: the sim car stands still after each disengagement; car_idle_share counts
+    only the rest of its standing still (weights, uploads) over the wall clock."""
+    cfg = LoopConfig(episodes=3, episode_steps=150, warmup_steps=2, reset_s=0.4,
+                     stop_at_full=False)
+    result = run_loop(cfg, tmp_path)
+    after_crash = [e for prev, e in zip(result.episodes, result.episodes[1:]) if prev["terminal"]]
+    assert after_crash and all(e["reset_s"] == 0.4 and e["waiting_s"] >= 0.4
+                               for e in after_crash)
+    assert result.episodes[0]["reset_s"] == 0.0
+    idle = sum(max(0.0, e["waiting_s"] - e["reset_s"]) for e in result.episodes)
+    assert 0 <= result.car_idle_share == round(idle / result.wall_s, 4) < 1
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["car_idle_share"] == result.car_idle_share and summary["cpu"]["isa"]

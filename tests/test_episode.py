@@ -107,3 +107,31 @@ def test_uploading_holds_the_next_episode_without_blocking():
     assert m.run(disengaged=True)[0] == "ended"
     states = [m.run()[0] for _ in range(5)]
     assert states == ["uploading", "uploading", "uploading", "warmup", "driving"]
+
+
+def test_the_sim_reset_pause_follows_a_disengagement_only():
+    """After leaving the track the car stands still reset_s, as while a person puts it
+    back; a full episode (time limit) needs no putting back."""
+    now = {"t": 0.0}
+    m = EpisodeManager(warmup_steps=0, auto_start=True, max_steps=3, reset_s=10.0)
+    m.clock = lambda: now["t"]
+    m.run(), m.run()
+    assert m.run(disengaged=True)[0] == "ended"
+    now["t"] = 9.9
+    assert all(o[0] == "ready" for o in _loop(m, 3))  # still being put back
+    now["t"] = 10.1
+    assert m.run()[0] == "warmup"
+    _loop(m, 4)  # drives 3 steps: the time limit
+    assert m.history[-1]["end_reason"] == "time_limit" and m.history[-1]["reset_s"] == 10.0
+    assert m.run()[0] == "warmup"  # at once
+    _loop(m, 4)
+    assert m.history[-1]["reset_s"] == 0.0 and m.history[0]["reset_s"] == 0.0
+
+
+def test_negative_reset_is_a_config_error():
+    from donkey_l2d.config import ConfigError, L2DSettings
+
+    with pytest.raises(ConfigError, match="SIM_RESET_S"):
+        L2DSettings(SIM_RESET_S=-1.0).check()
+    with pytest.raises(ConfigError, match="L2D_DRIVE_AHEAD"):
+        L2DSettings(L2D_DRIVE_AHEAD=0).check()

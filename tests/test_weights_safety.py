@@ -281,3 +281,26 @@ def test_the_car_sends_a_trainer_only_the_tubs_its_agent_drove(mosquitto, car_da
     assert "not sending 4 tub(s)" in caplog.text and "(2 by expert, 2 by random)" in caplog.text
     for eid, tub in tubs.items():  # the others stay on disk, unmarked, for their own trainer
         assert eid == dreamer_id or not ((tub / ACKED).exists() or (tub / REJECTED).exists())
+
+
+def test_train_while_driving_drives_at_most_drive_ahead_episodes_before_the_trainer(tmp_path):
+    """With TRAIN_WHILE_DRIVING the car drives on with the weights at hand, but only while
+    at most L2D_DRIVE_AHEAD of its episodes await training (unacked)."""
+    weights = {"W": np.zeros((2, 102), np.float32), "log_std": np.zeros(2, np.float32)}
+    link, pilot = _Link(), PilotPart(make_policy("example", CONTEXT), STEER)
+    link.pending = 0
+    gate = _LinkGate(link, pilot, True, True, SimpleNamespace(on=True), wait_s=600,
+                     drive_ahead=1)
+    assert not gate.ready()  # no weights at all yet
+    pilot.offer_weights(weights, 5, "A")
+    link.weights_version = 5
+    assert gate.ready()
+    pilot.run(FRAME, 0.5, True)  # the episode drives v5
+    gate.episode_done(_tub(tmp_path / "tub", "ab" * 16))
+    link.pending = 1  # the episode just driven awaits training: drive the next one
+    assert gate.ready()
+    link.pending = 2  # two untrained: wait for the trainer
+    assert not gate.ready()
+    assert "the trainer to catch up (2 episodes await training" in gate._awaited()
+    link.pending = 1
+    assert gate.ready()

@@ -113,12 +113,15 @@ def _offline_weights(model: str, models_dir) -> str:
     return str(path)
 
 
-def make_learner(name: str, task: Any, preset: str | None = None, seed: int = 0) -> Learner:
+def make_learner(name: str, task: Any, preset: str | None = None, seed: int = 0,
+                 device: str | None = None) -> Learner:
+    """``device``: auto, cpu or cuda (None: the preset's, which is auto for the torch agents:
+    CUDA when torch sees a GPU)."""
     spec = get_agent(name)
     if spec.make_learner is None:
         learners = sorted(n for n, s in _REGISTRY.items() if s.make_learner is not None)
         raise ValueError(f"agent {name!r} does not learn; trainable agents: {', '.join(learners)}")
-    return spec.make_learner(task=task, preset=preset, seed=seed)
+    return spec.make_learner(task=task, preset=preset, seed=seed, device=device)
 
 
 def _load_builtins() -> None:

@@ -200,8 +200,8 @@ class AgentConfig:
 
 
 class LearnerFactory(Protocol):
-    def __call__(self, task: Any = None, preset: str | None = None,
-                 seed: int = 0) -> Learner: ...
+    def __call__(self, task: Any = None, preset: str | None = None, seed: int = 0,
+                 device: str | None = None) -> Learner: ...
 
 
 @dataclass(frozen=True)

@@ -188,7 +188,11 @@ def _policy(ctx: PolicyContext) -> ExamplePolicy:
     return ExamplePolicy(seed=ctx.seed)
 
 
-def _learner(task=None, preset: str | None = None, seed: int = 0) -> ExampleLearner:
+def _learner(task=None, preset: str | None = None, seed: int = 0,
+             device: str | None = None) -> ExampleLearner:
+    if device == "cuda":
+        raise ValueError("the example agent trains with numpy, on the CPU only: use --device "
+                         "cpu or auto")
     return ExampleLearner(ExampleConfig.preset(preset), seed=seed)
 
 

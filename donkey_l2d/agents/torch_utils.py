@@ -62,6 +62,24 @@ def cpu_has_bf16() -> bool:
     return has_bf16()
 
 
+DEVICES = ("auto", "cpu", "cuda")
+
+
+def pick_device(name: str) -> torch.device:
+    """``auto``: CUDA when torch sees a GPU, else the CPU; ``cuda`` without one is an error
+    that says why (a CPU build of torch, or no driver), not a crash at the first update."""
+    if name not in DEVICES:
+        raise ValueError(f"device must be one of {', '.join(DEVICES)}, got {name!r}")
+    if name == "cuda" and not torch.cuda.is_available():
+        build = "a CPU-only build" if torch.version.cuda is None else \
+            f"built for CUDA {torch.version.cuda}, but it finds no GPU or driver"
+        raise ValueError(f"device 'cuda': torch {torch.__version__} is {build}; use "
+                         "--device cpu (or auto)")
+    if name == "cuda" or (name == "auto" and torch.cuda.is_available()):
+        return torch.device("cuda")
+    return torch.device("cpu")
+
+
 def run_convs(convs: torch.nn.Module, x: torch.Tensor, bf16: bool) -> torch.Tensor:
     """A learner's conv stack over a batch, float32 out. Channels-last always on the CPU:
     oneDNN's NCHW kernels are slow where a layer has one channel in or out (a Dreamer

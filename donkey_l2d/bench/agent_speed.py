@@ -79,28 +79,49 @@ def synthetic_episode(steps: int, seed: int = 0) -> Episode:
 
 
 def bench_updates(agent: str, preset: str | None = None, updates: int = 50,
-                  threads: int | None = None, beside_car: bool = False) -> dict:
+                  threads: int | None = None, beside_car: bool = False,
+                  device: str | None = None) -> dict:
     """``beside_car``: a sim car (``manage.py drive --sim`` in a fresh l2d car folder, the
     agent's untrained policy, unpaced: one busy core, the worst a car beside a trainer does)
     drives for the whole timing, as in the README's one-machine setup."""
     from ..torch_threads import use_trainer_threads
 
     n = use_trainer_threads(threads, car_beside=beside_car)
-    learner = make_learner(agent, get_task("steer"), preset=preset)
+    learner = make_learner(agent, get_task("steer"), preset=preset, device=device)
     learner.add_episode(synthetic_episode(MAX_EPISODE_STEPS))
+    on = str(getattr(learner, "device", "cpu"))
     with sim_car_beside(agent) if beside_car else contextlib.nullcontext() as car:
         learner.train(updates=min(5, updates))  # warm-up: allocations, first-call overheads
+        _sync(on)
         t0 = time.perf_counter()
-        learner.train(updates=updates)
+        learner.train(updates=updates)  # its metrics are read back: the GPU has finished
         s_per_update = (time.perf_counter() - t0) / updates
         car_steps = car.steps() if car else None
     per_episode = learner.updates_for(MAX_EPISODE_STEPS)
     return {"bench": "updates", "agent": agent, "preset": preset or "default",
             "updates_timed": updates, "threads": n, "beside_car": beside_car,
-            "cpu": cpu_info(threads=n),
+            "cpu": cpu_info(threads=n), "device": on, "gpu": gpu_info(on),
             "car_steps_while_timed": car_steps,
             "s_per_update": round(s_per_update, 5), "updates_per_full_episode": per_episode,
             "train_s_per_full_episode": round(s_per_update * per_episode, 3)}
+
+
+def _sync(device: str) -> None:
+    if device.startswith("cuda"):
+        import torch
+
+        torch.cuda.synchronize()
+
+
+def gpu_info(device: str) -> dict | None:
+    """The GPU a CUDA timing ran on (None on the CPU)."""
+    if not device.startswith("cuda"):
+        return None
+    import torch
+
+    p = torch.cuda.get_device_properties(0)
+    return {"name": p.name, "memory_gib": round(p.total_memory / 2**30, 1),
+            "capability": f"{p.major}.{p.minor}", "torch_cuda": torch.version.cuda}
 
 
 class _CarBeside:

@@ -62,7 +62,10 @@ class LoopConfig:
     #: CONVERGED_SPREAD of each other ("trained to convergence", Task 3)
     converge_episodes: int | None = None
     threads: int | None = None  #: the trainer's torch threads (default: torch_threads' rule)
+    device: str | None = None  #: the trainer's: auto, cpu or cuda (None: the preset's, auto)
     look: str = "room"  #: the sim cars' camera look (SimConfig.look)
+    reset_s: float = 0.0  #: the cars stand still this long after each disengagement (a person)
+    drive_ahead: int = 1  #: train-while-driving: episodes a car may have awaiting training
 
 
 @dataclass
@@ -72,6 +75,10 @@ class LoopResult:
     wall_s: float = 0.0
     first_full: dict | None = None
     cpu: dict = field(default_factory=dict)  #: where the trainer ran (``donkey_l2d.cpu``)
+    #: the time the cars could drive but waited for weights (not the reset pauses), over the
+    #: wall clock and the cars: what a person beside a car waits for the trainer
+    car_idle_share: float | None = None
+    wall_to_first_full_s: float | None = None  #: run start to the trainer storing it
 
     def to_json(self) -> str:
         return json.dumps(asdict(self), indent=2)
@@ -84,14 +91,15 @@ def car_config(cfg: LoopConfig, index: int, track: str, url: str, car: str | Pat
         car, SIM=True, SIM_TRACK=track, SIM_SEED=cfg.seed + index, L2D_CAR_ID=f"car{index + 1}",
         L2D_BROKER_URL=url, L2D_TASK=cfg.task, TRAIN_WHILE_DRIVING=cfg.train_while_driving,
         L2D_MAX_EPISODE_STEPS=cfg.episode_steps, L2D_WARMUP_STEPS=cfg.warmup_steps,
-        SIM_REALTIME=cfg.realtime, L2D_MODEL_PRESET=cfg.preset, SIM_LOOK=cfg.look)
+        SIM_REALTIME=cfg.realtime, L2D_MODEL_PRESET=cfg.preset, SIM_LOOK=cfg.look,
+        SIM_RESET_S=cfg.reset_s, L2D_DRIVE_AHEAD=cfg.drive_ahead)
 
 
 def trainer_core(cfg: LoopConfig, workdir: Path) -> TrainerCore:
     # the cars are on this machine: they drive during training only with train-while-driving
     core = TrainerCore(cfg.agent, workdir / "trainer", task=cfg.task, preset=cfg.preset,
                        updates=cfg.updates, seed=cfg.seed, threads=cfg.threads,
-                       car_beside=cfg.train_while_driving)
+                       car_beside=cfg.train_while_driving, device=cfg.device)
     if cfg.init_from is not None and not core.index:
         core.learner.init_from(Path(cfg.init_from))
     return core
@@ -108,7 +116,7 @@ def run_loop(cfg: LoopConfig, workdir: str | Path, on_progress=None) -> LoopResu
         url = cfg.broker or cast(EmbeddedBroker, broker).url  # the embedded one: none given
         core = trainer_core(cfg, workdir)
         cars = [ThreadCar(cfg, i, track, url, workdir) for i, track in enumerate(cfg.tracks)]
-        t0 = time.monotonic()
+        t0, t0_epoch = time.monotonic(), time.time()
         tick = None if on_progress is None else \
             lambda: on_progress(core.total_steps, core.history[-1] if core.history else None)
         serve(core, url, cars, lambda: stop_reason(cfg, core, t0), tick)
@@ -119,7 +127,7 @@ def run_loop(cfg: LoopConfig, workdir: str | Path, on_progress=None) -> LoopResu
     if failed:
         raise RuntimeError(f"cars failed: {failed}")
     results = {car.car_id: car.result for car in cars if car.result is not None}
-    result = _summarise(cfg, core, results, time.monotonic() - t0)
+    result = _summarise(cfg, core, results, time.monotonic() - t0, t0_epoch)
     (workdir / "summary.json").write_text(result.to_json())
     # the policy after training on every episode of the run (the car may not have fetched it)
     (workdir / POLICY_FILE).write_bytes(core.weights_message())
@@ -279,7 +287,7 @@ def stop_process(proc: subprocess.Popen) -> int:
     return proc.returncode
 
 
-def _summarise(cfg, core, results, wall_s) -> LoopResult:
+def _summarise(cfg, core, results, wall_s, t0_epoch) -> LoopResult:
     trained = {h["episode_id"]: h for h in core.history}
     rows = []
     for car_id, res in sorted(results.items()):
@@ -290,12 +298,19 @@ def _summarise(cfg, core, results, wall_s) -> LoopResult:
                          "policy_version": t.get("drove_with"),
                          "driving_s": round(ep["driving_s"], 3),
                          "waiting_s": round(ep["policy_wait_s"], 3),
+                         "reset_s": round(ep.get("reset_s", 0.0), 3),
                          "upload_s": _upload_s(res.upload_s.get(ep["episode_id"]),
                                                t.get("train_s")),
                          "train_s": _round(t.get("train_s"))})
     first = next((r for r in rows if r["return"] >= FULL_RETURN), None)
+    stored = trained.get(first["episode_id"], {}) if first else {}
+    idle = sum(max(0.0, r["waiting_s"] - r["reset_s"]) for r in rows)
     return LoopResult(config=asdict(cfg), episodes=rows, wall_s=round(wall_s, 2),
-                      first_full=first, cpu=cpu_info(threads=core.threads))
+                      first_full=first, cpu=cpu_info(threads=core.threads),
+                      car_idle_share=round(idle / (wall_s * max(1, len(results))), 4)
+                      if wall_s > 0 else None,
+                      wall_to_first_full_s=round(stored["train_started"] - t0_epoch, 2)
+                      if "train_started" in stored else None)
 
 
 def _upload_s(ack_s: float | None, train_s: float | None) -> float | None:

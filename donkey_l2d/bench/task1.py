@@ -151,8 +151,8 @@ def run_task1(agents: list[str], tracks: list[str], seeds: int = 3, first_seed: 
 
 def run_cell(key: RunKey, workdir: Path, max_steps: int, budget_min: float | None = None,
              preset: str | None = None, threads: int | None = None, look: str = "room",
-             updates: int | None = None, progress: bool = True, label: str | None = None
-             ) -> tuple[LoopResult, dict]:
+             updates: int | None = None, progress: bool = True, label: str | None = None,
+             device: str | None = None) -> tuple[LoopResult, dict]:
     """One run of the grid: the real loop for one agent, track and seed until its first full
     episode or the budget; (the loop's result, its L2D counts as :func:`seed_summary`)."""
     from tqdm import tqdm
@@ -160,7 +160,7 @@ def run_cell(key: RunKey, workdir: Path, max_steps: int, budget_min: float | Non
     cfg = LoopConfig(agent=key.agent, tracks=(key.track,), episodes=1_000_000,
                      max_steps=max_steps, stop_at_full=True, seed=key.seed, preset=preset,
                      updates=updates, max_wall_s=None if budget_min is None else budget_min * 60,
-                     threads=threads, look=look)
+                     threads=threads, look=look, device=device)
     bar = tqdm(total=max_steps, desc=label or key.name, unit="step", disable=not progress,
                leave=True)
     result = run_loop(cfg, workdir, on_progress=functools.partial(progress_tick, bar))

@@ -160,8 +160,11 @@ class EpisodeManager:
     drives. ``upload_check``: returns True while the finished
     episode is still being handed over (the state is UPLOADING meanwhile; the loop keeps
     running). ``ready_check``: returns False while the policy waits for weights.
+    ``reset_s`` (the sim): after a terminal end the car stands still this long before the next
+    start, as while a person puts a real car back on the track.
     Each ``history`` entry also says how long the car stood waiting before the episode
-    (``policy_wait_s``: weights, uploads, the start button) and how long it drove
+    (``policy_wait_s``: weights, uploads, the start button, the reset pause, of which
+    ``reset_s`` was the pause) and how long it drove
     (``driving_s``), in wall-clock seconds, and why it ended (``end_reason``, an
     :class:`EndReason` value).
     ``on_reset``: called when a new episode begins (sim: reset the world; car: re-zero
@@ -177,7 +180,7 @@ class EpisodeManager:
                  on_end: Callable[[dict], None] | None = None,
                  min_dark_fraction: float = DEFAULT_MIN_DARK_FRACTION,
                  odometry_lost_steps: int = 3, not_moving_steps: int = 60,
-                 on_refuse: Callable[[str], None] | None = None) -> None:
+                 on_refuse: Callable[[str], None] | None = None, reset_s: float = 0.0) -> None:
         if max_steps < 1 or warmup_steps < 0:
             raise ValueError(f"EpisodeManager: need max_steps >= 1 and warmup_steps >= 0, got "
                              f"{max_steps}, {warmup_steps}")
@@ -195,7 +198,10 @@ class EpisodeManager:
         self.min_dark_fraction = min_dark_fraction
         self.guard = MotionGuard(odometry_lost_steps, not_moving_steps)
         self.on_refuse = on_refuse or logger.warning
+        self.reset_s = reset_s
         self.clock = time.monotonic
+        self._reset_until = 0.0
+        self._reset_before = 0.0  #: the pause before the episode under way
         self._t_idle = self._t_start = self._t_drive = self.clock()
         self.episodes_done = 0
         self.history: list[dict] = []
@@ -251,6 +257,9 @@ class EpisodeManager:
     def _maybe_start(self, start: bool) -> bool:
         """True when an episode began in this loop."""
         if self.done:
+            return False
+        if self.clock() < self._reset_until:  # being put back on the track
+            self.state = State.READY
             return False
         if not self.ready_check():
             self.state = State.WAITING_WEIGHTS
@@ -316,8 +325,10 @@ class EpisodeManager:
                    "terminal": reason.terminal, "end_reason": reason.value,
                    "start_redraws": self.start_redraws,
                    "policy_wait_s": self._t_start - self._t_idle,
-                   "driving_s": now - self._t_drive}
+                   "reset_s": self._reset_before, "driving_s": now - self._t_drive}
         self._t_idle = now
+        self._reset_before = self.reset_s if reason.terminal else 0.0
+        self._reset_until = now + self._reset_before
         self.history.append(summary)
         self.episodes_done += 1
         self.state = State.ENDED

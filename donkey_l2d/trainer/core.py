@@ -90,7 +90,7 @@ class TrainerCore:
     def __init__(self, agent: str, data_dir: str | os.PathLike, task: Task | str = "steer",
                  preset: str | None = None, updates: int | None = None, seed: int = 0,
                  limits: Limits | None = None, threads: int | None = None,
-                 car_beside: bool = False) -> None:
+                 car_beside: bool = False, device: str | None = None) -> None:
         #: torch threads for training (:mod:`donkey_l2d.torch_threads`: every core, less one
         #: with ``car_beside``, a car on this machine that drives while this trains); set
         #: here, on the thread that builds the core, which is the thread that trains
@@ -110,6 +110,7 @@ class TrainerCore:
         self.on_progress: Callable[[TrainProgress], None] | None = None
         self.limits = limits or Limits()
         self.preset, self.seed = preset, seed
+        self.device = device  #: auto, cpu or cuda (None: the agent preset's, auto)
         self.history: list[dict] = []  #: one row per episode trained on in this process
         self._new_learner()
         self._resume()
@@ -124,7 +125,7 @@ class TrainerCore:
         if hasattr(self, "learner"):  # freed first: two learners may not fit in the GPU's memory
             del self.learner
         self.learner: Learner = make_learner(self.agent, self.task, preset=self.preset,
-                                             seed=self.seed)
+                                             seed=self.seed, device=self.device)
         self.index: list[str] = []  #: accepted episode ids, in arrival order (the replay index)
         self.tubs: dict[str, str] = {}  #: episode id -> tub folder name
         self.total_steps = 0

@@ -312,6 +312,8 @@ def _parser() -> argparse.ArgumentParser:
                    help="largest episode or weights message accepted (MiB)")
     p.add_argument("--seed", type=int, default=0, help="the learner's random seed (default 0)")
     p.add_argument("--threads", type=int, default=None, metavar="N", help=describe_default())
+    p.add_argument("--device", choices=("auto", "cpu", "cuda"), default="auto",
+                   help="where the learner trains (default auto: CUDA when torch sees a GPU)")
     p.add_argument("--car-beside", action="store_true",
                    help="a car on this machine drives while the trainer trains (the sim car "
                    "with TRAIN_WHILE_DRIVING = True): leave it a core")
@@ -393,7 +395,8 @@ def main(argv: list[str] | None = None) -> int:
         limits = Limits(max_episode_bytes=mib, max_weights_bytes=mib)
         core = TrainerCore(args.agent, args.data_dir, task=args.task, preset=args.preset,
                            updates=args.updates, seed=args.seed, limits=limits,
-                           threads=args.threads, car_beside=args.car_beside)
+                           threads=args.threads, car_beside=args.car_beside,
+                           device=args.device)
         service = TrainerService(core, broker.url if broker else args.broker,
                                  car_id=None if args.all_cars else args.car_id,
                                  username=args.username, password=password,

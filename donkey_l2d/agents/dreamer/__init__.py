@@ -27,11 +27,13 @@ def _policy(ctx: PolicyContext) -> TrainablePolicy:
                          deterministic=ctx.deterministic)
 
 
-def _learner(task=None, preset: str | None = None, seed: int = 0) -> Learner:
+def _learner(task=None, preset: str | None = None, seed: int = 0,
+             device: str | None = None) -> Learner:
     from .config import DreamerConfig
     from .learner import DreamerLearner
 
-    return DreamerLearner(DreamerConfig.preset(preset), task=task, seed=seed)
+    config = DreamerConfig.preset(preset, **({} if device is None else {"device": device}))
+    return DreamerLearner(config, task=task, seed=seed)
 
 
 register_agent(AgentSpec("dreamer", make_policy=_policy, make_learner=_learner,

@@ -39,7 +39,7 @@ from torch import nn
 from ...tasks import Task
 from ..base import Episode, Progress, no_progress
 from ..torch_learner import TorchLearner
-from ..torch_utils import cpu_has_bf16, linear_at, run_convs
+from ..torch_utils import cpu_has_bf16, linear_at, pick_device, run_convs
 from .config import DreamerConfig
 from .networks import VIEW, Decoder, mlp
 from .policy import PREPROCESS, export_weights, policy_modules, zero_state
@@ -47,12 +47,6 @@ from .replay import SequenceReplay
 
 _METRICS = ("losses/image", "losses/reward", "losses/cont", "losses/kl", "losses/model",
             "losses/actor", "losses/value", "train/imag_return", "train/value")
-
-
-def pick_device(name: str) -> torch.device:
-    if name == "cuda" or (name == "auto" and torch.cuda.is_available()):
-        return torch.device("cuda")
-    return torch.device("cpu")
 
 
 class DreamerLearner(TorchLearner[DreamerConfig]):
@@ -108,13 +102,13 @@ class DreamerLearner(TorchLearner[DreamerConfig]):
             return {}
         n = self._updates_wanted(updates)
         length = min(self.config.seq_len, self.replay.steps)
-        sums = torch.zeros(len(_METRICS))
+        sums = torch.zeros(len(_METRICS), device=self.device)  # one sync per call, at the end
         done = 0
         if length >= 2:
             tell = progress or no_progress
             tell(0, n)
             while done < n and not (stop is not None and stop()):
-                sums += self._update(self._batch(length)).cpu()
+                sums += self._update(self._batch(length))
                 done += 1
                 tell(done, n)
             self.value_target.load_state_dict(self.value.state_dict())
@@ -157,19 +151,20 @@ class DreamerLearner(TorchLearner[DreamerConfig]):
         """Filter a batch of sequences: posterior samples, prior and posterior statistics."""
         B, L = b["reward"].shape
         embed = self._encode(b["obs"].reshape(B * L, 1, VIEW, VIEW)).view(B, L, -1)
-        obs = torch.cat([embed, b["speed"].unsqueeze(-1)], -1)
+        pre = self.rssm.posterior_inputs(torch.cat([embed, b["speed"].unsqueeze(-1)], -1))
         h, z, _ = zero_state(self.sizes, B, self.device)  # the car's episode start
-        out: dict[str, list] = {k: [] for k in ("h", "z", "pm", "ps", "qm", "qs")}
+        out: dict[str, list] = {k: [] for k in ("h", "z", "qm", "qs")}
         for t in range(L):
             keep = 1.0 - b["first"][:, t : t + 1]
             h, z = h * keep, z * keep
             h = self.rssm.deter_step(z, b["prev_action"][:, t], h)
-            pm, ps = self.rssm.prior(h)
-            qm, qs = self.rssm.posterior(h, obs[:, t])
+            qm, qs = self.rssm.posterior_from(h, pre[:, t])
             z = qm + qs * self._randn(qm)
-            for k, v in zip(out, (h, z, pm, ps, qm, qs)):
+            for k, v in zip(out, (h, z, qm, qs)):
                 out[k].append(v)
-        return {k: torch.stack(v, 1) for k, v in out.items()}
+        post = {k: torch.stack(v, 1) for k, v in out.items()}
+        post["pm"], post["ps"] = self.rssm.prior(post["h"])  # off the recurrence: all at once
+        return post
 
     def _model_loss(self, b: dict[str, torch.Tensor]) -> tuple[torch.Tensor, dict, torch.Tensor]:
         c = self.config
@@ -200,7 +195,7 @@ class DreamerLearner(TorchLearner[DreamerConfig]):
         (H, N) of ``horizon`` actor steps through the prior."""
         s = self.sizes
         z, h = start[:, : s.stoch], start[:, s.stoch :]
-        feats, rewards, conts = [start], [], []
+        feats = [start]
         for _ in range(self.config.horizon):
             with self._imag_ctx():
                 mean, std = self.actor(feats[-1])
@@ -209,10 +204,11 @@ class DreamerLearner(TorchLearner[DreamerConfig]):
                 pm, ps = self.rssm.prior(h)
             z = pm.float() + ps.float() * self._randn(pm)
             feats.append(torch.cat([z, h], -1))
-            with self._imag_ctx():
-                rewards.append(self.reward(feats[-1]).squeeze(-1).float())
-                conts.append(torch.sigmoid(self.cont(feats[-1]).squeeze(-1).float()))
-        return torch.stack(feats), torch.stack(rewards), torch.stack(conts)
+        states = torch.stack(feats)
+        with self._imag_ctx():  # the heads are off the recurrence: every step at once
+            rewards = self.reward(states[1:]).squeeze(-1).float()
+            conts = torch.sigmoid(self.cont(states[1:]).squeeze(-1).float())
+        return states, rewards, conts
 
     def _behaviour_losses(self, start: torch.Tensor) -> tuple[torch.Tensor, ...]:
         c = self.config

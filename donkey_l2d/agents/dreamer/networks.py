@@ -127,6 +127,21 @@ class RSSM(nn.Module):
         """``obs_embed``: the image embedding with the speed appended, (B, embed + 1)."""
         return gaussian(self.obs_out(torch.cat([h, obs_embed], -1)))
 
+    def posterior_inputs(self, obs_embed: torch.Tensor) -> torch.Tensor:
+        """The observation's half of the posterior's first layer, for every step of a batch
+        of sequences at once: filtering them in training, only the ``h`` half has to wait
+        for the recurrence (one large matrix product instead of one small one a step)."""
+        first = self.obs_out[0]
+        assert isinstance(first, nn.Linear)
+        return F.linear(obs_embed, first.weight[:, self.s.deter :], first.bias)
+
+    def posterior_from(self, h: torch.Tensor, pre: torch.Tensor
+                       ) -> tuple[torch.Tensor, torch.Tensor]:
+        """``posterior(h, obs_embed)`` given ``pre = posterior_inputs(obs_embed)``."""
+        first = self.obs_out[0]
+        assert isinstance(first, nn.Linear)
+        return gaussian(self.obs_out[1:](pre + F.linear(h, first.weight[:, : self.s.deter])))
+
 
 class Actor(nn.Module):
     def __init__(self, s: Sizes, init_std: float = 5.0) -> None:

@@ -121,8 +121,13 @@ class SACConfig(AgentConfig):
     (bf16 where the CPU has AVX512-BF16 or AMX, else fp32). Ours: bf16 convs cut an update by
     about a third on the 2-core AMD EPYC we measured; the encoder's linear head, the SAC
     networks, the losses and the optimiser states stay float32. The car always runs fp32."""
+    device: str = "auto"
+    """"cpu", "cuda" or "auto" (CUDA when torch sees it). The car always runs on the CPU."""
 
     def __post_init__(self) -> None:
+        if self.device not in ("auto", "cpu", "cuda"):
+            raise ValueError(f"SACConfig.device must be 'auto', 'cpu' or 'cuda', got "
+                             f"{self.device!r}")
         if self.encoder_loss not in ("vae", "critic"):
             raise ValueError(f"SACConfig.encoder_loss must be 'vae' or 'critic', got "
                              f"{self.encoder_loss!r}")

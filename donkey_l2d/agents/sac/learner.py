@@ -39,7 +39,7 @@ from torch import nn
 from ...tasks import Preprocess, Task
 from ..base import Episode, Progress, no_progress
 from ..torch_learner import TorchLearner
-from ..torch_utils import cpu_has_bf16, linear_at, run_convs
+from ..torch_utils import cpu_has_bf16, linear_at, pick_device, run_convs
 from .config import SACConfig
 from .networks import CONTROL, HISTORY, Decoder, Encoder, TwinCritic
 from .policy import export_weights, policy_modules
@@ -73,7 +73,8 @@ class SACLearner(TorchLearner[SACConfig]):
 
     def __init__(self, config: SACConfig | None = None, task: Task | str | None = None,
                  seed: int = 0, name: str = "sac") -> None:
-        super().__init__(config or SACConfig(), task, seed, name)
+        c = config or SACConfig()
+        super().__init__(c, task, seed, name, device=pick_device(c.device))
         c = self.config
         self.sizes = c.sizes(self.action_dim)
         self.target_entropy = (-float(self.action_dim) if c.target_entropy is None
@@ -83,9 +84,13 @@ class SACLearner(TorchLearner[SACConfig]):
             torch.manual_seed(seed + 1)
             self.critic = TwinCritic(self.sizes)
             self.decoder = Decoder(c.latent) if c.encoder_loss == "vae" else None
+        for m in (self.encoder, self.actor, self.critic, self.decoder):
+            if m is not None:
+                m.to(self.device)
         self.critic_target = _frozen_copy(self.critic)
         self.encoder_target = _frozen_copy(self.encoder)
-        self.log_alpha = torch.tensor([math.log(c.init_alpha)], requires_grad=True)
+        self.log_alpha = torch.tensor([math.log(c.init_alpha)], requires_grad=True,
+                                      device=self.device)
         shared = [*self.encoder.parameters(), *self.critic.parameters()]
         if self.decoder is not None:
             shared += list(self.decoder.parameters())
@@ -94,7 +99,8 @@ class SACLearner(TorchLearner[SACConfig]):
         self.opt_alpha = _adam([self.log_alpha], c.alpha_lr)
         self._targets = (_tensors(self.critic_target), _tensors(self.critic),
                          _tensors(self.encoder_target), _tensors(self.encoder))
-        self.bf16 = c.conv_precision == "bf16" or (c.conv_precision == "auto" and cpu_has_bf16())
+        self.bf16 = self.device.type == "cpu" and (
+            c.conv_precision == "bf16" or (c.conv_precision == "auto" and cpu_has_bf16()))
         self.pre = Preprocess()
         self.replay = self._new_replay()
 
@@ -118,7 +124,7 @@ class SACLearner(TorchLearner[SACConfig]):
         if self.episodes_added == 0:
             return {}
         n = self._updates_wanted(updates)
-        sums = torch.zeros(len(_METRICS))
+        sums = torch.zeros(len(_METRICS), device=self.device)  # one sync per call, at the end
         done = 0
         if self.replay.transitions > 0:
             tell = progress or no_progress
@@ -145,14 +151,13 @@ class SACLearner(TorchLearner[SACConfig]):
     def _batch(self) -> dict[str, torch.Tensor]:
         r = self.replay
         idx, nxt = r.sample(self.rng, self.config.batch_size)
-        views = torch.from_numpy(r.views[np.concatenate([idx, nxt])]).unsqueeze(1)
-        views = views.float().mul_(1.0 / 255.0)
+        views = torch.from_numpy(r.views[np.concatenate([idx, nxt])]).to(self.device)
+        views = views.unsqueeze(1).float().mul_(1.0 / 255.0)  # uint8 crosses to a GPU
         obs, next_obs = views.chunk(2, dim=0)
-        return {"obs": obs, "next_obs": next_obs, "tail": torch.from_numpy(r.tails[idx]),
-                "next_tail": torch.from_numpy(r.tails[nxt]),
-                "action": torch.from_numpy(r.actions[idx]),
-                "reward": torch.from_numpy(r.rewards[idx]),
-                "done": torch.from_numpy(r.done[idx])}
+        b = {"tail": r.tails[idx], "next_tail": r.tails[nxt], "action": r.actions[idx],
+             "reward": r.rewards[idx], "done": r.done[idx]}
+        return {"obs": obs, "next_obs": next_obs,
+                **{k: torch.from_numpy(v).to(self.device) for k, v in b.items()}}
 
     def _encode(self, encoder: Encoder, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Encoder.forward through :func:`run_convs` (channels-last, bf16 when enabled)."""
@@ -173,7 +178,7 @@ class SACLearner(TorchLearner[SACConfig]):
 
     def _vae_loss(self, decoder: Decoder, obs: torch.Tensor, mean: torch.Tensor,
                   log_var: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        eps = torch.randn(mean.shape, generator=self.gen)
+        eps = torch.randn(mean.shape, generator=self.gen, device=self.device)
         recon = self._decode(decoder, mean + (0.5 * log_var).exp() * eps)
         recon_loss = (recon - obs).pow(2).sum(dim=(1, 2, 3)).mean()
         kl = (-0.5 * (1.0 + log_var - mean.pow(2) - log_var.exp())).sum(1).mean()
@@ -188,7 +193,7 @@ class SACLearner(TorchLearner[SACConfig]):
         q1, q2 = self.critic(torch.cat([feat, b["tail"]], 1), b["action"])
         critic_loss = 0.5 * ((q1 - y).pow(2).mean() + (q2 - y).pow(2).mean())
         loss = critic_loss
-        zero = torch.zeros(())
+        zero = torch.zeros((), device=self.device)
         recon_loss = kl = zero
         if self.decoder is not None:
             recon_loss, kl = self._vae_loss(self.decoder, b["obs"], mean, log_var)

@@ -106,7 +106,7 @@ class Actor(nn.Module):
         """Reparameterised tanh-Gaussian sample and its log-probability (B,) (SAC paper,
         appendix C: the tanh change of variables, in the numerically stable softplus form)."""
         mean, log_std = self(state)
-        eps = torch.randn(mean.shape, generator=generator, dtype=mean.dtype)
+        eps = torch.randn(mean.shape, generator=generator, dtype=mean.dtype, device=mean.device)
         u = mean + log_std.exp() * eps
         log_prob = (-0.5 * eps.pow(2) - log_std - 0.5 * math.log(2 * math.pi)).sum(1)
         # log(1 - tanh(u)^2) = 2 (log 2 - u - softplus(-2u))
