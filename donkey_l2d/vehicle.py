@@ -361,7 +361,9 @@ class _LinkGate:
             what = f"weights newer than v{version}" + (f" of run {run}" if run else "")
         where = f"{self.link.url.host}:{self.link.url.port}"
         state = "connected" if self.link.connected.is_set() else "NOT connected"
-        return f"{what} from the trainer ({state} to {where})"
+        says = self.link.trainer_says
+        return f"{what} from the trainer ({state} to {where})" + (
+            f"; it is {says}" if says else "")
 
     def _give_up(self) -> None:
         if self.link.connected.is_set():

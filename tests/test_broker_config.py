@@ -39,6 +39,7 @@ def test_writes_private_files_and_says_how_to_run_them(tmp_path, capsys):
     acl = (folder / "acl").read_text().splitlines()
     assert {"pattern write l2d/%u/episodes", "pattern write l2d/%u/status",
             "pattern read l2d/%u/episodes/ack", "pattern read l2d/%u/weights",
+            "pattern read l2d/%u/trainer",
             "user trainer", "topic readwrite l2d/#"} <= set(acl)
 
 

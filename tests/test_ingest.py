@@ -208,8 +208,8 @@ def _poison_next_train(core, where):
     """The learner's next ``train`` leaves NaN in a policy tensor or in a loss, once."""
     train = core.learner.train
 
-    def poisoned(updates=None, stop=None):
-        metrics = train(updates, stop)
+    def poisoned(updates=None, stop=None, progress=None):
+        metrics = train(updates, stop, progress)
         if where == "weights":
             core.learner.weights["W"][0, 0] = np.nan
         else:
@@ -274,7 +274,7 @@ def test_an_update_that_raises_is_quarantined_not_a_dead_trainer(tubs, tmp_path)
     core.handle_episode(_msg(tubs[0]), car_id="car1")
     good = core.weights_message()
 
-    def raises(updates=None, stop=None):
+    def raises(updates=None, stop=None, progress=None):
         raise FloatingPointError("overflow in update")
 
     core.learner.train = raises

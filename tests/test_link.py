@@ -273,3 +273,39 @@ def test_embedded_broker_with_users(tmp_path):
     assert run.returncode == 0, err
     trainer.communicate(timeout=60)
     assert trainer.returncode == 0
+
+
+def test_the_car_hears_how_far_the_trainer_is(mosquitto, tmp_path):
+    """While an episode trains, the trainer tells the car every couple of seconds how many of
+    its updates are done and how long the rest will take; the car's waiting line says so."""
+    import threading
+
+    from brokers import Peer
+    from example_episodes import drive_tubs, episode_message
+
+    from donkey_l2d.protocol.messages import Status
+    from donkey_l2d.protocol.topics import trainer_topic
+    from donkey_l2d.trainer.core import TrainerCore
+    from donkey_l2d.trainer.service import TrainerService
+
+    [tub] = drive_tubs(tmp_path / "car", episodes=1)
+    core = TrainerCore("example", tmp_path / "trainer", updates=400)
+    service = TrainerService(core, mosquitto.url, car_id="car1", quiet=True, max_episodes=1)
+    service.PROGRESS_EVERY_S = 0.0  # every update: a fast agent's burst takes milliseconds
+    spec = {"W": ("float32", (2, 102)), "log_std": ("float32", (2,))}
+    link = CarLink(mosquitto.url, "car1", tmp_path / "data", agent="example", spec=spec)
+    assert link.connected.wait(10)
+    worker = threading.Thread(target=service.run, daemon=True)
+    with Peer(mosquitto.url, "watch", [trainer_topic("car1")]) as peer:
+        worker.start()
+        assert service.connected.wait(10)
+        peer.publish(episodes_topic("car1"), episode_message(tub))
+        said = [Status.decode(r.payload) for r in peer.get_n(3, timeout=30)]
+    worker.join(timeout=60)
+    assert all(s.role == "trainer" and s.state == "training" for s in said)
+    assert said[0].detail.startswith("training ") and "/400 updates" in said[0].detail
+    deadline = time.monotonic() + 5
+    while link.trainer_says is None and time.monotonic() < deadline:
+        time.sleep(0.02)
+    link.shutdown()
+    assert link.trainer_says is not None and "/400 updates" in link.trainer_says

@@ -170,6 +170,7 @@ class _Link:
         self.submitted: list[int] = []
         self.rejected_episodes: dict[str, str] = {}
         self.refused: str | None = None
+        self.trainer_says: str | None = None
 
     def submit(self, tub, version) -> str:
         self.submitted.append(version)

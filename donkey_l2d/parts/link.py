@@ -22,7 +22,14 @@ from ..mqtt_client import login_refusal, make_client, parse_broker_url
 from ..protocol.episode_archive import pack_episode
 from ..protocol.framing import Limits, ProtocolError
 from ..protocol.messages import Ack, Status
-from ..protocol.topics import QOS, ack_topic, episodes_topic, status_topic, weights_topic
+from ..protocol.topics import (
+    QOS,
+    ack_topic,
+    episodes_topic,
+    status_topic,
+    trainer_topic,
+    weights_topic,
+)
 from ..protocol.weights import WeightsHeader, unpack_weights
 from ..tubs import episode_id_of, model_of, policy_version_of
 
@@ -70,6 +77,7 @@ class CarLink:
         self.weights_version = -1
         self.weights_run: str | None = None  #: run id of the weights held (None: none yet)
         self.rejected_weights = 0
+        self._trainer_said: tuple[str, float] | None = None  #: (detail, when), paho's thread
         self.rejected_episodes: dict[str, str] = {}  #: episode id -> the trainer's reason
         self._lock = threading.Lock()
         self._pending: dict[str, tuple[Path, int]] = {}  #: episode id -> (tub, policy version)
@@ -160,7 +168,7 @@ class CarLink:
             return
         self.refused = None
         client.subscribe([(weights_topic(self.car_id), QOS),
-                          (ack_topic(self.car_id), QOS)])
+                          (ack_topic(self.car_id), QOS), (trainer_topic(self.car_id), 0)])
         online = Status(role="car", state="online", car_id=self.car_id).encode()
         client.publish(status_topic(self.car_id), online, qos=QOS, retain=True)
         with self._lock:  # whatever was in flight may be lost with the old connection
@@ -184,6 +192,28 @@ class CarLink:
             self._on_ack(bytes(msg.payload))
         elif msg.topic == weights_topic(self.car_id):
             self._on_weights(bytes(msg.payload))
+        elif msg.topic == trainer_topic(self.car_id):
+            self._on_trainer(bytes(msg.payload))
+
+    #: the trainer's word is news for this long (it says how far a burst is every 2 s)
+    TRAINER_NEWS_S = 10.0
+
+    def _on_trainer(self, payload: bytes) -> None:
+        try:
+            status = Status.decode(payload)
+        except ProtocolError as e:
+            logger.warning("ignored a bad trainer status: %s", e.reason)
+            return
+        if status.role == "trainer":
+            self._trainer_said = (status.detail, time.monotonic())
+
+    @property
+    def trainer_says(self) -> str | None:
+        """What the trainer last said it is doing for this car, if it said so lately."""
+        said = self._trainer_said
+        if said is None or time.monotonic() - said[1] > self.TRAINER_NEWS_S:
+            return None
+        return said[0]
 
     def _on_ack(self, payload: bytes) -> None:
         try:

@@ -8,6 +8,8 @@ Topics (publish with ``QOS``; ``<car>`` is a car id, see :func:`check_car_id`)::
     l2d/<car>/weights        trainer -> car   weights frame (b"L2DW"), retained
     l2d/<car>/status         both             Status JSON, retained; the car's last will
                                               is ``Status("car", "offline", car).encode()``
+    l2d/<car>/trainer        trainer -> car   Status JSON "training", its detail the update
+                                              burst's progress (not retained: news only)
 """
 
 from __future__ import annotations
@@ -29,7 +31,7 @@ TOPIC_ROOT = "l2d"
 #: topic levels under ``l2d/<car id>/`` that a car publishes to and subscribes to (what a
 #: broker's ACL lets a car do: broker_config.py)
 CAR_WRITES = ("episodes", "status")
-CAR_READS = ("episodes/ack", "weights")
+CAR_READS = ("episodes/ack", "weights", "trainer")
 _SUFFIXES = (*CAR_WRITES, *CAR_READS)
 EPISODES_WILDCARD = f"{TOPIC_ROOT}/+/episodes"  #: a trainer serving all cars subscribes here
 ACK_WILDCARD = f"{TOPIC_ROOT}/+/episodes/ack"
@@ -57,6 +59,11 @@ def ack_topic(car_id: str) -> str:
 def weights_topic(car_id: str) -> str:
     """Published retained, so a car that connects gets the latest policy at once."""
     return f"{TOPIC_ROOT}/{check_car_id(car_id)}/weights"
+
+
+def trainer_topic(car_id: str) -> str:
+    """What the trainer is doing for this car (QoS 0, not retained: stale progress misleads)."""
+    return f"{TOPIC_ROOT}/{check_car_id(car_id)}/trainer"
 
 
 def status_topic(car_id: str) -> str:

@@ -32,6 +32,7 @@ from ..protocol.topics import (
     car_id_from_topic,
     episodes_topic,
     status_topic,
+    trainer_topic,
     weights_topic,
 )
 from ..torch_threads import describe_default
@@ -173,7 +174,7 @@ class TrainerService:
                 if kind == "hello" or self._car_online(payload):
                     self._publish_weights(car_id, self.core.weights_message())
                 continue
-            with self._progress_bar(car_id):
+            with self._showing_progress(car_id):
                 out = self.core.handle_episode(payload, car_id)
             self.client.publish(ack_topic(car_id), out.ack.encode(), qos=QOS)
             if out.weights is not None:
@@ -183,23 +184,32 @@ class TrainerService:
                 if self.max_episodes and self.episodes_trained >= self.max_episodes:
                     self.stopped.set()
 
+    #: the car hears of a burst's progress at most this often
+    PROGRESS_EVERY_S = 2.0
+
     @contextlib.contextmanager
-    def _progress_bar(self, car_id: str):
-        """A bar on stderr while an episode trains (updates done of due, seconds left), gone
-        once its one-line report is printed; none with ``quiet``."""
-        if self.quiet:
-            yield
-            return
+    def _showing_progress(self, car_id: str):
+        """While an episode trains: the car that sent it hears how far (updates done of due,
+        seconds left) every couple of seconds, and (without ``quiet``) a bar on stderr shows
+        it, gone once the episode's one-line report is printed."""
         from tqdm import tqdm
 
         bar = None
+        told = 0.0
 
         def show(p) -> None:
-            nonlocal bar
-            if bar is None:
-                bar = tqdm(total=p.due, desc=f"[{car_id}] training", unit="update",
-                           leave=False, file=sys.stderr, dynamic_ncols=True)
-            bar.update(p.done - bar.n)
+            nonlocal bar, told
+            if not self.quiet:
+                if bar is None:
+                    bar = tqdm(total=p.due, desc=f"[{car_id}] training", unit="update",
+                               leave=False, file=sys.stderr, dynamic_ncols=True)
+                bar.update(p.done - bar.n)
+            now = time.monotonic()
+            if now - told >= self.PROGRESS_EVERY_S or p.done == p.due:
+                told = now
+                status = Status(role="trainer", state="training", car_id=car_id,
+                                policy_version=self.core.policy_version, detail=p.describe())
+                self.client.publish(trainer_topic(car_id), status.encode(), qos=0)
 
         self.core.on_progress = show
         try:
