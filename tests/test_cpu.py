@@ -58,3 +58,13 @@ def test_benchmarks_record_the_cpu(capsys):
                  "--json"]) == 0
     updates = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert updates["cpu"]["threads"] == 1 and updates["cpu"]["model"]
+    assert updates["device"] == "cpu" and updates["gflop_per_update"] is None  # numpy agent
+
+
+def test_updates_count_their_flops():
+    """A torch learner's update is priced in FLOPs (torch's counter), so a timing can be read
+    against the cores' peak."""
+    from donkey_l2d.bench.agent_speed import bench_updates
+
+    r = bench_updates("sac", updates=2, threads=1)
+    assert r["gflop_per_update"] > 0.1 and r["gflop_per_s"] > 0

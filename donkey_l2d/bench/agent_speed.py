@@ -97,13 +97,29 @@ def bench_updates(agent: str, preset: str | None = None, updates: int = 50,
         learner.train(updates=updates)  # its metrics are read back: the GPU has finished
         s_per_update = (time.perf_counter() - t0) / updates
         car_steps = car.steps() if car else None
+    flops = _flops_per_update(learner)
     per_episode = learner.updates_for(MAX_EPISODE_STEPS)
     return {"bench": "updates", "agent": agent, "preset": preset or "default",
             "updates_timed": updates, "threads": n, "beside_car": beside_car,
             "cpu": cpu_info(threads=n), "device": on, "gpu": gpu_info(on),
             "car_steps_while_timed": car_steps,
             "s_per_update": round(s_per_update, 5), "updates_per_full_episode": per_episode,
+            "gflop_per_update": None if flops is None else round(flops / 1e9, 2),
+            "gflop_per_s": None if flops is None else round(flops / 1e9 / s_per_update, 1),
             "train_s_per_full_episode": round(s_per_update * per_episode, 3)}
+
+
+def _flops_per_update(learner) -> float | None:
+    """The floating-point operations of one update, counted by torch (matrix products and
+    convolutions: what bounds the update; None for a learner without torch)."""
+    if not hasattr(learner, "device"):
+        return None
+    from torch.utils.flop_counter import FlopCounterMode
+
+    counter = FlopCounterMode(display=False)
+    with counter:
+        learner.train(updates=1)
+    return float(counter.get_total_flops())
 
 
 def _sync(device: str) -> None:
