@@ -32,6 +32,7 @@ from .cpu import cpu_info
 from .embedded_broker import EmbeddedBroker
 from .sim.report import plot_trajectories, write_clip
 from .sim.tracks import load_track
+from .tasks import FULL_RETURN
 from .trainer.core import TrainerCore
 from .tubs import read_tub
 
@@ -203,6 +204,10 @@ def write_report(run_dir: Path, car: Path, core: TrainerCore, track_name: str, a
     split = {"training_s": round(sum(e["train_s"] or 0 for e in episodes), 1),
              "driving_min_at_20hz": round(sum(e["steps"] for e in episodes) / CONTROL_HZ / 60, 2),
              "wall_split_s": _wall_split(spans, wall_s)}
+    full = next((s for s in spans if s["return"] >= FULL_RETURN), None)
+    #: when the car finished driving its first full episode (the run goes on to train on it)
+    when: float | None = None if full is None else round(full["drive"][1], 1)
+    split["wall_to_first_full_s"] = when
     if spans:
         plot_wall_clock(spans, run_dir / "wall_clock.png",
                         f"{agent} on Track {track_name}: return vs wall clock")
@@ -218,7 +223,9 @@ def write_report(run_dir: Path, car: Path, core: TrainerCore, track_name: str, a
     summary["run_dir"] = str(run_dir)
     if ff["steps"] is not None:
         echo(f"first full episode after {ff['steps']} driving steps, {ff['episodes']} episodes "
-             f"and {ff['disengagements']} disengagements; {wall_s / 60:.1f} min wall clock")
+             f"and {ff['disengagements']} disengagements" + (
+                 f", driven by {when / 60:.1f} min of wall clock" if when is not None else "")
+             + f"; {wall_s / 60:.1f} min with the training on it")
     else:
         echo(f"stopped ({reason}) without a full episode after {wall_s / 60:.1f} min")
     echo(f"report in {run_dir}:")

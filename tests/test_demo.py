@@ -25,6 +25,8 @@ def test_learning_demo_runs_the_whole_loop_and_writes_the_report(tmp_path, capsy
     assert list((run_dir / "mycar" / "data").glob("episode-*"))
     # the wall clock split three ways adds up to the run's, and says what it ran on
     split = summary["wall_split_s"]
+    if summary["steps_to_first_full"] is not None:  # driven before the run trained on it
+        assert 0 < summary["wall_to_first_full_s"] <= summary["wall_s"]
     assert set(split) == {"driving", "training", "waiting"} and min(split.values()) >= 0
     assert abs(sum(split.values()) - summary["wall_s"]) <= 0.2 + 1e-6 * summary["wall_s"]
     assert split["driving"] > 0 and summary["cpu"]["threads"] >= 1

@@ -22,12 +22,12 @@ CASES = (("dreamer", "cpu", 10), ("dreamer", "paper", 3), ("sac", None, 30))
 
 def bench_gpu(task1_steps: int = 3000, budget_min: float = 10.0, cpu_too: bool = True,
               work: str | Path | None = None, progress: bool = True) -> dict:
-    import torch
+    from ..agents.torch_utils import pick_device
 
-    if not torch.cuda.is_available():
-        build = "a CPU-only build" if torch.version.cuda is None else \
-            f"built for CUDA {torch.version.cuda}, but it finds no GPU or driver"
-        raise ValueError(f"bench gpu: torch {torch.__version__} is {build}; nothing to check")
+    try:
+        pick_device("cuda")
+    except ValueError as e:
+        raise ValueError(f"bench gpu: nothing to check: {e}") from None
     rows = []
     for agent, preset, n in CASES:
         row = {"agent": agent, "preset": preset or "default",
