@@ -60,15 +60,25 @@ def run_demo(agent: str = "dreamer", track: str = "1", out: str | Path = "runs",
     process = ProcessCar(car, ["--model", agent, "--sim", "--track", track,
                                "--broker", broker.url], run_dir / "car.log")
     t0, t0_epoch = time.monotonic(), time.time()
+    tick = _episode_lines(core, t0, echo)
     try:
-        reason = serve(core, broker.url, [process], lambda: stop_reason(cfg, core, t0),
-                       _episode_lines(core, t0, echo))
+        reason = serve(core, broker.url, [process],
+                       lambda: full_driven(core) or stop_reason(cfg, core, t0), tick)
+        tick()  # the episode the run stopped on was trained on after the last tick
     except KeyboardInterrupt:  # Ctrl-C: the car was stopped cleanly; still write the report
         reason = "interrupted (Ctrl-C)"
     finally:
         broker.stop()
     return write_report(run_dir, car, core, track, agent, reason, time.monotonic() - t0, echo,
                         started=t0_epoch)
+
+
+def full_driven(core: TrainerCore) -> str | None:
+    """The demo ends once the car has driven a full episode: the minute of training on it
+    (ended within one update) would only make the person wait."""
+    if any(r["return"] >= FULL_RETURN for r in core.received):
+        return "first full episode"
+    return None
 
 
 def _write_myconfig(car: Path, track: str, seed: int, preset: str | None) -> None:

@@ -114,3 +114,28 @@ def test_the_service_stops_training_when_it_is_told_to_stop(tmp_path):
     assert not core.should_stop()
     service.stopped.set()  # what SIGTERM/SIGINT do
     assert core.should_stop()
+
+
+def test_an_episode_counts_as_driven_before_it_is_trained_on(tubs, tmp_path):
+    """The demo ends once the car has driven a full episode, not a minute of training later:
+    the core lists an accepted episode before its updates start."""
+    from donkey_l2d.demo import full_driven
+
+    core = TrainerCore("example", tmp_path / "data")
+    seen = []
+    train = core.learner.train
+
+    def watching(*args, **kwargs):
+        seen.append((list(core.received), len(core.history)))
+        return train(*args, **kwargs)
+    core.learner.train = watching  # type: ignore[method-assign]
+    out = core.handle_episode(episode_message(tubs[0]), car_id="car1")
+    assert out.ack.status == "stored"
+    [(received, trained)] = seen
+    assert [r["episode_id"] for r in received] == [out.ack.episode_id] and trained == 0
+    assert len(core.history) == 1
+    assert full_driven(core) is None  # a 60-step episode is no full one
+    core.received[-1]["return"] = 1000.0
+    assert full_driven(core) == "first full episode"
+    bad = core.handle_episode(b"garbage", car_id="car1")
+    assert bad.ack.status == "rejected" and len(core.received) == 1  # refused: not driven

@@ -112,6 +112,8 @@ class TrainerCore:
         self.preset, self.seed = preset, seed
         self.device = device  #: auto, cpu or cuda (None: the agent preset's, auto)
         self.history: list[dict] = []  #: one row per episode trained on in this process
+        #: one row per episode accepted, before its training: what the cars have driven
+        self.received: list[dict] = []
         self._new_learner()
         self._resume()
 
@@ -311,6 +313,8 @@ class TrainerCore:
             shutil.rmtree(tub, ignore_errors=True)
             return _rejected(header.episode_id,
                              str(e) if isinstance(e, BadEpisode) else f"unreadable tub: {e}")
+        self.received.append({"episode_id": header.episode_id, "return": ret,
+                              "steps": header.steps})
         t0, started = time.perf_counter(), time.time()
         metrics, weights, broken = self._train()
         train_s = time.perf_counter() - t0
