@@ -105,7 +105,8 @@ def _episode_lines(core: TrainerCore, t0: float, echo):
             if bar is None:
                 burst = p
                 bar = tqdm(total=p.due, desc=f"training on episode {shown + 1}", unit="update",
-                           leave=False, dynamic_ncols=True)
+                           leave=False, dynamic_ncols=True,
+                           disable=None)  # no bar frames in a log file
             bar.update(p.done - bar.n)
         for h in core.history[shown:]:
             shown += 1

@@ -202,7 +202,8 @@ class TrainerService:
             if not self.quiet:
                 if bar is None:
                     bar = tqdm(total=p.due, desc=f"[{car_id}] training", unit="update",
-                               leave=False, file=sys.stderr, dynamic_ncols=True)
+                               leave=False, file=sys.stderr, dynamic_ncols=True,
+                               disable=None)  # no bar frames in a log file
                 bar.update(p.done - bar.n)
             now = time.monotonic()
             if now - told >= self.PROGRESS_EVERY_S or p.done == p.due:
