@@ -257,3 +257,29 @@ def test_fast_decoder_and_channels_last_convs_compute_the_conv_stack():
         torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-5)
     torch.testing.assert_close(enc.head(run_convs(enc.convs, img, bf16=False)), enc(img),
                                rtol=1e-5, atol=1e-6)
+
+
+def test_filtering_a_batch_is_the_step_by_step_filter(episode):
+    """observe() batches the posterior's observation half and the prior off the recurrence:
+    the same states and statistics as the car's filter taken one step at a time."""
+    lr = tiny()
+    lr.add_episode(episode)
+    b = lr._batch(8)
+    lr.gen.manual_seed(11)
+    with torch.no_grad():
+        post = lr.observe(b)
+    lr.gen.manual_seed(11)
+    B, L = b["reward"].shape
+    with torch.no_grad():
+        embed = lr._encode(b["obs"].reshape(B * L, 1, 40, 40)).view(B, L, -1)
+        obs = torch.cat([embed, b["speed"].unsqueeze(-1)], -1)
+        h, z = torch.zeros(B, lr.sizes.deter), torch.zeros(B, lr.sizes.stoch)
+        for t in range(L):
+            keep = 1.0 - b["first"][:, t : t + 1]
+            h = lr.rssm.deter_step(z * keep, b["prev_action"][:, t], h * keep)
+            pm, ps = lr.rssm.prior(h)
+            qm, qs = lr.rssm.posterior(h, obs[:, t])
+            z = qm + qs * lr._randn(qm)
+            for key, want in (("h", h), ("z", z), ("pm", pm), ("ps", ps), ("qm", qm),
+                              ("qs", qs)):
+                torch.testing.assert_close(post[key][:, t], want, rtol=1e-5, atol=1e-6)
