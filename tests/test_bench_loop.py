@@ -46,3 +46,23 @@ def test_reset_pauses_are_not_counted_as_waiting_for_weights(tmp_path):
     assert 0 <= result.car_idle_share == round(idle / result.wall_s, 4) < 1
     summary = json.loads((tmp_path / "summary.json").read_text())
     assert summary["car_idle_share"] == result.car_idle_share and summary["cpu"]["isa"]
+
+
+def test_both_loops_side_by_side(tmp_path):
+    """--modes: each loop on the same seeds, their idle shares and first-full counts in one
+    JSON, medians per loop; an unknown loop is one clear error."""
+    import pytest
+
+    from donkey_l2d.bench.modes import compare_modes
+
+    cfg = LoopConfig(episodes=1_000_000, max_steps=120, episode_steps=150, warmup_steps=2)
+    with pytest.raises(ValueError, match="--modes: sideways"):
+        compare_modes(cfg, ["sideways"], 1, tmp_path)
+    summary = compare_modes(cfg, ["alternating", "train-while-driving"], 2, tmp_path,
+                            log=lambda *a: None)
+    assert set(summary["runs"]) == {"alternating", "train-while-driving"}
+    for rows in summary["runs"].values():
+        assert [r["seed"] for r in rows] == [0, 1]
+        assert all(0 <= r["car_idle_share"] < 1 and r["episodes"] >= 1 for r in rows)
+    assert json.loads((tmp_path / "modes.json").read_text())["median"] == summary["median"]
+    assert summary["meta"]["cpu"]["isa"]

@@ -1,8 +1,8 @@
 """``donkey-l2d bench loop --modes alternating,train-while-driving``: the two loops side by
 side, seed for seed, in wall clock as a person beside the car lives it.
 
-Each run drives sim cars paced as the real one (20 Hz) that stand still ``reset_s`` after
-every disengagement, as while a person puts the car back. Per run: steps and wall clock to
+Give it sim cars paced as the real one (``realtime``: 20 Hz) that stand still ``reset_s``
+after every disengagement, as while a person puts the car back. Per run: steps and wall clock to
 the first full episode and ``car_idle_share`` (the time the car could drive but waits for
 weights, over the wall clock); per mode, their medians over the seeds.
 """
