@@ -26,10 +26,11 @@ from .networks import Sizes
 
 _PRESETS: dict[str, dict] = {
     "paper": {},
-    # cpu, measured on the 2-core EPYC of our CI class (bench updates): the paper preset's
-    # update is ~6 s; depth 16 + embed 256 + 16 x 32 sequences + hidden 200 + 256 imagination
-    # starts + bf16 bring it to ~0.5 s. 0.08 updates per driving step (50..80 per episode)
-    # prices a full 1000-step episode at 80 updates, ~40 s, under its 50 s of driving.
+    # cpu (bench updates, 2 cores): the paper preset's update is ~5-6 s; depth 16 + embed 256
+    # + 16 x 32 sequences + hidden 200 + 256 imagination starts bring it to 0.46 s (an avx2
+    # EPYC, fp32, 2 threads; an avx512_bf16 one with bf16 convs: about the same). 0.08 updates
+    # per driving step (50..80 per episode) prices a full 1000-step episode at 80 updates,
+    # ~37 s, under its 50 s of driving.
     "cpu": {"depth": 16, "embed": 256, "batch_size": 16, "seq_len": 32, "hidden": 200,
             "imag_starts": 256, "train_ratio": 0.08, "min_updates": 50, "max_updates": 80,
             "random_episodes": 3, "actor_init_std": 1.0},

@@ -119,7 +119,7 @@ class SACConfig(AgentConfig):
     conv_precision: str = "auto"
     """Learner convolutions: "fp32", "bf16" (autocast, channels-last activations) or "auto"
     (bf16 where the CPU has AVX512-BF16 or AMX, else fp32). Ours: bf16 convs cut an update by
-    about a third on the 2-core AMD EPYC we measured; the encoder's linear head, the SAC
+    about a third on a 2-core avx512_bf16 AMD EPYC; the encoder's linear head, the SAC
     networks, the losses and the optimiser states stay float32. The car always runs fp32."""
     device: str = "auto"
     """"cpu", "cuda" or "auto" (CUDA when torch sees it). The car always runs on the CPU."""
