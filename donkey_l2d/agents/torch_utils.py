@@ -56,10 +56,12 @@ def rng_from_json(rng, state: dict[str, Any]) -> None:
     rng.bit_generator.state = state
 
 
-def cpu_has_bf16() -> bool:
-    """AVX512-BF16 or AMX that PyTorch may use (``donkey_l2d.cpu``: an ISA cap set to emulate
-    a smaller CPU turns bf16 off too, or an "avx2" timing would still run bf16 kernels)."""
-    return has_bf16()
+def use_bf16(setting: str, device: torch.device) -> bool:
+    """A learner's ``*_precision`` setting ("fp32", "bf16", "auto") on ``device``: bf16 only
+    on the CPU, and with "auto" only where it has AVX512-BF16 or AMX that PyTorch may use
+    (``donkey_l2d.cpu``: an ISA cap set to emulate a smaller CPU turns it off too, or an
+    "avx2" timing would still run bf16 kernels)."""
+    return device.type == "cpu" and (setting == "bf16" or (setting == "auto" and has_bf16()))
 
 
 DEVICES = ("auto", "cpu", "cuda")

@@ -39,7 +39,7 @@ from torch import nn
 from ...tasks import Task
 from ..base import Episode, Progress, no_progress
 from ..torch_learner import TorchLearner
-from ..torch_utils import cpu_has_bf16, linear_at, pick_device, run_convs
+from ..torch_utils import linear_at, pick_device, run_convs, use_bf16
 from .config import DreamerConfig
 from .networks import VIEW, Decoder, mlp
 from .policy import PREPROCESS, export_weights, policy_modules, zero_state
@@ -73,8 +73,8 @@ class DreamerLearner(TorchLearner[DreamerConfig]):
         self.opt_model = self._adam(self.world.parameters(), c.model_lr)
         self.opt_actor = self._adam(self.actor.parameters(), c.actor_lr)
         self.opt_value = self._adam(self.value.parameters(), c.value_lr)
-        self.bf16 = _use_bf16(c.conv_precision, self.device)
-        self.imag_bf16 = _use_bf16(c.imag_precision, self.device)
+        self.bf16 = use_bf16(c.conv_precision, self.device)
+        self.imag_bf16 = use_bf16(c.imag_precision, self.device)
         self.replay = self._new_replay()
 
     def _adam(self, params, lr: float) -> torch.optim.Adam:
@@ -268,10 +268,6 @@ class DreamerLearner(TorchLearner[DreamerConfig]):
                              f"depth {meta['config']['depth']}; this learner has "
                              f"{self.action_dim}, {self.config.depth}: resume it with the same "
                              "task and preset")
-
-
-def _use_bf16(setting: str, device: torch.device) -> bool:
-    return device.type == "cpu" and (setting == "bf16" or (setting == "auto" and cpu_has_bf16()))
 
 
 def gaussian_kl(m1: torch.Tensor, s1: torch.Tensor, m2: torch.Tensor, s2: torch.Tensor

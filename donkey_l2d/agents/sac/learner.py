@@ -39,7 +39,7 @@ from torch import nn
 from ...tasks import Preprocess, Task
 from ..base import Episode, Progress, no_progress
 from ..torch_learner import TorchLearner
-from ..torch_utils import cpu_has_bf16, linear_at, pick_device, run_convs
+from ..torch_utils import linear_at, pick_device, run_convs, use_bf16
 from .config import SACConfig
 from .networks import CONTROL, HISTORY, Decoder, Encoder, TwinCritic
 from .policy import export_weights, policy_modules
@@ -99,8 +99,7 @@ class SACLearner(TorchLearner[SACConfig]):
         self.opt_alpha = _adam([self.log_alpha], c.alpha_lr)
         self._targets = (_tensors(self.critic_target), _tensors(self.critic),
                          _tensors(self.encoder_target), _tensors(self.encoder))
-        self.bf16 = self.device.type == "cpu" and (
-            c.conv_precision == "bf16" or (c.conv_precision == "auto" and cpu_has_bf16()))
+        self.bf16 = use_bf16(c.conv_precision, self.device)
         self.pre = Preprocess()
         self.replay = self._new_replay()
 
