@@ -30,7 +30,7 @@ from .bench.task1 import CONTROL_HZ, first_full, plot_learning_curves
 from .carfolder import create_car
 from .cpu import cpu_info
 from .embedded_broker import EmbeddedBroker
-from .sim.report import plot_trajectories, write_clip
+from .sim.report import plot_trajectories, pyplot, write_clip
 from .sim.tracks import load_track
 from .tasks import FULL_RETURN
 from .trainer.core import TrainerCore
@@ -155,11 +155,7 @@ def _wall_split(spans: list[dict], wall_s: float) -> dict:
 
 def plot_wall_clock(spans: list[dict], path: Path, title: str) -> Path:
     """Return against wall-clock minutes, driving and training shaded (white: waiting)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(8, 4))
     for i, s in enumerate(spans):
         for (a, b), colour, label in ((s["drive"], "tab:green", "driving"),

@@ -13,7 +13,8 @@ import numpy as np
 from .tracks import Track
 
 
-def _pyplot():
+def pyplot():
+    """matplotlib's pyplot on the Agg backend: reports are files, and a car or CI has no screen."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -29,7 +30,7 @@ def plot_trajectories(track: Track, trajectories: Sequence[np.ndarray], path: st
 
     With ``speeds`` the last trajectory is coloured by speed (m/s).
     """
-    plt = _pyplot()
+    plt = pyplot()
     from matplotlib.patches import Patch
 
     fig, ax = plt.subplots(figsize=(6, 6), dpi=110)
