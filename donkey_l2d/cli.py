@@ -8,6 +8,7 @@ import logging
 import sys
 
 from . import broker_config
+from .agents.base import DEVICES
 from .agents.imitation import cli as imitation_cli
 from .sim.tracks import TRACK_NAMES, TrackError
 
@@ -65,7 +66,7 @@ def _add_bench(sub) -> None:
                     help="preset, or several to compare in one run: cpu,paper")
     up.add_argument("--updates", type=int, default=50, help="updates to time (per preset)")
     _threads_arg(up)
-    up.add_argument("--device", choices=("auto", "cpu", "cuda"), default=None,
+    up.add_argument("--device", choices=DEVICES, default=None,
                     help="where the learner trains (default: the preset's, auto: CUDA when "
                     "torch sees a GPU)")
     up.add_argument("--beside-car", action="store_true",

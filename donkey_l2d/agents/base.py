@@ -102,6 +102,9 @@ class Episode:
         return float(self.rewards.sum())
 
 
+#: where a learner may train (``--device``; auto: CUDA when torch sees a GPU)
+DEVICES = ("auto", "cpu", "cuda")
+
 #: ``progress(done, due)``: updates done so far of the ``due`` this ``train`` call runs
 Progress = Callable[[int, int], None]
 

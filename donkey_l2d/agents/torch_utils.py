@@ -16,6 +16,7 @@ import torch
 
 from ..cpu import has_bf16
 from ..tensor_spec import TensorSpec
+from .base import DEVICES
 
 
 def flatten_optimizer(prefix: str, optimizer: torch.optim.Optimizer
@@ -62,9 +63,6 @@ def use_bf16(setting: str, device: torch.device) -> bool:
     (``donkey_l2d.cpu``: an ISA cap set to emulate a smaller CPU turns it off too, or an
     "avx2" timing would still run bf16 kernels)."""
     return device.type == "cpu" and (setting == "bf16" or (setting == "auto" and has_bf16()))
-
-
-DEVICES = ("auto", "cpu", "cuda")
 
 
 def pick_device(name: str) -> torch.device:

@@ -19,6 +19,7 @@ import threading
 import time
 from pathlib import Path
 
+from ..agents.base import DEVICES
 from ..embedded_broker import EmbeddedBroker
 from ..mqtt_client import login_refusal, make_client, parse_broker_url, read_password_file
 from ..protocol.episode_archive import read_episode_header
@@ -323,7 +324,7 @@ def _parser() -> argparse.ArgumentParser:
                    help="largest episode or weights message accepted (MiB)")
     p.add_argument("--seed", type=int, default=0, help="the learner's random seed (default 0)")
     p.add_argument("--threads", type=int, default=None, metavar="N", help=describe_default())
-    p.add_argument("--device", choices=("auto", "cpu", "cuda"), default="auto",
+    p.add_argument("--device", choices=DEVICES, default="auto",
                    help="where the learner trains (default auto: CUDA when torch sees a GPU)")
     p.add_argument("--car-beside", action="store_true",
                    help="a car on this machine drives while the trainer trains (the sim car "

@@ -21,7 +21,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from ..base import AgentConfig
+from ..base import DEVICES, AgentConfig
 from .networks import Sizes
 
 _PRESETS: dict[str, dict] = {
@@ -132,7 +132,7 @@ class DreamerConfig(AgentConfig):
             if getattr(self, name) not in ("auto", "fp32", "bf16"):
                 raise ValueError(f"DreamerConfig.{name} must be 'auto', 'fp32' or 'bf16', "
                                  f"got {getattr(self, name)!r}")
-        if self.device not in ("auto", "cpu", "cuda"):
+        if self.device not in DEVICES:
             raise ValueError(f"DreamerConfig.device must be 'auto', 'cpu' or 'cuda', got "
                              f"{self.device!r}")
         if self.train_ratio is not None and self.train_ratio <= 0:

@@ -20,7 +20,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from ..base import AgentConfig
+from ..base import DEVICES, AgentConfig
 from .networks import Sizes
 
 _PRESETS: dict[str, dict] = {
@@ -125,7 +125,7 @@ class SACConfig(AgentConfig):
     """"cpu", "cuda" or "auto" (CUDA when torch sees it). The car always runs on the CPU."""
 
     def __post_init__(self) -> None:
-        if self.device not in ("auto", "cpu", "cuda"):
+        if self.device not in DEVICES:
             raise ValueError(f"SACConfig.device must be 'auto', 'cpu' or 'cuda', got "
                              f"{self.device!r}")
         if self.encoder_loss not in ("vae", "critic"):
