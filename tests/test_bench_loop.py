@@ -2,6 +2,8 @@
 
 import json
 
+import pytest
+
 from donkey_l2d.bench.loop import LoopConfig, run_loop
 
 
@@ -43,7 +45,10 @@ def test_reset_pauses_are_not_counted_as_waiting_for_weights(tmp_path):
                                for e in after_crash)
     assert result.episodes[0]["reset_s"] == 0.0
     idle = sum(max(0.0, e["waiting_s"] - e["reset_s"]) for e in result.episodes)
-    assert 0 <= result.car_idle_share == round(idle / result.wall_s, 4) < 1
+    # wall_s and each waiting_s are rounded when stored; the reset pauses (0.4 s each) are far
+    # larger than that rounding, so counting them would still fail this
+    assert 0 <= result.car_idle_share < 1
+    assert result.car_idle_share == pytest.approx(idle / result.wall_s, abs=2e-3)
     summary = json.loads((tmp_path / "summary.json").read_text())
     assert summary["car_idle_share"] == result.car_idle_share and summary["cpu"]["isa"]
 
