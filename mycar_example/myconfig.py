@@ -114,7 +114,8 @@ SIM_TRACK = "1"
 # L2D_BROKER_PASSWORD_FILE = ""  # a file whose first line is the password
 # L2D_BROKER_TLS_CA = ""         # CA certificate for mqtts://
 # TRAIN_WHILE_DRIVING = False    # True: drive the next episode with the weights at hand while the
-#                                # trainer trains (swap at the next episode); False: wait for them
+#                                # trainer trains (swap at the next episode; with --continuous the
+#                                # trainer trains between episodes too); False: wait for them
 # L2D_DRIVE_AHEAD = 1            # TRAIN_WHILE_DRIVING: start an episode only while at most this many
 #                                # of this car's episodes await training (more: wait for the trainer)
 # L2D_RESEND_AFTER_S = 30.0      # re-send an episode the trainer has not acked after this long

@@ -71,3 +71,17 @@ def test_both_loops_side_by_side(tmp_path):
         assert all(0 <= r["car_idle_share"] < 1 and r["episodes"] >= 1 for r in rows)
     assert json.loads((tmp_path / "modes.json").read_text())["median"] == summary["median"]
     assert summary["meta"]["cpu"]["isa"]
+
+
+def test_train_while_driving_trains_the_same_schedule_continuously(tmp_path):
+    """The loop's trainer runs the continuous schedule with such cars: every episode acked
+    once its share of updates (the example agent's 10) is trained, never fewer in all."""
+    cfg = LoopConfig(episodes=4, episode_steps=150, warmup_steps=2, train_while_driving=True,
+                     stop_at_full=False)
+    result = run_loop(cfg, tmp_path)
+    state = json.loads((tmp_path / "trainer" / "checkpoint" / "state.json").read_text())
+    assert sorted(state["index"]) == sorted(e["episode_id"] for e in result.episodes)
+    assert state["updates_due"] == 10 * 4 <= state["updates_done"] <= 10 * 4 * 1.25
+    assert all(e["train_s"] is not None for e in result.episodes)
+    versions = [e["policy_version"] for e in result.episodes]
+    assert versions == sorted(versions)

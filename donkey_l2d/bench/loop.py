@@ -99,7 +99,8 @@ def trainer_core(cfg: LoopConfig, workdir: Path) -> TrainerCore:
     # the cars are on this machine: they drive during training only with train-while-driving
     core = TrainerCore(cfg.agent, workdir / "trainer", task=cfg.task, preset=cfg.preset,
                        updates=cfg.updates, seed=cfg.seed, threads=cfg.threads,
-                       car_beside=cfg.train_while_driving, device=cfg.device)
+                       car_beside=cfg.train_while_driving, device=cfg.device,
+                       continuous=cfg.train_while_driving)
     if cfg.init_from is not None and not core.index:
         core.learner.init_from(Path(cfg.init_from))
     return core

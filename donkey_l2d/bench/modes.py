@@ -27,10 +27,10 @@ def compare_modes(cfg: LoopConfig, modes: list[str], seeds: int, out: Path,
         raise ValueError(f"--modes: {', '.join(bad) or '(none)'}: choose from {', '.join(MODES)}")
     if seeds < 1:
         raise ValueError("--seeds must be >= 1")
-    per_mode: dict[str, list[dict]] = {}
-    for mode in modes:
-        rows = per_mode[mode] = []
-        for seed in range(cfg.seed, cfg.seed + seeds):
+    per_mode: dict[str, list[dict]] = {mode: [] for mode in modes}
+    for seed in range(cfg.seed, cfg.seed + seeds):  # seed for seed: a stopped run stays paired
+        for mode in modes:
+            rows = per_mode[mode]
             run = replace(cfg, seed=seed, train_while_driving=mode == MODES[1])
             r = run_loop(run, out / f"{mode}-seed{seed}")
             ff = r.first_full

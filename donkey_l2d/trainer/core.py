@@ -4,6 +4,16 @@ Kept apart from the MQTT service (``trainer/service.py``) so that tests and benc
 it in-process, and so that the one rule that matters is in one place: an episode is either
 fully stored, trained on and checkpointed, or it changed nothing.
 
+Two schedules. Alternating (the default, the paper's): each episode is trained on as it
+arrives, its updates in one burst, then checkpointed, acked and published; the car waits.
+Continuous (``continuous=True``, for cars with ``TRAIN_WHILE_DRIVING``): an episode goes into
+the replay as it arrives and adds its share of the same schedule to the updates owed; the
+trainer works the debt off in chunks of at most ``PUBLISH_EVERY_S`` seconds, publishing weights
+after each (a steady cadence: the car takes the newest at its next episode start), and
+checkpoints and acks an episode once its share is trained. With nothing owed it may train
+ahead, up to ``train_ahead`` of the schedule's total: the updates per driving step never fall
+below the alternating schedule's once the debt is paid, and never exceed it by more than that.
+
 Data dir layout::
 
     <data>/episodes/<tub>/        every accepted episode, as the car recorded it
@@ -76,21 +86,54 @@ class TrainProgress:
 class Outcome:
     """What handling one episode message produced."""
 
-    ack: Ack
+    ack: Ack | None  #: None: stored, acked once its share of the schedule is trained
     weights: bytes | None = None  #: new weights to publish (None: nothing changed)
     episode_return: float | None = None
     steps: int = 0
     train_s: float = 0.0
     metrics: dict = field(default_factory=dict)
+    car_id: str = ""  #: the episode's car (continuous: the chunk's acks go to several cars)
+
+
+@dataclass
+class Owed:
+    """Continuous schedule: an episode in the replay whose share of the updates is not yet
+    trained; acked (and checkpointed) once ``updates_done`` reaches ``due_at``."""
+
+    episode_id: str
+    car_id: str
+    tub: Path
+    ret: float
+    steps: int
+    drove_with: int
+    updates: int  #: its share: the alternating schedule's updates after it
+    due_at: int  #: the run's ``updates_done`` at which that share is trained
+    stored: float = field(default_factory=time.time)  #: epoch s, as the tubs' obs times
+    train_s: float = 0.0  #: seconds of the chunks that trained its share
+
+
+@dataclass
+class Chunk:
+    """What one chunk of continuous training produced."""
+
+    updates: int = 0
+    train_s: float = 0.0
+    weights: bytes | None = None  #: to publish to every car (None: nothing changed)
+    metrics: dict = field(default_factory=dict)
+    outcomes: list[Outcome] = field(default_factory=list)  #: episodes acked (or rejected)
 
 
 class TrainerCore:
     """Owns the learner, the stored episodes and the checkpoint of one training run."""
 
+    #: continuous schedule: the longest chunk of updates between two weight publications
+    PUBLISH_EVERY_S = 10.0
+
     def __init__(self, agent: str, data_dir: str | os.PathLike, task: Task | str = "steer",
                  preset: str | None = None, updates: int | None = None, seed: int = 0,
                  limits: Limits | None = None, threads: int | None = None,
-                 car_beside: bool = False, device: str | None = None) -> None:
+                 car_beside: bool = False, device: str | None = None,
+                 continuous: bool = False, train_ahead: float = 0.25) -> None:
         #: torch threads for training (:mod:`donkey_l2d.torch_threads`: every core, less one
         #: with ``car_beside``, a car on this machine that drives while this trains); set
         #: here, on the thread that builds the core, which is the thread that trains
@@ -111,6 +154,12 @@ class TrainerCore:
         self.limits = limits or Limits()
         self.preset, self.seed = preset, seed
         self.device = device  #: auto, cpu or cuda (None: the agent preset's, auto)
+        if train_ahead < 0:
+            raise ValueError(f"train_ahead must be >= 0 (a share of the schedule), got "
+                             f"{train_ahead}")
+        self.continuous, self.train_ahead = continuous, train_ahead
+        #: the continuous schedule's debt: episodes stored whose updates are not all trained
+        self.owed: list[Owed] = []
         self.history: list[dict] = []  #: one row per episode trained on in this process
         #: one row per episode accepted, before its training: what the cars have driven
         self.received: list[dict] = []
@@ -131,6 +180,8 @@ class TrainerCore:
         self.index: list[str] = []  #: accepted episode ids, in arrival order (the replay index)
         self.tubs: dict[str, str] = {}  #: episode id -> tub folder name
         self.total_steps = 0
+        #: the run's updates: due by the alternating schedule (per episode stored), and done
+        self.updates_due = self.updates_done = 0
 
     def _resume(self) -> None:
         """Load the checkpoint and re-add its episodes (into a fresh :meth:`_new_learner`).
@@ -151,6 +202,8 @@ class TrainerCore:
             # a new run for the cars (weights_message): they would wait for a version above
             # the broken one, and the untrained learner counts from v0 again
             (self.data_dir / "run_id").unlink(missing_ok=True)
+        self.updates_due = int(state.get("updates_due", 0))
+        self.updates_done = int(state.get("updates_done", 0))
         dropped = [eid for eid in state["index"] if not self._readd(eid, state["tubs"][eid])]
         if broken is not None or dropped:
             self.checkpoint()
@@ -198,19 +251,24 @@ class TrainerCore:
         (dest / "quarantine-reason.txt").write_text(reason + "\n")
         logger.warning("episode tub %s quarantined in %s: %s", tub.name, dest, reason)
 
-    def _train(self) -> tuple[dict, bytes | None, str | None]:
+    def _train(self, updates: int | None, stop: Callable[[], bool] | None
+               ) -> tuple[dict, bytes | None, str | None]:
         """(metrics, weights message, None), or (metrics, None, what broke the learner): an
-        update that raised, or what :meth:`_publishable` finds."""
-        self.progress = TrainProgress()
+        update that raised, or what :meth:`_publishable` finds. Counts the updates done."""
+        self.progress = progress = TrainProgress()
         try:
-            metrics = self.learner.train(self.updates, stop=self.should_stop,
-                                         progress=self._tell_progress)
+            metrics = self.learner.train(updates, stop=stop, progress=self._tell_progress)
         except Exception as e:  # a learner bug must not kill the trainer at every resend
             logger.exception("training failed")
             return {}, None, f"training raised {type(e).__name__}: {e}"
         finally:
             self.progress = None
+            self.updates_done += progress.done
         return (metrics, *self._publishable(metrics))
+
+    def _due_for(self, steps: int) -> int:
+        """The alternating schedule's updates after an episode of ``steps`` steps."""
+        return self.updates if self.updates is not None else self.learner.updates_for(steps)
 
     def _tell_progress(self, done: int, due: int) -> None:
         p = self.progress
@@ -249,9 +307,14 @@ class TrainerCore:
         tmp = self.data_dir / f"checkpoint.tmp-{os.getpid()}"
         shutil.rmtree(tmp, ignore_errors=True)
         self.learner.save(tmp / "learner")
-        state = {"agent": self.agent, "task": self.task.name, "index": self.index,
-                 "tubs": self.tubs, "policy_version": self.policy_version,
-                 "total_steps": self.total_steps, "saved_at": time.time()}
+        owed = {o.episode_id for o in self.owed}  # not acked: their cars send them again
+        index = [eid for eid in self.index if eid not in owed]
+        state = {"agent": self.agent, "task": self.task.name, "index": index,
+                 "tubs": {eid: self.tubs[eid] for eid in index},
+                 "policy_version": self.policy_version,
+                 "total_steps": self.total_steps - sum(o.steps for o in self.owed),
+                 "updates_due": self.updates_due - sum(o.updates for o in self.owed),
+                 "updates_done": self.updates_done, "saved_at": time.time()}
         (tmp / "state.json").write_text(json.dumps(state))
         old = self.data_dir / f"checkpoint.old-{os.getpid()}"
         if self.checkpoint_dir.exists():
@@ -290,13 +353,41 @@ class TrainerCore:
 
     def handle_episode(self, message: bytes, car_id: str | None = None) -> Outcome:
         """Verify, store, train, checkpoint; or reject/ignore with a reason, changing nothing.
-        ``car_id``: the car of the topic it came on; the header must name the same car."""
+        ``car_id``: the car of the topic it came on; the header must name the same car.
+        Continuous: stored and owed, not trained here (the ack comes from :meth:`train_chunk`)."""
+        accepted = self._accept(message, car_id)
+        if isinstance(accepted, Outcome):
+            return accepted
+        header, tub, ret = accepted
+        self.received.append({"episode_id": header.episode_id, "return": ret,
+                              "steps": header.steps})
+        due = self._due_for(header.steps)
+        self.updates_due += due
+        if self.continuous:
+            self.owed.append(Owed(header.episode_id, header.car_id, tub, ret, header.steps,
+                                  header.policy_version, due, due_at=self.updates_due))
+            return Outcome(None, episode_return=ret, steps=header.steps)
+        t0, started = time.perf_counter(), time.time()
+        metrics, weights, broken = self._train(self.updates, self.should_stop)
+        train_s = time.perf_counter() - t0
+        if broken is not None:
+            return self._roll_back(header.episode_id, tub, f"training diverged: {broken}")
+        self.checkpoint()
+        self._record(header.episode_id, header.car_id, ret, header.steps, train_s, started,
+                     header.policy_version)
+        return Outcome(Ack(header.episode_id, "stored"), weights=weights,
+                       episode_return=ret, steps=header.steps, train_s=train_s, metrics=metrics)
+
+    def _accept(self, message: bytes, car_id: str | None):
+        """(header, tub, return) of an episode now stored and in the replay, or the Outcome
+        of one refused (a reason) or already here (duplicate; an owed one gets its ack later)."""
         try:
             header = read_episode_header(message, self.limits, expected_car_id=car_id)
         except ProtocolError as e:
             return _rejected("", e.reason)
         if header.episode_id in self.tubs:
-            return Outcome(Ack(header.episode_id, "duplicate"))
+            owed = any(o.episode_id == header.episode_id for o in self.owed)
+            return Outcome(None if owed else Ack(header.episode_id, "duplicate"))
         if header.agent != self.agent:
             return _rejected(header.episode_id, f"driven by agent {header.agent!r}, this "
                              f"trainer trains {self.agent!r}")
@@ -313,21 +404,88 @@ class TrainerCore:
             shutil.rmtree(tub, ignore_errors=True)
             return _rejected(header.episode_id,
                              str(e) if isinstance(e, BadEpisode) else f"unreadable tub: {e}")
-        self.received.append({"episode_id": header.episode_id, "return": ret,
-                              "steps": header.steps})
-        t0, started = time.perf_counter(), time.time()
-        metrics, weights, broken = self._train()
-        train_s = time.perf_counter() - t0
-        if broken is not None:
-            return self._roll_back(header.episode_id, tub, f"training diverged: {broken}")
-        self.checkpoint()
-        self.history.append({"episode_id": header.episode_id, "car_id": header.car_id,
-                             "return": ret, "steps": header.steps, "train_s": train_s,
+        return header, tub, ret
+
+    def _record(self, episode_id: str, car_id: str, ret: float, steps: int, train_s: float,
+                started: float, drove_with: int) -> None:
+        self.history.append({"episode_id": episode_id, "car_id": car_id, "return": ret,
+                             "steps": steps, "train_s": train_s,
                              "train_started": started,  # epoch s, as the tubs' obs times
-                             "drove_with": header.policy_version,
-                             "policy_version": self.policy_version})
-        return Outcome(Ack(header.episode_id, "stored"), weights=weights,
-                       episode_return=ret, steps=header.steps, train_s=train_s, metrics=metrics)
+                             "drove_with": drove_with, "policy_version": self.policy_version})
+
+    # --- the continuous schedule ---------------------------------------------------------------
+    def wants_training(self) -> bool:
+        """Continuous: updates are owed, or it may train ahead of the schedule."""
+        return self.continuous and bool(self.index) and (
+            bool(self.owed) or self.updates_done < self._ahead_cap())
+
+    def _ahead_cap(self) -> int:
+        return math.floor(self.updates_due * (1 + self.train_ahead))
+
+    def train_chunk(self, max_s: float | None = None) -> Chunk:
+        """Train towards the oldest owed episode's share (or ahead, up to the cap) for at most
+        ``max_s`` seconds (``PUBLISH_EVERY_S``); then ack and checkpoint what is paid, and
+        return the weights to publish. Training that breaks the learner rolls back to the last
+        checkpoint and rejects every owed episode (each was in the replay it broke on)."""
+        target = (self.owed[0].due_at if self.owed else self._ahead_cap()) - self.updates_done
+        chunk = Chunk()
+        if target > 0:
+            limit = self.PUBLISH_EVERY_S if max_s is None else max_s
+            t0, before = time.perf_counter(), self.updates_done
+
+            def stop() -> bool:  # after one update at least: no version without a change
+                if self.should_stop is not None and self.should_stop():
+                    return True
+                p = self.progress
+                return p is not None and p.done > 0 and time.perf_counter() - t0 >= limit
+
+            chunk.metrics, weights, broken = self._train(target, stop)
+            chunk.updates, chunk.train_s = self.updates_done - before, time.perf_counter() - t0
+            if broken is not None:
+                chunk.outcomes = self._roll_back_owed(f"training diverged: {broken}")
+                return chunk
+            chunk.weights = weights if chunk.updates else None
+            self._share_time(before, chunk)
+        self._ack_paid(chunk)
+        return chunk
+
+    def _ack_paid(self, chunk: Chunk) -> None:
+        """Checkpoint and ack the owed episodes whose share is trained (a run trained ahead
+        may have paid a new one before it came)."""
+        paid = [o for o in self.owed if o.due_at <= self.updates_done]
+        if not paid:
+            return
+        self.owed = self.owed[len(paid):]
+        self.checkpoint()
+        for o in paid:
+            self._record(o.episode_id, o.car_id, o.ret, o.steps, o.train_s, o.stored,
+                         o.drove_with)
+            chunk.outcomes.append(Outcome(Ack(o.episode_id, "stored"), episode_return=o.ret,
+                                          steps=o.steps, train_s=o.train_s,
+                                          metrics=chunk.metrics, car_id=o.car_id))
+
+    def _share_time(self, before: int, chunk: Chunk) -> None:
+        """Each owed episode's ``train_s``: the chunk's seconds pro rata its updates that fell
+        in that episode's share."""
+        for o in self.owed:
+            start = o.due_at - o.updates
+            paid = max(0, min(o.due_at, self.updates_done) - max(start, before))
+            if chunk.updates:
+                o.train_s += chunk.train_s * paid / chunk.updates
+
+    def _roll_back_owed(self, reason: str) -> list[Outcome]:
+        """Continuous: the owed episodes were all in the replay the learner broke on; each is
+        quarantined and rejected, and the learner goes back to the last checkpoint (which
+        holds none of them)."""
+        owed, self.owed = self.owed, []
+        for o in owed:
+            self._quarantine(o.tub, f"{reason} (with {len(owed)} episode(s) not yet trained)")
+        self._new_learner()
+        self._resume()
+        outcomes = [_rejected(o.episode_id, reason) for o in owed]
+        for out, o in zip(outcomes, owed):
+            out.car_id = o.car_id
+        return outcomes
 
     def _roll_back(self, episode_id: str, tub: Path, reason: str) -> Outcome:
         """Training on this episode broke the learner: quarantine the episode and go back to

@@ -3,7 +3,8 @@
 Network thread (paho's loop) -> bounded queue -> the thread that called ``run()`` (the main
 thread of ``donkey-l2d-trainer``) verifies, stores and trains (``TrainerCore``) -> acks and
 retained weights back on the car's topics. Training never runs inside a paho callback, so the
-connection stays alive during long updates.
+connection stays alive during long updates. With ``--continuous`` the worker trains in chunks
+between messages, publishing weights after each (``TrainerCore``'s continuous schedule).
 """
 
 from __future__ import annotations
@@ -69,6 +70,7 @@ class TrainerService:
         self.refused: str | None = None  #: the broker's refusal of our login, one line
         self._answered = threading.Event()  #: connected, or the login refused
         self.episodes_trained = 0
+        self.cars: set[str] = {car_id} if car_id else set()  #: cars heard from: they get weights
         self.tb = None
         url = parse_broker_url(broker_url)
         self.client = make_client(url, client_id=f"l2d-trainer-{car_id or 'all'}",
@@ -166,33 +168,59 @@ class TrainerService:
     # --- worker ------------------------------------------------------------------------------
     def _work(self) -> None:
         while not self.stopped.is_set():
-            try:
-                kind, car_id, payload = self.inbox.get(timeout=0.2)
+            train = self.core.wants_training()
+            try:  # owed updates: take what waits, else train a chunk; nothing owed: wait
+                item = self.inbox.get_nowait() if train else self.inbox.get(timeout=0.2)
             except queue.Empty:
+                if train:
+                    self._train_chunk()
                 continue
-            self._dequeued(kind, payload)
-            if kind != "episode":  # a car came online (or we did): it needs weights to drive
-                if kind == "hello" or self._car_online(payload):
-                    self._publish_weights(car_id, self.core.weights_message())
-                continue
-            with self._showing_progress(car_id):
-                out = self.core.handle_episode(payload, car_id)
-            self.client.publish(ack_topic(car_id), out.ack.encode(), qos=QOS)
-            if out.weights is not None:
-                self._publish_weights(car_id, out.weights)
-                self.episodes_trained += 1
-                self._report(car_id, out)
-                if self.max_episodes and self.episodes_trained >= self.max_episodes:
-                    self.stopped.set()
+            self._dequeued(item[0], item[2])
+            self._handle(*item)
+
+    def _handle(self, kind: str, car_id: str, payload: bytes) -> None:
+        self.cars.add(car_id)
+        if kind != "episode":  # a car came online (or we did): it needs weights to drive
+            if kind == "hello" or self._car_online(payload):
+                self._publish_weights(car_id, self.core.weights_message())
+            return
+        with self._showing_progress([car_id]):
+            out = self.core.handle_episode(payload, car_id)
+        self._answer(car_id, out)
+        if out.weights is not None:
+            self._publish_weights(car_id, out.weights)
+
+    def _answer(self, car_id: str, out) -> None:
+        """Ack an episode (none yet for one the continuous schedule owes) and report it."""
+        if out.ack is None:
+            return
+        self.client.publish(ack_topic(car_id), out.ack.encode(), qos=QOS)
+        if out.ack.status == "stored" and (out.weights is not None or self.core.continuous):
+            self.episodes_trained += 1
+            self._report(car_id, out)
+            if self.max_episodes and self.episodes_trained >= self.max_episodes:
+                self.stopped.set()
+
+    def _train_chunk(self) -> None:
+        """Continuous: one chunk of updates; its weights go to every car heard from, and the
+        episodes it paid for are acked to their cars."""
+        with self._showing_progress(sorted(self.cars)):
+            chunk = self.core.train_chunk()
+        if chunk.weights is not None:
+            for car_id in sorted(self.cars):
+                self._publish_weights(car_id, chunk.weights)
+        for out in chunk.outcomes:
+            self._answer(out.car_id, out)
 
     #: the car hears of a burst's progress at most this often
     PROGRESS_EVERY_S = 2.0
 
     @contextlib.contextmanager
-    def _showing_progress(self, car_id: str):
-        """While an episode trains: the car that sent it hears how far (updates done of due,
-        seconds left) every couple of seconds, and (without ``quiet``) a bar on stderr shows
-        it, gone once the episode's one-line report is printed."""
+    def _showing_progress(self, cars: list[str]):
+        """While an episode (a chunk: continuous) trains: the ``cars`` waiting for it hear how
+        far (updates done of due, seconds left) every couple of seconds, and (without
+        ``quiet``) a bar on stderr shows it, gone once the episode's one-line report is
+        printed."""
         from tqdm import tqdm
 
         bar = None
@@ -202,16 +230,18 @@ class TrainerService:
             nonlocal bar, told
             if not self.quiet:
                 if bar is None:
-                    bar = tqdm(total=p.due, desc=f"[{car_id}] training", unit="update",
+                    bar = tqdm(total=p.due, desc=f"[{','.join(cars)}] training", unit="update",
                                leave=False, file=sys.stderr, dynamic_ncols=True,
                                disable=None)  # no bar frames in a log file
                 bar.update(p.done - bar.n)
             now = time.monotonic()
             if now - told >= self.PROGRESS_EVERY_S or p.done == p.due:
                 told = now
-                status = Status(role="trainer", state="training", car_id=car_id,
-                                policy_version=self.core.policy_version, detail=p.describe())
-                self.client.publish(trainer_topic(car_id), status.encode(), qos=0)
+                for car_id in cars:
+                    status = Status(role="trainer", state="training", car_id=car_id,
+                                    policy_version=self.core.policy_version,
+                                    detail=p.describe())
+                    self.client.publish(trainer_topic(car_id), status.encode(), qos=0)
 
         self.core.on_progress = show
         try:
@@ -326,6 +356,14 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--threads", type=int, default=None, metavar="N", help=describe_default())
     p.add_argument("--device", choices=DEVICES, default="auto",
                    help="where the learner trains (default auto: CUDA when torch sees a GPU)")
+    p.add_argument("--continuous", action="store_true",
+                   help="train continuously, publishing weights every "
+                   f"{TrainerCore.PUBLISH_EVERY_S:.0f} s, and ack each episode once its share "
+                   "of the schedule is trained: for cars with TRAIN_WHILE_DRIVING = True "
+                   "(default: train after each episode, the car waiting)")
+    p.add_argument("--train-ahead", type=float, default=0.25, metavar="SHARE",
+                   help="--continuous: with no updates owed, train up to this share more "
+                   "than the schedule's updates (default 0.25)")
     p.add_argument("--car-beside", action="store_true",
                    help="a car on this machine drives while the trainer trains (the sim car "
                    "with TRAIN_WHILE_DRIVING = True): leave it a core")
@@ -395,6 +433,9 @@ def main(argv: list[str] | None = None) -> int:
     try:
         _check_agent(args.agent)
         _check_data_dir(args.data_dir)
+        if args.train_ahead < 0:
+            raise ValueError(f"--train-ahead {args.train_ahead}: must be >= 0 (a share of the "
+                             "schedule's updates, e.g. 0.25)")
         password = None
         if args.password_file:
             password = read_password_file(args.password_file, "--password-file")
@@ -408,7 +449,8 @@ def main(argv: list[str] | None = None) -> int:
         core = TrainerCore(args.agent, args.data_dir, task=args.task, preset=args.preset,
                            updates=args.updates, seed=args.seed, limits=limits,
                            threads=args.threads, car_beside=args.car_beside,
-                           device=args.device)
+                           device=args.device, continuous=args.continuous,
+                           train_ahead=args.train_ahead)
         service = TrainerService(core, broker.url if broker else args.broker,
                                  car_id=None if args.all_cars else args.car_id,
                                  username=args.username, password=password,
