@@ -584,6 +584,7 @@ def _cmd_loop(args) -> int:
 
 def _cmd_learn(args) -> int:
     from .bench.learn import bench_learn
+    from .bench.task1 import stuck_text
 
     if args.seeds < 1 or args.max_steps < 1:
         raise ValueError("--seeds and --max-steps must be >= 1")
@@ -600,7 +601,7 @@ def _cmd_learn(args) -> int:
               f"{s['episodes_to_first_full']} episodes, {s['disengagements_to_first_full']} "
               "disengagements" if got is not None else
               f"no full episode in {s['driving_steps']} driving steps") +
-              f"; wall {s['wall_s']} s {s['wall_split_s']}")
+              f"; wall {s['wall_s']} s {s['wall_split_s']}" + stuck_text(s))
     print(f"results: {result['out']}/learn.json, {result['out']}/learning_curve.png")
     return 0
 

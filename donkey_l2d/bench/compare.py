@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 
 from ..tasks import FULL_RETURN
-from . import paper, task1, task2, task3
+from . import paper, stuck, task1, task2, task3
 from .meta import run_origins
 from .suite import L2D_TRACKS
 
@@ -230,6 +230,45 @@ def shape_rows(shapes: dict[str, dict]) -> list[dict]:
                              for c in seeds)
             looks[label] = f"{med} ({each})"
         rows.append({"agent": agent, "track": track, "looks": looks})
+    return rows
+
+
+def _stuck_of(runs: list[dict]) -> dict:
+    """Per (agent, track): per seed, (longest stuck streak, median share of steps with the
+    steering at its bound); runs from before ends were recorded are left out."""
+    cells: dict = {}
+    for run in runs:
+        st = run["result"].get("stuck")
+        if st:
+            cells.setdefault((run["agent"], run["track"]), []).append(
+                (run["seed"], st["longest_streak"], st["median_saturated_steering"]))
+    return {key: sorted(seeds) for key, seeds in cells.items()}
+
+
+def _stuck_text(streaks: list[int], saturated: list[float | None]) -> str:
+    sat = [x for x in saturated if x is not None]
+    bound = f"; steering at its bound {100 * float(np.median(sat)):.0f}%" if sat else ""
+    return f"max {max(streaks)} ({', '.join(map(str, streaks))}){bound}"
+
+
+def stuck_rows(stucks: dict[str, dict]) -> list[dict]:
+    """Per agent and track: the real car's Dreamer runs (its logs) and each look's seeds, as
+    the longest streak of episodes ending at the same spot (max, then each run) and the
+    median episode's share of steps with the steering at its bound."""
+    real = stuck.real_stuck()
+    keys = sorted({k for s in stucks.values() for k in s} | {("dreamer", t) for t in real})
+    rows = []
+    for agent, track in keys:
+        runs = real.get(track, []) if agent == "dreamer" else []
+        row = {"agent": agent, "track": track,
+               REAL: _stuck_text([r["longest_streak"] for r in runs],
+                                 [r["median_saturated_steering"] for r in runs])
+               if runs else "-", "looks": {}}
+        for label, cells in stucks.items():
+            seeds = cells.get((agent, track))
+            row["looks"][label] = "-" if not seeds else _stuck_text(
+                [s[1] for s in seeds], [s[2] for s in seeds])
+        rows.append(row)
     return rows
 
 
@@ -482,6 +521,8 @@ def compare(folders: dict[str, Path]) -> dict:
                for label, folder in folders.items()}
     return {"sources": sources, "seeds": seeds, "task1": task1_rows(sums["task1"], seeds),
             "checks": checks(views), "shape": shape_rows(shapes),
+            "stuck": stuck_rows({label: _stuck_of(_task1_runs(folder))
+                                 for label, folder in folders.items()}),
             "task2": task2_rows(sums["task2"], seeds),
             "task3": task3_rows(sums["task3"])}
 
@@ -535,6 +576,16 @@ def _task1_md(result: dict, labels: list[str]) -> list[str]:
               "car). The real car's logs are not in the facts beyond their first 5 episodes; "
               "the facts say its episodes grow longer over many episodes before the first "
               "full one.", "", *_table(labels_head, shape)]
+    stuck_md = [[r["agent"], f"T{r['track']}", r[REAL], *(r["looks"][lb] for lb in labels)]
+                for r in result["stuck"]]
+    lines += ["### stuck runs: episodes in a row ending at the same spot", "",
+              "Per run, the longest streak of consecutive disengagements ending within "
+              f"{stuck.STEPS_APART} steps and {stuck.METRES_APART} m of each other "
+              "(`bench/stuck.py`); max over the runs, then each run; and the median episode's "
+              f"share of steps with the steering at its bound (|a| > {stuck.SATURATED}). "
+              "The real car: its Dreamer runs (the authors' logs), which steered at full lock "
+              "on about half the steps of every episode, full ones too.", "",
+              *_table(["agent", "track", "real car", *labels], stuck_md)]
     if result.get("figure"):
         lines += [f"![episode lengths vs driving steps, every run]({result['figure']})", ""]
     return lines

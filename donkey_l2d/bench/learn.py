@@ -5,7 +5,9 @@ into a folder of its own: per seed the real loop (embedded broker, trainer, one 
 the donkeycar Vehicle, tubs over MQTT) until the first 1000-return episode or the step budget,
 with the L2D metrics as L2D_FACTS defines them: the driving steps, episodes and
 disengagements of all episodes BEFORE the first full one (warm-up steps not counted; random
-seed episodes counted), the return curve, and where the wall-clock time went.
+seed episodes counted), the return curve, where the wall-clock time went, and whether the run
+got stuck (``bench/stuck.py``: the longest streak of episodes ending at the same spot, the
+share of actions at their bound per episode).
 """
 
 from __future__ import annotations
@@ -18,7 +20,7 @@ import numpy as np
 
 from .meta import run_meta
 from .suite import RunKey
-from .task1 import plot_learning_curves, run_cell
+from .task1 import plot_learning_curves, run_cell, stuck_streak
 
 
 def bench_learn(agent: str, track: str = "1", seeds: int = 3, max_steps: int = 10_000,
@@ -39,6 +41,7 @@ def bench_learn(agent: str, track: str = "1", seeds: int = 3, max_steps: int = 1
         "steps_to_first_full": steps,
         "episodes_to_first_full": [s["episodes_to_first_full"] for s in per_seed],
         "disengagements_to_first_full": [s["disengagements_to_first_full"] for s in per_seed],
+        "longest_stuck_streak": [stuck_streak(s) for s in per_seed],
         "median_steps_to_first_full": float(np.median(reached)) if len(reached) == seeds
         else None,
         "per_seed": per_seed, "out": str(out), "meta": run_meta(),

@@ -28,7 +28,9 @@ from ..embedded_broker import EmbeddedBroker
 from ..tasks import FULL_RETURN, MAX_EPISODE_STEPS
 from ..trainer.core import TrainerCore
 from ..trainer.service import TrainerService
+from ..tubs import read_tub
 from ..vehicle import DriveResult, drive
+from .stuck import tub_end
 
 #: the run's final policy, in the weights wire format (``manage.py drive --model <file>``)
 POLICY_FILE = "policy.l2dw"
@@ -288,12 +290,23 @@ def stop_process(proc: subprocess.Popen) -> int:
     return proc.returncode
 
 
+def _ends(res, task) -> dict[str, dict]:
+    """episode id -> its end (``bench.stuck``) from the car's tubs."""
+    ends = {}
+    for tub in res.tubs:
+        records, meta = read_tub(tub)
+        ends[meta.get("episode_id", Path(tub).name)] = tub_end(records, task)
+    return ends
+
+
 def _summarise(cfg, core, results, wall_s, t0_epoch) -> LoopResult:
     trained = {h["episode_id"]: h for h in core.history}
     rows = []
     for car_id, res in sorted(results.items()):
+        ends = _ends(res, core.task)
         for ep in res.episodes:
             t = trained.get(ep["episode_id"], {})
+            end = ends.get(ep["episode_id"], {})
             rows.append({"car_id": car_id, "episode_id": ep["episode_id"], "steps": ep["steps"],
                          "return": ep["return"], "terminal": ep["terminal"],
                          "policy_version": t.get("drove_with"),
@@ -302,7 +315,10 @@ def _summarise(cfg, core, results, wall_s, t0_epoch) -> LoopResult:
                          "reset_s": round(ep.get("reset_s", 0.0), 3),
                          "upload_s": _upload_s(res.upload_s.get(ep["episode_id"]),
                                                t.get("train_s")),
-                         "train_s": _round(t.get("train_s"))})
+                         "train_s": _round(t.get("train_s")),
+                         "end_xy": end.get("end_xy"),
+                         "saturated_steering": end.get("saturated_steering"),
+                         "saturated_speed": end.get("saturated_speed")})
     first = next((r for r in rows if r["return"] >= FULL_RETURN), None)
     stored = trained.get(first["episode_id"], {}) if first else {}
     idle = sum(max(0.0, r["waiting_s"] - r["reset_s"]) for r in rows)

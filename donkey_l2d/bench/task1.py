@@ -29,6 +29,7 @@ from ..sim.world import LOOKS
 from ..tasks import FULL_RETURN
 from .loop import POLICY_FILE, LoopConfig, LoopResult, run_loop
 from .meta import run_meta, write_json
+from .stuck import run_stuck
 from .suite import RunKey, check_tracks, grid, pending
 
 TASK = "task1"
@@ -57,7 +58,23 @@ def seed_summary(seed: int, result: LoopResult) -> dict:
             "steps_to_first_full": ff["steps"], "episodes_to_first_full": ff["episodes"],
             "disengagements_to_first_full": ff["disengagements"],
             "returns": [e["return"] for e in eps], "cumulative_steps": cum,
-            "wall_s": result.wall_s, "wall_split_s": split}
+            "wall_s": result.wall_s, "wall_split_s": split,
+            "stuck": run_stuck(eps) if all(e.get("end_xy") for e in eps) else None}
+
+
+def stuck_streak(summary: dict) -> int | None:
+    """A run summary's longest stuck streak (None: a run from before ends were recorded)."""
+    return None if not summary.get("stuck") else summary["stuck"]["longest_streak"]
+
+
+def stuck_text(summary: dict) -> str:
+    """The stuck numbers for a run's one-line report ("" for a run without them)."""
+    st = summary.get("stuck")
+    if not st:
+        return ""
+    sat = st["median_saturated_steering"]
+    return (f"; longest stuck streak {st['longest_streak']} episodes, steering at its bound "
+            f"on {100 * (sat or 0):.0f}% of steps (median episode)")
 
 
 def seed_curve(summary: dict, at_steps: np.ndarray) -> np.ndarray:
@@ -145,7 +162,7 @@ def run_task1(agents: list[str], tracks: list[str], seeds: int = 3, first_seed: 
             f"first full episode after {got} steps ({summary['episodes_to_first_full']} "
             f"episodes, {summary['disengagements_to_first_full']} disengagements)"
             if got is not None else f"no full episode in {summary['driving_steps']} steps")
-            + f"; {summary['wall_s']:.0f} s")
+            + f"; {summary['wall_s']:.0f} s" + stuck_text(summary))
     return aggregate(out)
 
 
@@ -198,7 +215,8 @@ def aggregate(out: str | Path) -> dict:
         cell = cells.setdefault(f"{r['agent']}/track{r['track']}",
                                 {"agent": r["agent"], "track": r["track"], "seeds": [],
                                  "steps": [], "episodes": [], "disengagements": [],
-                                 "max_steps": [], "minutes": [], "driven": []})
+                                 "max_steps": [], "minutes": [], "driven": [],
+                                 "stuck": []})
         res = r["result"]
         cell["seeds"].append(r["seed"])
         cell["steps"].append(res["steps_to_first_full"])
@@ -206,6 +224,7 @@ def aggregate(out: str | Path) -> dict:
         cell["disengagements"].append(res["disengagements_to_first_full"])
         cell["max_steps"].append(r["max_steps"])
         cell["driven"].append(res["driving_steps"])
+        cell["stuck"].append(stuck_streak(res))
         cell["minutes"].append(None if res["steps_to_first_full"] is None
                                else round(res["steps_to_first_full"] / CONTROL_HZ / 60, 2))
     table = []
@@ -215,7 +234,8 @@ def aggregate(out: str | Path) -> dict:
                       "steps_to_first_full": _stats(cell["steps"]),
                       "episodes_to_first_full": _stats(cell["episodes"]),
                       "disengagements_to_first_full": _stats(cell["disengagements"]),
-                      "driving_minutes_to_first_full": _stats(cell["minutes"])})
+                      "driving_minutes_to_first_full": _stats(cell["minutes"]),
+                      "longest_stuck_streak": cell["stuck"]})
     summary = {"bench": TASK, "runs": len(runs), "table": table, "figures": []}
     if runs:
         summary["figures"] = [str(p.relative_to(out)) for p in _figures(out, runs)]
