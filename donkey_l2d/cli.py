@@ -6,6 +6,7 @@ import argparse
 import json
 import logging
 import sys
+from pathlib import Path
 
 from . import broker_config
 from .agents.base import DEVICES
@@ -127,6 +128,15 @@ def _add_bench(sub) -> None:
                     help="wall-clock budget of the Task 1 cell (default 10)")
     gp.add_argument("--no-cpu", action="store_true", help="skip the CPU column")
     gp.add_argument("--json", action="store_true", help="print one JSON object")
+    ap = bsub.add_parser("actor-probe", allow_abbrev=False,
+                         help="why a Dreamer run ends episode after episode at one spot: "
+                         "its actor, world model and imagined returns along its last episodes")
+    ap.add_argument("--run", required=True, metavar="DIR",
+                    help="a trainer --data-dir, or a bench learn/task1 run folder (seed<N>); "
+                    "not one a trainer is using")
+    ap.add_argument("--episodes", type=int, default=5, help="the last N episodes (default 5)")
+    ap.add_argument("--out", default=None,
+                    help="the JSON to write (default: actor_probe.json in the run folder)")
     st = bsub.add_parser("startup", allow_abbrev=False,
                          help="the car's start-up: seconds to built, peak memory, modules")
     st.add_argument("--agent", default="dreamer", help="the agent the car drives")
@@ -618,6 +628,19 @@ def _cmd_gpu(args) -> int:
     return 0
 
 
+def _cmd_actor_probe(args) -> int:
+    from .bench.actor_probe import print_probe, probe_run, trainer_dir
+
+    if args.episodes < 1:
+        raise ValueError("--episodes must be >= 1")
+    result = probe_run(args.run, args.episodes)
+    out = Path(args.out) if args.out else trainer_dir(args.run).parent / "actor_probe.json"
+    out.write_text(json.dumps(result, indent=1))
+    print_probe(result)
+    print(f"probe: {out}")
+    return 0
+
+
 def _cmd_bench(args) -> int:
     if args.bench in ("latency", "updates"):
         from .bench.agent_speed import bench_latency, bench_updates
@@ -649,9 +672,10 @@ def _cmd_bench(args) -> int:
         from .bench.startup import bench_startup
 
         return _print_result(bench_startup(args.agent, args.runs), args.json)
-    if args.bench in ("fuzz", "soak", "fidelity", "compare", "gpu"):
+    if args.bench in ("fuzz", "soak", "fidelity", "compare", "gpu", "actor-probe"):
         return {"fuzz": _cmd_fuzz, "soak": _cmd_soak, "fidelity": _cmd_fidelity,
-                "compare": _cmd_compare, "gpu": _cmd_gpu}[args.bench](args)
+                "compare": _cmd_compare, "gpu": _cmd_gpu,
+                "actor-probe": _cmd_actor_probe}[args.bench](args)
     if args.bench == "detector":
         from .bench.detector import bench_detector
 
