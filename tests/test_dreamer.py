@@ -45,7 +45,7 @@ def test_rssm_and_imagination_shapes(episode):
     post = lr.observe(b)
     assert post["h"].shape == (4, 8, 24) and post["z"].shape == (4, 8, 6)
     assert post["qs"].min() > 0.1 - 1e-6 and post["ps"].min() > 0.1 - 1e-6
-    feats, rewards, conts = lr.imagine(torch.zeros(5, 30))
+    feats, rewards, conts, ent = lr.imagine(torch.zeros(5, 30))
     assert feats.shape == (4, 5, 30) and rewards.shape == (3, 5) and conts.shape == (3, 5)
     assert ((conts >= 0) & (conts <= 1)).all()
 
@@ -283,3 +283,56 @@ def test_filtering_a_batch_is_the_step_by_step_filter(episode):
             for key, want in (("h", h), ("z", z), ("pm", pm), ("ps", ps), ("qm", qm),
                               ("qs", qs)):
                 torch.testing.assert_close(post[key][:, t], want, rtol=1e-5, atol=1e-6)
+
+
+# --- the actor's entropy bonus (issue 25's candidate; off by default) ----------------------------
+def test_the_entropy_estimate_is_minus_the_tanh_gaussians_log_prob():
+    from torch.distributions import Independent, Normal, TanhTransform, TransformedDistribution
+
+    from donkey_l2d.agents.dreamer.learner import tanh_normal_entropy
+
+    g = torch.Generator().manual_seed(1)
+    mean, std = 3 * torch.randn(64, 2, generator=g), torch.rand(64, 2, generator=g) + 0.05
+    noise = torch.randn(64, 2, generator=g)
+    u = mean + std * noise
+    dist = TransformedDistribution(Independent(Normal(mean, std), 1), [TanhTransform()])
+    want = -dist.log_prob(torch.tanh(u).clamp(-1 + 1e-6, 1 - 1e-6))
+    got = tanh_normal_entropy(u, std, noise)
+    ok = torch.tanh(u).abs().max(-1).values < 0.999  # where torch's own form still resolves it
+    assert torch.allclose(got[ok], want[ok], rtol=1e-3, atol=1e-3)
+    # deep in the tail the Jacobian term keeps its slope: -2 tanh(u) per unit of u
+    deep = torch.tensor([[12.0]], requires_grad=True)
+    tanh_normal_entropy(deep, torch.ones(1, 1), torch.zeros(1, 1)).sum().backward()
+    assert deep.grad.item() == pytest.approx(-2.0, abs=1e-4)
+
+
+def test_without_the_bonus_an_update_is_what_it_was(episode):
+    """actor_entropy 0 (the default) draws and computes the same: no range is tracked."""
+    a, b = tiny(), tiny(actor_entropy=0.0)
+    for lr in (a, b):
+        lr.add_episode(episode)
+    ma, mb = a.train(updates=2), b.train(updates=2)
+    assert ma == mb and float(a.return_range) == 0.0
+
+
+def test_the_bonus_pulls_a_saturated_actor_back_and_its_range_is_kept(episode, tmp_path):
+    """An actor whose steering mean sits deep in tanh's tail: with the bonus its updates move
+    the mean back towards the range where tanh has a slope; without it they hardly move it."""
+    def pre_tanh_after(entropy: float) -> tuple[float, DreamerLearner]:
+        lr = tiny(actor_entropy=entropy, actor_lr=1e-2)
+        lr.add_episode(episode)
+        with torch.no_grad():
+            lr.actor.net[-1].bias[0] += 6.0  # mean = 5 tanh((mu + 6) / 5): about +4
+        lr.train(updates=15)
+        with torch.no_grad():
+            post = lr.observe(lr._batch(8))
+            mean = lr.actor(torch.cat([post["z"], post["h"]], -1))[0]
+        return float(mean[..., 0].mean()), lr
+    with_bonus, lr = pre_tanh_after(3.0)
+    without, _ = pre_tanh_after(0.0)
+    assert with_bonus < without - 2.0  # measured: 0.53 against 3.89
+    assert float(lr.return_range) > 0
+    lr.save(tmp_path / "ckpt")
+    again = tiny(actor_entropy=3.0, actor_lr=1e-2)
+    again.load(tmp_path / "ckpt")
+    assert float(again.return_range) == pytest.approx(float(lr.return_range))

@@ -94,6 +94,15 @@ class DreamerConfig(AgentConfig):
     """Std of the actor's Gaussian (before tanh) at initialisation (v1: 5). Ours for ``cpu``:
     1, so the actions imagination samples follow the mean the car drives; with 5 they are
     near-random +-1 steering whatever the mean."""
+    actor_entropy: float = 0.0
+    """Scale of the actor's entropy bonus (0: none, Dreamer v1 and the paper). The entropy is
+    the tanh-squashed Gaussian's, estimated by each imagined sample's -log pi (its Jacobian
+    term grows without bound as the mean sinks into tanh's flat tails, so the bonus pulls a
+    saturating actor back), and the returns it is weighed against are divided by
+    max(1, their 5-95 percentile range), tracked with ``return_range_decay`` (DreamerV3:
+    3e-4 on such returns). Candidate fix of issue 25, chosen by evidence."""
+    return_range_decay: float = 0.99
+    """EMA decay of the lambda-returns' 5-95 percentile range (DreamerV3: 0.99)."""
     expl_noise: float = 0.3
     """Std of the Gaussian noise the car adds to the actor's mode while collecting (orig)."""
     random_episodes: int = 5
@@ -138,6 +147,9 @@ class DreamerConfig(AgentConfig):
         if self.train_ratio is not None and self.train_ratio <= 0:
             raise ValueError(f"DreamerConfig.train_ratio must be > 0 or None, got "
                              f"{self.train_ratio}")
+        if self.actor_entropy < 0 or not 0 <= self.return_range_decay < 1:
+            raise ValueError("DreamerConfig: actor_entropy must be >= 0 and "
+                             "return_range_decay in [0, 1)")
         if self.actor_init_std <= 0:
             raise ValueError(f"DreamerConfig.actor_init_std must be > 0, got "
                              f"{self.actor_init_std}")

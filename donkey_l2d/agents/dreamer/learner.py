@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import contextlib
 import copy
+import math
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -76,6 +77,8 @@ class DreamerLearner(TorchLearner[DreamerConfig]):
         self.bf16 = use_bf16(c.conv_precision, self.device)
         self.imag_bf16 = use_bf16(c.imag_precision, self.device)
         self.replay = self._new_replay()
+        #: EMA of the lambda-returns' 5-95 percentile range (``actor_entropy`` > 0 only)
+        self.return_range = torch.zeros((), device=self.device)
 
     def _adam(self, params, lr: float) -> torch.optim.Adam:
         return torch.optim.Adam(params, lr=lr, eps=self.config.adam_eps, fused=True)
@@ -191,30 +194,36 @@ class DreamerLearner(TorchLearner[DreamerConfig]):
         return torch.cat([pm + ps * self._randn(pm), h], -1)
 
     def imagine(self, start: torch.Tensor) -> tuple[torch.Tensor, ...]:
-        """From (N, feat) start states: feats (H+1, N, F), rewards and continue probabilities
-        (H, N) of ``horizon`` actor steps through the prior."""
+        """From (N, feat) start states: feats (H+1, N, F), rewards, continue probabilities
+        and the sampled actions' entropy estimates -log pi (H, N; zeros without
+        ``actor_entropy``) of ``horizon`` actor steps through the prior."""
         s = self.sizes
         z, h = start[:, : s.stoch], start[:, s.stoch :]
-        feats = [start]
+        feats, ents = [start], []
         for _ in range(self.config.horizon):
             with self._imag_ctx():
                 mean, std = self.actor(feats[-1])
-                a = torch.tanh(mean.float() + std.float() * self._randn(mean))
+                noise = self._randn(mean)
+                u = mean.float() + std.float() * noise
+                a = torch.tanh(u)
                 h = self.rssm.deter_step(z, a, h).float()
                 pm, ps = self.rssm.prior(h)
+            if self.config.actor_entropy > 0:
+                ents.append(tanh_normal_entropy(u, std.float(), noise))
             z = pm.float() + ps.float() * self._randn(pm)
             feats.append(torch.cat([z, h], -1))
         states = torch.stack(feats)
         with self._imag_ctx():  # the heads are off the recurrence: every step at once
             rewards = self.reward(states[1:]).squeeze(-1).float()
             conts = torch.sigmoid(self.cont(states[1:]).squeeze(-1).float())
-        return states, rewards, conts
+        ent = torch.stack(ents) if ents else torch.zeros_like(rewards)
+        return states, rewards, conts, ent
 
     def _behaviour_losses(self, start: torch.Tensor) -> tuple[torch.Tensor, ...]:
         c = self.config
         self.world.requires_grad_(False)
         try:
-            feats, rewards, conts = self.imagine(start)
+            feats, rewards, conts, ent = self.imagine(start)
             with self._imag_ctx():
                 values = self.value_target(feats).squeeze(-1).float()
         finally:
@@ -222,10 +231,31 @@ class DreamerLearner(TorchLearner[DreamerConfig]):
         disc = c.gamma * conts
         returns = lambda_returns(rewards, values, disc, c.lam)
         weights = torch.cumprod(torch.cat([torch.ones_like(disc[:1]), disc[:-1]]), 0).detach()
-        actor_loss = -(weights * returns).mean()
+        if c.actor_entropy > 0:
+            actor_loss = -(weights * (returns / self._return_scale(returns)
+                                      + c.actor_entropy * ent)).mean()
+        else:
+            actor_loss = -(weights * returns).mean()
         pred = self.value(feats[:-1].detach()).squeeze(-1)
         value_loss = 0.5 * (weights * (pred - returns.detach()).pow(2)).mean()
         return actor_loss, value_loss, returns.detach().mean(), pred.detach().mean()
+
+    def _return_scale(self, returns: torch.Tensor) -> torch.Tensor:
+        """max(1, EMA of the returns' 5-95 percentile range): large returns are scaled down
+        to about [0, 1], small ones left as they are, so that the entropy scale means the
+        same on any task (DreamerV3)."""
+        lo, hi = torch.quantile(returns.detach().flatten(),
+                                torch.tensor([0.05, 0.95], device=returns.device))
+        d = self.config.return_range_decay
+        self.return_range = d * self.return_range + (1 - d) * (hi - lo)
+        return torch.clamp(self.return_range, min=1.0)
+
+    def _extra_tensors(self) -> dict[str, torch.Tensor]:
+        return {"return_range": self.return_range}
+
+    def _restore_extra(self, tensors: dict[str, torch.Tensor]) -> None:
+        if "return_range" in tensors:  # checkpoints from before it have none: start at 0
+            self.return_range = tensors["return_range"].to(self.device).reshape(())
 
     def _step(self, opt: torch.optim.Optimizer, loss: torch.Tensor, params) -> None:
         opt.zero_grad(set_to_none=True)
@@ -274,6 +304,18 @@ def gaussian_kl(m1: torch.Tensor, s1: torch.Tensor, m2: torch.Tensor, s2: torch.
                 ) -> torch.Tensor:
     """Elementwise KL(N(m1, s1) || N(m2, s2))."""
     return torch.log(s2 / s1) + (s1.pow(2) + (m1 - m2).pow(2)) / (2 * s2.pow(2)) - 0.5
+
+
+def tanh_normal_entropy(u: torch.Tensor, std: torch.Tensor, noise: torch.Tensor
+                        ) -> torch.Tensor:
+    """-log pi(a), summed over action dims, of a sample a = tanh(u), u = mean + std * noise:
+    the Gaussian's log-density at its own sample is -noise^2/2 - log(std) - log(2 pi)/2,
+    and tanh's Jacobian adds -log(1 - tanh(u)^2), which grows without bound as the mean
+    sinks into tanh's flat tails. That term in its stable form, 2 (log 2 - u - softplus(-2u)),
+    keeps its gradient -2 tanh(u) where tanh(u) rounds to 1 (|u| > 9 in float32)."""
+    log_gauss = -0.5 * noise.pow(2) - torch.log(std) - 0.5 * math.log(2 * math.pi)
+    log_jac = 2 * (math.log(2) - u - F.softplus(-2 * u))
+    return -(log_gauss - log_jac).sum(-1)
 
 
 def lambda_returns(rewards: torch.Tensor, values: torch.Tensor, disc: torch.Tensor,
