@@ -268,10 +268,15 @@ class _IdleWhileWaiting:
 
 
 class _LinkGate:
-    """When may the next episode start? Only with weights from the trainer, and (unless
-    TRAIN_WHILE_DRIVING) only with weights other than the last episode drove with, by (run
-    id, version): the link passes on only newer weights of a run, or another run's at any
-    version (a trainer restarted on a new data dir counts from v0 again).
+    """When may the next episode start? Only with weights from the trainer, and then
+    (alternating) only with weights other than the last episode drove with, by (run id,
+    version): the link passes on only newer weights of a run, or another run's at any version
+    (a trainer restarted on a new data dir counts from v0 again). With TRAIN_WHILE_DRIVING:
+    with the weights at hand (the newest, swapped in at the episode start) while at most
+    ``drive_ahead`` of this car's episodes await training (unacked: the trainer acks an
+    episode once its updates are trained). A car that outran its trainer further would
+    collect data with an ever staler policy, fewer updates per driving step than either
+    loop's schedule.
 
     A car never waits without a word: a line after 3 s and then every 10 s saying what it
     waits for, whether the broker answers at all (paho keeps reconnecting, with backoff) and
@@ -301,19 +306,14 @@ class _LinkGate:
         if self.link.refused:
             self.gave_up, self.vehicle.on = self.link.refused, False
             return False
-        ok = self.link.weights_version >= 0 and (
-            self._ahead_ok() or self.pilot.newest_weights_id != self.driven
-            or self._last_rejected())
+        if self.train_while_driving:  # new weights alone say nothing: a --continuous
+            # trainer publishes them every few seconds, its updates owed or not
+            go = self.link.pending <= self.drive_ahead
+        else:
+            go = self.pilot.newest_weights_id != self.driven
+        ok = self.link.weights_version >= 0 and (go or self._last_rejected())
         self._tell_while_waiting(ok)
         return ok
-
-    def _ahead_ok(self) -> bool:
-        """TRAIN_WHILE_DRIVING: drive on with the weights at hand while at most
-        ``drive_ahead`` of this car's episodes await training (unacked: the trainer acks an
-        episode once trained on). A car that outran its trainer further would collect data
-        with an ever staler policy, fewer updates per driving step than either loop's
-        schedule."""
-        return self.train_while_driving and self.link.pending <= self.drive_ahead
 
     def _last_rejected(self) -> bool:
         """The trainer refused the last episode (a check failed, or training on it diverged

@@ -302,6 +302,10 @@ def test_train_while_driving_drives_at_most_drive_ahead_episodes_before_the_trai
     assert gate.ready()
     link.pending = 2  # two untrained: wait for the trainer
     assert not gate.ready()
+    # a --continuous trainer publishes weights every few seconds: new ones are no reason
+    pilot.offer_weights(weights, 6, "A")
+    link.weights_version = 6
+    assert not gate.ready()
     assert "the trainer to catch up (2 episodes await training" in gate._awaited()
     link.pending = 1
     assert gate.ready()
