@@ -11,3 +11,8 @@ class State(enum.StrEnum):
     DRIVING = "driving"
     ENDED = "ended"  #: one loop: the recorder closes the episode
     UPLOADING = "uploading"  #: the episode is handed to the link (non-blocking)
+
+
+#: states in which the car's loop is busy driving: the car says so on its status topic, and a
+#: trainer on the same machine leaves it a core then, and only then (``TrainerCore``)
+BUSY_STATES = frozenset({State.WARMUP.value, State.DRIVING.value})

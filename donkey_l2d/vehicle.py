@@ -422,7 +422,8 @@ def _add_link(veh, s: L2DSettings, agent: str, policy, pilot: PilotPart, car_pat
                    tls_ca=s.L2D_BROKER_TLS_CA or None, resend_after_s=s.L2D_RESEND_AFTER_S,
                    limits=_limits(s.L2D_MAX_MESSAGE_MB))
     started.append(link)
-    veh.add_last(link, outputs=[ch.LINK_CONNECTED, ch.LINK_WEIGHTS_VERSION, ch.LINK_PENDING],
+    veh.add_last(link, inputs=[ch.EPISODE_STATE],
+                 outputs=[ch.LINK_CONNECTED, ch.LINK_WEIGHTS_VERSION, ch.LINK_PENDING],
                  threaded=True)  # shut down last: its flush may take seconds
     return _LinkGate(link, pilot, s.TRAIN_WHILE_DRIVING, quiet, veh, s.L2D_WEIGHTS_WAIT_S,
                      s.L2D_DRIVE_AHEAD)

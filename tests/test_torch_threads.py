@@ -52,37 +52,52 @@ def test_trainer_core_sets_the_threads_it_reports(tmp_path, keep_torch_threads):
     assert core.threads == 1 and torch.get_num_threads() == 1
 
 
-def _threads_while_training(core: TrainerCore) -> list[int]:
-    """torch's thread count inside the learner's updates, episode by episode."""
-    seen: list[int] = []
-    train = core.learner.train
+def _threads_per_update(core: TrainerCore) -> list[tuple[int, bool]]:
+    """(torch's thread count, whether a car was driving) at every update of the learner."""
+    seen: list[tuple[int, bool]] = []
+    fit = core._fit_threads
 
-    def counting(*args, **kwargs):
-        seen.append(torch.get_num_threads())
-        return train(*args, **kwargs)
-    core.learner.train = counting  # type: ignore[method-assign]
+    def watching():
+        fit()
+        seen.append((torch.get_num_threads(), core.car_driving is None or core.car_driving()))
+    core._fit_threads = watching  # type: ignore[method-assign]
     return seen
 
 
-@pytest.mark.parametrize("train_while_driving, expected", [(False, 2), (True, 1)])
-def test_loop_trains_on_every_core_unless_the_car_drives_meanwhile(
-        cores, tmp_path, keep_torch_threads, monkeypatch, train_while_driving, expected):
-    """The alternating loop's car stands still while the trainer trains: both cores train.
-    A car that drives on (train-while-driving, here on this machine) keeps one."""
+def _loop_threads(monkeypatch, tmp_path, **kw) -> tuple[TrainerCore, list]:
     from donkey_l2d.bench import loop
 
-    cores(2)
-    made: list[tuple[TrainerCore, list[int]]] = []
+    made: list[tuple[TrainerCore, list]] = []
     real = loop.trainer_core
 
     def spying(cfg, workdir):
         core = real(cfg, workdir)
-        made.append((core, _threads_while_training(core)))
+        made.append((core, _threads_per_update(core)))
         return core
     monkeypatch.setattr(loop, "trainer_core", spying)
-    cfg = loop.LoopConfig(agent="example", episodes=2, episode_steps=30, warmup_steps=2,
-                          stop_at_full=False, train_while_driving=train_while_driving)
+    cfg = loop.LoopConfig(agent="example", stop_at_full=False, warmup_steps=2, **kw)
     loop.run_loop(cfg, tmp_path / "run")
-    [(core, during)] = made
-    assert core.threads == expected
-    assert during and set(during) == {expected}
+    [(core, seen)] = made
+    return core, seen
+
+
+def test_the_alternating_loop_trains_on_every_core(cores, tmp_path, keep_torch_threads,
+                                                    monkeypatch):
+    """Its car stands still while the trainer trains: both cores train."""
+    cores(2)
+    core, seen = _loop_threads(monkeypatch, tmp_path, episodes=2, episode_steps=30)
+    assert seen and {n for n, _ in seen} == {2}
+    assert (core.threads_free, core.threads_beside) == (2, 2)
+
+
+def test_beside_a_car_that_drives_meanwhile_it_leaves_a_core_only_while_it_drives(
+        cores, tmp_path, keep_torch_threads, monkeypatch):
+    """Train-while-driving on this machine: one thread while the car drives (its status
+    says so), both while it stands still (here: 1 s after each disengagement, as a person
+    puts it back), never both while it drives."""
+    cores(2)
+    core, seen = _loop_threads(monkeypatch, tmp_path, episodes=6, episode_steps=100,
+                               train_while_driving=True, reset_s=1.0, updates=400)
+    assert (core.threads_free, core.threads_beside) == (2, 1)
+    assert all(n == (1 if driving else 2) for n, driving in seen)
+    assert {n for n, _ in seen} == {1, 2}

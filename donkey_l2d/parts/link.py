@@ -18,6 +18,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 from ..agents.canary import WeightsCanaryError
+from ..episode_state import BUSY_STATES
 from ..mqtt_client import login_refusal, make_client, parse_broker_url
 from ..protocol.episode_archive import pack_episode
 from ..protocol.framing import Limits, ProtocolError
@@ -85,6 +86,7 @@ class CarLink:
         self._submitted: dict[str, float] = {}
         self.upload_s: dict[str, float] = {}  #: episode id -> seconds from submit to ack
         self._stop = threading.Event()
+        self._busy: bool | None = None  #: whether the car drove when it last said so
         self.client = make_client(self.url, client_id=f"l2d-car-{car_id}", username=username,
                                   password=password, tls_ca=tls_ca)
         offline = Status(role="car", state="offline", car_id=car_id).encode()
@@ -173,6 +175,7 @@ class CarLink:
         client.publish(status_topic(self.car_id), online, qos=QOS, retain=True)
         with self._lock:  # whatever was in flight may be lost with the old connection
             self._sent_at.clear()
+        self._busy = None  # say whether it drives again, on this connection
         self.connected.set()
 
     def _on_refused(self, reason_code) -> None:
@@ -293,11 +296,22 @@ class CarLink:
         """donkeycar's thread hook: the work happens in paho's and the sender's threads."""
         self._stop.wait()
 
-    def run_threaded(self) -> tuple[bool, int, int]:
+    def run_threaded(self, episode_state: str | None = None) -> tuple[bool, int, int]:
+        self._tell_state(episode_state)
         return self.connected.is_set(), self.weights_version, self.pending
 
-    def run(self) -> tuple[bool, int, int]:
-        return self.run_threaded()
+    def run(self, episode_state: str | None = None) -> tuple[bool, int, int]:
+        return self.run_threaded(episode_state)
+
+    def _tell_state(self, state: str | None) -> None:
+        """Say on the status topic when the car starts and stops driving (not retained: the
+        retained status stays online/offline)."""
+        busy = state in BUSY_STATES
+        if state is None or busy == self._busy or not self.connected.is_set():
+            return
+        self._busy = busy
+        status = Status(role="car", state=str(state), car_id=self.car_id)
+        self.client.publish(status_topic(self.car_id), status.encode(), qos=0)
 
     def shutdown(self) -> None:
         """Give the last episode a moment to reach the trainer (it stays on disk and is sent

@@ -50,7 +50,7 @@ from ..protocol.framing import Limits, ProtocolError
 from ..protocol.messages import Ack
 from ..protocol.weights import pack_weights
 from ..tasks import Task, get_task
-from ..torch_threads import use_trainer_threads
+from ..torch_threads import trainer_threads, use_trainer_threads
 from ..tubs import load_episode
 
 logger = logging.getLogger(__name__)
@@ -134,9 +134,14 @@ class TrainerCore:
                  limits: Limits | None = None, threads: int | None = None,
                  car_beside: bool = False, device: str | None = None,
                  continuous: bool = False, train_ahead: float = 0.25) -> None:
-        #: torch threads for training (:mod:`donkey_l2d.torch_threads`: every core, less one
-        #: with ``car_beside``, a car on this machine that drives while this trains); set
-        #: here, on the thread that builds the core, which is the thread that trains
+        #: torch threads for training (:mod:`donkey_l2d.torch_threads`), set on the thread
+        #: that builds the core, which is the thread that trains: every core, but with
+        #: ``car_beside`` (a car on this machine) one fewer while ``car_driving()`` (the
+        #: service tells it from the cars' status; None: assume it drives). ``threads`` is
+        #: the count in use, refitted between updates
+        self.threads_free = trainer_threads(threads)
+        self.threads_beside = trainer_threads(threads, car_beside=car_beside)
+        self.car_driving: Callable[[], bool] | None = None
         self.threads = use_trainer_threads(threads, car_beside=car_beside)
         self.agent = agent
         self.task = get_task(task) if isinstance(task, str) else task
@@ -270,7 +275,19 @@ class TrainerCore:
         """The alternating schedule's updates after an episode of ``steps`` steps."""
         return self.updates if self.updates is not None else self.learner.updates_for(steps)
 
+    def _fit_threads(self) -> None:
+        """Between updates: leave the car beside its core only while it drives (a car that
+        stands still, waiting or being put back, needs none)."""
+        driving = self.car_driving is None or self.car_driving()
+        want = self.threads_beside if driving else self.threads_free
+        if want != self.threads:
+            import torch
+
+            torch.set_num_threads(want)
+            self.threads = want
+
     def _tell_progress(self, done: int, due: int) -> None:
+        self._fit_threads()
         p = self.progress
         if p is None:
             return

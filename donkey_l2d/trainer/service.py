@@ -22,6 +22,7 @@ from pathlib import Path
 
 from ..agents.base import DEVICES
 from ..embedded_broker import EmbeddedBroker
+from ..episode_state import BUSY_STATES, State
 from ..mqtt_client import login_refusal, make_client, parse_broker_url, read_password_file
 from ..protocol.episode_archive import read_episode_header
 from ..protocol.framing import Limits, ProtocolError
@@ -41,6 +42,10 @@ from ..torch_threads import describe_default
 from .core import TrainerCore
 
 logger = logging.getLogger("donkey_l2d.trainer")
+
+#: a car's episode states as its status names them; those in which it stands still
+EPISODE_STATES = frozenset(s.value for s in State)
+IDLE_STATES = EPISODE_STATES - BUSY_STATES
 
 #: bytes of messages waiting for the worker: a few of the largest episodes, so that a burst
 #: of re-sends cannot grow the trainer's memory (an empty inbox takes any one message)
@@ -71,6 +76,9 @@ class TrainerService:
         self._answered = threading.Event()  #: connected, or the login refused
         self.episodes_trained = 0
         self.cars: set[str] = {car_id} if car_id else set()  #: cars heard from: they get weights
+        #: each car's last episode state, from its status (online/offline: none known)
+        self.car_states: dict[str, str] = {}
+        core.car_driving = self.a_car_may_drive
         self.tb = None
         url = parse_broker_url(broker_url)
         self.client = make_client(url, client_id=f"l2d-trainer-{car_id or 'all'}",
@@ -119,9 +127,30 @@ class TrainerService:
             kind = "episode"
         elif msg.topic == status_topic(car_id):
             kind = "status"
+            self._note_driving(car_id, bytes(msg.payload))
         else:  # e.g. amqtt hands every client the retained weights of others' subscriptions
             return
         self._enqueue(kind, car_id, bytes(msg.payload))
+
+    def _note_driving(self, car_id: str, payload: bytes) -> None:
+        """Whether each car is driving now (its status says so when it starts and stops):
+        read here, on the network thread, because the worker is busy training when it
+        matters."""
+        try:
+            status = Status.decode(payload)
+        except ProtocolError:
+            return
+        if status.role == "car":
+            if status.state in EPISODE_STATES:
+                self.car_states[car_id] = status.state
+            else:  # online, offline: an older car says no more; assume it may drive
+                self.car_states.pop(car_id, None)
+
+    def a_car_may_drive(self) -> bool:
+        """False only when every car served is known to stand still (the thread rule of
+        ``TrainerCore``: a car that never said so may be driving)."""
+        served = self.cars | set(self.car_states)
+        return not served or any(self.car_states.get(c) not in IDLE_STATES for c in served)
 
     def _enqueue(self, kind: str, car_id: str, payload: bytes) -> None:
         """Hand a message to the worker, within ``inbox_bytes_limit``. No episode is lost: a
@@ -287,8 +316,10 @@ class TrainerService:
                                f"{self.url.port} within {connect_timeout:.0f} s (is it running?)")
         if not self.quiet:
             print(f"trainer: agent {self.core.agent}, policy v{self.core.policy_version}, "
-                  f"{len(self.core.index)} episodes so far, {self.core.threads} torch "
-                  f"thread(s); waiting for {self._episodes_filter()} on "
+                  f"{len(self.core.index)} episodes so far, {self.core.threads_free} torch "
+                  f"thread(s)" + (f" ({self.core.threads_beside} while a car beside drives)"
+                                  if self.core.threads_beside != self.core.threads_free
+                                  else "") + f"; waiting for {self._episodes_filter()} on "
                   f"{self.url.host}:{self.url.port}", flush=True)
         self.tb = _tensorboard(self.core)
         try:
