@@ -260,15 +260,15 @@ def stuck_rows(stucks: dict[str, dict]) -> list[dict]:
     rows = []
     for agent, track in keys:
         runs = real.get(track, []) if agent == "dreamer" else []
-        row = {"agent": agent, "track": track,
-               REAL: _stuck_text([r["longest_streak"] for r in runs],
-                                 [r["median_saturated_steering"] for r in runs])
-               if runs else "-", "looks": {}}
+        looks: dict[str, str] = {}
         for label, cells in stucks.items():
             seeds = cells.get((agent, track))
-            row["looks"][label] = "-" if not seeds else _stuck_text(
+            looks[label] = "-" if not seeds else _stuck_text(
                 [s[1] for s in seeds], [s[2] for s in seeds])
-        rows.append(row)
+        rows.append({"agent": agent, "track": track, "looks": looks,
+                     REAL: _stuck_text([r["longest_streak"] for r in runs],
+                                       [r["median_saturated_steering"] for r in runs])
+                     if runs else "-"})
     return rows
 
 
