@@ -16,3 +16,6 @@ class State(enum.StrEnum):
 #: states in which the car's loop is busy driving: the car says so on its status topic, and a
 #: trainer on the same machine leaves it a core then, and only then (``TrainerCore``)
 BUSY_STATES = frozenset({State.WARMUP.value, State.DRIVING.value})
+#: every episode state, as a car's status names it, and those in which the car stands still
+EPISODE_STATES = frozenset(s.value for s in State)
+IDLE_STATES = EPISODE_STATES - BUSY_STATES

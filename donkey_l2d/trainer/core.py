@@ -140,9 +140,8 @@ class TrainerCore:
         #: service tells it from the cars' status; None: assume it drives). ``threads`` is
         #: the count in use, refitted between updates
         self.threads_free = trainer_threads(threads)
-        self.threads_beside = trainer_threads(threads, car_beside=car_beside)
+        self.threads = self.threads_beside = use_trainer_threads(threads, car_beside=car_beside)
         self.car_driving: Callable[[], bool] | None = None
-        self.threads = use_trainer_threads(threads, car_beside=car_beside)
         self.agent = agent
         self.task = get_task(task) if isinstance(task, str) else task
         self.data_dir = Path(data_dir)
@@ -484,11 +483,12 @@ class TrainerCore:
     def _share_time(self, before: int, chunk: Chunk) -> None:
         """Each owed episode's ``train_s``: the chunk's seconds pro rata its updates that fell
         in that episode's share."""
+        if not chunk.updates:
+            return
         for o in self.owed:
             start = o.due_at - o.updates
             paid = max(0, min(o.due_at, self.updates_done) - max(start, before))
-            if chunk.updates:
-                o.train_s += chunk.train_s * paid / chunk.updates
+            o.train_s += chunk.train_s * paid / chunk.updates
 
     def _roll_back_owed(self, reason: str) -> list[Outcome]:
         """Continuous: the owed episodes were all in the replay the learner broke on; each is
@@ -499,10 +499,7 @@ class TrainerCore:
             self._quarantine(o.tub, f"{reason} (with {len(owed)} episode(s) not yet trained)")
         self._new_learner()
         self._resume()
-        outcomes = [_rejected(o.episode_id, reason) for o in owed]
-        for out, o in zip(outcomes, owed):
-            out.car_id = o.car_id
-        return outcomes
+        return [_rejected(o.episode_id, reason, car_id=o.car_id) for o in owed]
 
     def _roll_back(self, episode_id: str, tub: Path, reason: str) -> Outcome:
         """Training on this episode broke the learner: quarantine the episode and go back to
@@ -514,8 +511,8 @@ class TrainerCore:
         return _rejected(episode_id, reason)
 
 
-def _rejected(episode_id: str, reason: str) -> Outcome:
+def _rejected(episode_id: str, reason: str, car_id: str = "") -> Outcome:
     """One log line and a "rejected" ack (an Ack's reason has a length limit)."""
     reason = reason if len(reason) <= 300 else reason[:297] + "..."
     logger.warning("episode %s rejected: %s", episode_id[:8] or "(unnamed)", reason)
-    return Outcome(Ack(episode_id, "rejected", reason))
+    return Outcome(Ack(episode_id, "rejected", reason), car_id=car_id)

@@ -22,7 +22,7 @@ from pathlib import Path
 
 from ..agents.base import DEVICES
 from ..embedded_broker import EmbeddedBroker
-from ..episode_state import BUSY_STATES, State
+from ..episode_state import EPISODE_STATES, IDLE_STATES
 from ..mqtt_client import login_refusal, make_client, parse_broker_url, read_password_file
 from ..protocol.episode_archive import read_episode_header
 from ..protocol.framing import Limits, ProtocolError
@@ -42,10 +42,6 @@ from ..torch_threads import describe_default
 from .core import TrainerCore
 
 logger = logging.getLogger("donkey_l2d.trainer")
-
-#: a car's episode states as its status names them; those in which it stands still
-EPISODE_STATES = frozenset(s.value for s in State)
-IDLE_STATES = EPISODE_STATES - BUSY_STATES
 
 #: bytes of messages waiting for the worker: a few of the largest episodes, so that a burst
 #: of re-sends cannot grow the trainer's memory (an empty inbox takes any one message)
