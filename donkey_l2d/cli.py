@@ -86,6 +86,7 @@ def _add_bench(sub) -> None:
     ln.add_argument("--preset", default=None, help="the agent's preset (default: its own)")
     ln.add_argument("--out", default=None, help="run folder (default: runs/learn-...)")
     ln.add_argument("--json", action="store_true", help="print the summary JSON")
+    _set_arg(ln)
     _threads_arg(ln)
     lp = bsub.add_parser("loop", allow_abbrev=False,
                          help="broker + trainer + sim cars to a stop; per-episode timing")
@@ -111,6 +112,7 @@ def _add_bench(sub) -> None:
     lp.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     lp.add_argument("--out", default=None, help="run folder (default: runs/loop-<time>)")
     lp.add_argument("--json", action="store_true", help="print the summary JSON")
+    _set_arg(lp)
     _threads_arg(lp)
     _add_suites(bsub)
     r = bsub.add_parser("report", allow_abbrev=False,
@@ -253,6 +255,12 @@ def _suite_args(p, agents: str) -> None:
     _threads_arg(p)
 
 
+def _set_arg(p) -> None:
+    from .agents.base import SET_HELP
+
+    p.add_argument("--set", action="append", default=None, metavar="FIELD=VALUE", help=SET_HELP)
+
+
 def _threads_arg(p) -> None:
     from .torch_threads import describe_default
 
@@ -269,6 +277,7 @@ def _add_suites(bsub) -> None:
     t1.add_argument("--budget-min", type=float, default=None,
                     help="wall-clock budget per run, minutes (default: none)")
     t1.add_argument("--preset", default=None, help="the agents' preset (default: their own)")
+    _set_arg(t1)
     t1.add_argument("--look", default="room",
                     help="the sim camera's look: room or clean (the look of the results until "
                     "2026-12-15); Tasks 2 and 3 follow the look Task 1 trained on")
@@ -296,6 +305,7 @@ def _add_suites(bsub) -> None:
 
 
 def _cmd_suite(args) -> int:
+    from .agents.base import parse_set
     from .bench.suite import parse_list
 
     agents = parse_list(args.agents, "agents")
@@ -306,7 +316,8 @@ def _cmd_suite(args) -> int:
                             first_seed=args.first_seed, max_steps=args.max_steps,
                             budget_min=args.budget_min, out=args.out, work=args.work,
                             preset=args.preset, progress=not args.quiet,
-                            threads=args.threads, look=args.look)
+                            threads=args.threads, look=args.look,
+                            overrides=parse_set(args.set))
         print(f"{summary['runs']} runs; table: {args.out}/task1/task1.json")
     elif args.bench == "task2":
         from .bench.task2 import run_task2
@@ -560,6 +571,7 @@ def _cmd_loop(args) -> int:
     from dataclasses import replace
     from pathlib import Path
 
+    from .agents.base import parse_set
     from .bench.loop import LoopConfig, run_loop
 
     tracks = tuple(t.strip() for t in args.tracks.split(",") if t.strip())
@@ -569,7 +581,8 @@ def _cmd_loop(args) -> int:
     cfg = LoopConfig(agent=args.agent, tracks=tracks, episodes=args.episodes,
                      max_steps=args.max_steps, updates=args.updates, seed=args.seed,
                      train_while_driving=args.train_while_driving, realtime=args.realtime,
-                     threads=args.threads, reset_s=args.reset_s, drive_ahead=args.drive_ahead)
+                     threads=args.threads, reset_s=args.reset_s, drive_ahead=args.drive_ahead,
+                     overrides=parse_set(args.set))
     if args.modes:
         from .bench.modes import compare_modes
 
@@ -593,6 +606,7 @@ def _cmd_loop(args) -> int:
 
 
 def _cmd_learn(args) -> int:
+    from .agents.base import parse_set
     from .bench.learn import bench_learn
     from .bench.task1 import stuck_text
 
@@ -601,7 +615,8 @@ def _cmd_learn(args) -> int:
     result = bench_learn(args.agent, track=args.track, seeds=args.seeds,
                          first_seed=args.first_seed,
                          max_steps=args.max_steps, out=args.out, updates=args.updates,
-                         preset=args.preset, progress=not args.json, threads=args.threads)
+                         preset=args.preset, progress=not args.json, threads=args.threads,
+                         overrides=parse_set(args.set))
     if args.json:
         print(json.dumps({k: v for k, v in result.items() if k != "per_seed"}))
         return 0

@@ -14,7 +14,8 @@ from donkey_l2d.bench.loop import LoopConfig, run_loop
 def dreamer_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("run")
     result = run_loop(LoopConfig(agent="dreamer", episodes=2, episode_steps=60, warmup_steps=2,
-                                 updates=1, stop_at_full=False, threads=1), out)
+                                 updates=1, stop_at_full=False, threads=1,
+                                 overrides={"actor_entropy": "1e-3"}), out)
     return out, result
 
 
@@ -22,6 +23,8 @@ def test_it_reads_the_runs_last_episodes_as_the_car_drove_them(dreamer_run):
     out, loop = dreamer_run
     result = probe_run(out, episodes=1)
     assert result["episodes_in_replay"] == 2 and result["policy_version"] == 2
+    # the learner rebuilt as the run trained it: its preset and --set fields, from the checkpoint
+    assert (result["preset"], result["set"]) == ("cpu", {"actor_entropy": "0.001"})
     (p,) = result["probed"]
     last = loop.episodes[-1]
     assert p["steps"] == last["steps"] and p["terminal"] == last["terminal"]

@@ -48,3 +48,34 @@ def test_configs_share_one_preset_and_hash_vocabulary():
         ExampleConfig.preset("nope")
     with pytest.raises(ValueError, match="ExampleConfig has no field"):
         ExampleConfig.preset(None, nope=1)
+
+
+def test_set_fields_parse_as_their_own_types_with_one_clear_error_each():
+    from donkey_l2d.agents.base import parse_set
+    from donkey_l2d.agents.dreamer.config import DreamerConfig
+
+    texts = parse_set(["actor_entropy=3e-4", "imag_starts = none", "max_updates=70",
+                       "device=cpu"])
+    got = DreamerConfig.parse_overrides(texts)
+    assert got == {"actor_entropy": 3e-4, "imag_starts": None, "max_updates": 70,
+                   "device": "cpu"}
+    assert type(got["max_updates"]) is int and type(got["actor_entropy"]) is float
+    assert DreamerConfig.preset("cpu", **got).actor_entropy == 3e-4
+    with pytest.raises(ValueError, match="write FIELD=VALUE"):
+        parse_set(["actor_entropy"])
+    with pytest.raises(ValueError, match="--set nope: DreamerConfig has no such field"):
+        DreamerConfig.parse_overrides({"nope": "1"})
+    with pytest.raises(ValueError, match=r"--set max_updates=1.5: not a int or none"):
+        DreamerConfig.parse_overrides({"max_updates": "1.5"})
+    with pytest.raises(ValueError, match=r"--set actor_entropy=x: not a float"):
+        DreamerConfig.parse_overrides({"actor_entropy": "x"})
+
+
+def test_a_set_field_reaches_the_learner_and_one_that_resizes_the_networks_is_refused(tmp_path):
+    from donkey_l2d.trainer.core import TrainerCore
+
+    core = TrainerCore("dreamer", tmp_path / "a", overrides={"actor_entropy": "1e-3"})
+    assert core.learner.config.actor_entropy == 1e-3
+    with pytest.raises(ValueError, match="--set hidden: a car builds its policy from the "
+                       "preset alone.*actor.net.0.bias has shape"):
+        TrainerCore("dreamer", tmp_path / "b", overrides={"hidden": "100"})

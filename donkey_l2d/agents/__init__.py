@@ -11,7 +11,7 @@ template of a new agent.
 from __future__ import annotations
 
 import os
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from typing import Any
 
 from .base import AgentSpec, Learner, Policy, PolicyContext, TrainablePolicy
@@ -114,14 +114,18 @@ def _offline_weights(model: str, models_dir) -> str:
 
 
 def make_learner(name: str, task: Any, preset: str | None = None, seed: int = 0,
-                 device: str | None = None) -> Learner:
+                 device: str | None = None, overrides: Mapping[str, str] | None = None
+                 ) -> Learner:
     """``device``: auto, cpu or cuda (None: the preset's, which is auto for the torch agents:
-    CUDA when torch sees a GPU)."""
+    CUDA when torch sees a GPU). ``overrides``: ``--set FIELD=VALUE`` texts on the preset
+    (learner-side fields: one that changes the networks' sizes is refused at the first
+    weights check, since the car builds its policy from the preset alone)."""
     spec = get_agent(name)
     if spec.make_learner is None:
         learners = sorted(n for n, s in _REGISTRY.items() if s.make_learner is not None)
         raise ValueError(f"agent {name!r} does not learn; trainable agents: {', '.join(learners)}")
-    return spec.make_learner(task=task, preset=preset, seed=seed, device=device)
+    return spec.make_learner(task=task, preset=preset, seed=seed, device=device,
+                             overrides=overrides)
 
 
 def _load_builtins() -> None:

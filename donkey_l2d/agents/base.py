@@ -18,10 +18,19 @@ from __future__ import annotations
 import abc
 import hashlib
 import json
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import asdict, dataclass, fields, replace
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, ClassVar, Protocol, Self, runtime_checkable
+from typing import (
+    TYPE_CHECKING,
+    Any,
+    ClassVar,
+    Protocol,
+    Self,
+    get_args,
+    get_type_hints,
+    runtime_checkable,
+)
 
 import numpy as np
 
@@ -198,13 +207,65 @@ class AgentConfig:
         return replace(cls(**cls.PRESETS[key]), **overrides)
 
     @classmethod
+    def parse_overrides(cls, items: Mapping[str, str]) -> dict[str, Any]:
+        """Command-line ``--set FIELD=VALUE`` texts as the fields' own types (int, float,
+        bool, str, or none for an optional field), one clear error naming a field that does
+        not exist or a value that does not parse."""
+        hints = get_type_hints(cls)
+        names = {f.name for f in fields(cls)}
+        out: dict[str, Any] = {}
+        for name, text in items.items():
+            if name not in names:
+                raise ValueError(f"--set {name}: {cls.__name__} has no such field; its fields: "
+                                 f"{', '.join(sorted(names))}")
+            out[name] = _parse_field(name, text, hints[name])
+        return out
+
+    @classmethod
     def preset_names(cls) -> list[str]:
         return sorted(cls.PRESETS)
 
 
+def _parse_field(name: str, text: str, hint: Any) -> Any:
+    args = [a for a in get_args(hint) if a is not type(None)] or [hint]
+    if text.lower() == "none" and type(None) in get_args(hint):
+        return None
+    for kind in args:
+        if kind is bool:
+            if text.lower() in ("true", "1", "yes", "false", "0", "no"):
+                return text.lower() in ("true", "1", "yes")
+            continue
+        if kind not in (int, float, str):
+            continue
+        try:
+            return kind(text)
+        except ValueError:
+            continue
+    wanted = " or ".join("none" if a is type(None) else getattr(a, "__name__", str(a))
+                         for a in get_args(hint) or [hint])
+    raise ValueError(f"--set {name}={text}: not a {wanted}")
+
+
+SET_HELP = ("a field of the agent's config on top of its preset, e.g. actor_entropy=0 "
+            "(repeatable; the car builds its networks from the preset, so a field that "
+            "changes their sizes is refused)")
+
+
+def parse_set(items: list[str] | None) -> dict[str, str]:
+    """``["actor_entropy=3e-4", ...]`` (argparse's repeated ``--set``) -> {field: text}."""
+    out: dict[str, str] = {}
+    for item in items or []:
+        name, sep, text = item.partition("=")
+        if not sep or not name.strip():
+            raise ValueError(f"--set {item!r}: write FIELD=VALUE, e.g. --set actor_entropy=3e-4")
+        out[name.strip()] = text.strip()
+    return out
+
+
 class LearnerFactory(Protocol):
     def __call__(self, task: Any = None, preset: str | None = None, seed: int = 0,
-                 device: str | None = None) -> Learner: ...
+                 device: str | None = None,
+                 overrides: Mapping[str, str] | None = None) -> Learner: ...
 
 
 @dataclass(frozen=True)

@@ -189,11 +189,13 @@ def _policy(ctx: PolicyContext) -> ExamplePolicy:
 
 
 def _learner(task=None, preset: str | None = None, seed: int = 0,
-             device: str | None = None) -> ExampleLearner:
+             device: str | None = None, overrides=None) -> ExampleLearner:
     if device == "cuda":
         raise ValueError("the example agent trains with numpy, on the CPU only: use --device "
                          "cpu or auto")
-    return ExampleLearner(ExampleConfig.preset(preset), seed=seed)
+    return ExampleLearner(ExampleConfig.preset(preset,
+                                                **ExampleConfig.parse_overrides(overrides or {})),
+                          seed=seed)
 
 
 register_agent(AgentSpec("example", make_policy=_policy, make_learner=_learner,

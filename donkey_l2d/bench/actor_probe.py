@@ -131,28 +131,34 @@ def probe_run(run: str | Path, episodes: int = 5) -> dict:
     if state.get("agent") != "dreamer":
         raise ValueError(f"{data}: a run of agent {state.get('agent')!r}; the probe reads "
                          "Dreamer runs")
-    core = TrainerCore("dreamer", data, task=state.get("task", "steer"),
-                       preset=_preset_of(data))
+    preset, overrides = _config_of(data)
+    core = TrainerCore("dreamer", data, task=state.get("task", "steer"), preset=preset,
+                       overrides=overrides)
     learner = core.learner
     assert isinstance(learner, DreamerLearner)
     eps = _episodes(learner.replay)[-episodes:]
     with torch.no_grad():
         probed = [probe_episode(learner, slots) for slots in eps]
-    return {"bench": "actor-probe", "run": str(data), "policy_version": core.policy_version,
+    return {"bench": "actor-probe", "run": str(data), "preset": preset, "set": overrides,
+            "policy_version": core.policy_version,
             "episodes_in_replay": len(core.index), "probed": probed,
             "summary": [_summary_line(p) for p in probed]}
 
 
-def _preset_of(data: Path) -> str | None:
-    """The preset the run trained with, from the learner's checkpoint config."""
+def _config_of(data: Path) -> tuple[str, dict[str, str]]:
+    """The preset the run trained with and its ``--set`` fields, from the learner's
+    checkpoint config: the preset it differs from least (the device left as it is here)."""
     from ..agents.dreamer.config import DreamerConfig
 
     meta = json.loads((data / "checkpoint" / "learner" / "dreamer.json").read_text())
-    config = meta.get("config", {})
-    for name in DreamerConfig.preset_names():
-        if DreamerConfig.preset(name).to_dict() == config:
-            return name
-    return None
+    config = {k: v for k, v in meta.get("config", {}).items() if k != "device"}
+
+    def differing(name: str) -> dict[str, str]:
+        preset = DreamerConfig.preset(name).to_dict()
+        return {k: str(v) for k, v in config.items() if preset.get(k) != v}
+
+    name = min(DreamerConfig.preset_names(), key=lambda n: len(differing(n)))
+    return name, differing(name)
 
 
 def _summary_line(p: dict) -> dict:

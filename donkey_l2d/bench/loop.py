@@ -68,6 +68,8 @@ class LoopConfig:
     look: str = "room"  #: the sim cars' camera look (SimConfig.look)
     reset_s: float = 0.0  #: the cars stand still this long after each disengagement (a person)
     drive_ahead: int = 1  #: train-while-driving: episodes a car may have awaiting training
+    #: ``--set FIELD=VALUE`` texts on the learner's preset (``AgentConfig.parse_overrides``)
+    overrides: dict[str, str] | None = None
 
 
 @dataclass
@@ -102,7 +104,7 @@ def trainer_core(cfg: LoopConfig, workdir: Path) -> TrainerCore:
     core = TrainerCore(cfg.agent, workdir / "trainer", task=cfg.task, preset=cfg.preset,
                        updates=cfg.updates, seed=cfg.seed, threads=cfg.threads,
                        car_beside=cfg.train_while_driving, device=cfg.device,
-                       continuous=cfg.train_while_driving)
+                       continuous=cfg.train_while_driving, overrides=cfg.overrides)
     if cfg.init_from is not None and not core.index:
         core.learner.init_from(Path(cfg.init_from))
     return core

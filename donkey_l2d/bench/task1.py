@@ -137,7 +137,8 @@ def run_task1(agents: list[str], tracks: list[str], seeds: int = 3, first_seed: 
               max_steps: int = 10_000, budget_min: float | None = None,
               out: str | Path = "results", work: str | Path = "runs/bench",
               preset: str | None = None, progress: bool = True, log=print,
-              threads: int | None = None, look: str = "room") -> dict:
+              threads: int | None = None, look: str = "room",
+              overrides: dict[str, str] | None = None) -> dict:
     check_tracks(tracks)
     if look not in LOOKS:
         raise ValueError(f"--look must be one of {', '.join(LOOKS)}, got {look!r}")
@@ -151,10 +152,12 @@ def run_task1(agents: list[str], tracks: list[str], seeds: int = 3, first_seed: 
         wd = work_path(work, key)
         shutil.rmtree(wd, ignore_errors=True)  # an interrupted run starts over
         result, summary = run_cell(key, wd, max_steps, budget_min=budget_min, preset=preset,
-                                   threads=threads, look=look, progress=progress, label=label)
+                                   threads=threads, look=look, progress=progress, label=label,
+                                   overrides=overrides)
         write_json(path, {"bench": TASK, "agent": key.agent, "track": key.track,
                           "seed": key.seed, "max_steps": max_steps, "budget_min": budget_min,
-                          "preset": preset, "look": look, "config": result.config,
+                          "preset": preset, "set": overrides or {}, "look": look,
+                          "config": result.config,
                           "meta": run_meta(),
                           "result": summary, "policy": str(wd / POLICY_FILE)})
         got = summary["steps_to_first_full"]
@@ -169,7 +172,8 @@ def run_task1(agents: list[str], tracks: list[str], seeds: int = 3, first_seed: 
 def run_cell(key: RunKey, workdir: Path, max_steps: int, budget_min: float | None = None,
              preset: str | None = None, threads: int | None = None, look: str = "room",
              updates: int | None = None, progress: bool = True, label: str | None = None,
-             device: str | None = None) -> tuple[LoopResult, dict]:
+             device: str | None = None, overrides: dict[str, str] | None = None
+             ) -> tuple[LoopResult, dict]:
     """One run of the grid: the real loop for one agent, track and seed until its first full
     episode or the budget; (the loop's result, its L2D counts as :func:`seed_summary`)."""
     from tqdm import tqdm
@@ -177,7 +181,7 @@ def run_cell(key: RunKey, workdir: Path, max_steps: int, budget_min: float | Non
     cfg = LoopConfig(agent=key.agent, tracks=(key.track,), episodes=1_000_000,
                      max_steps=max_steps, stop_at_full=True, seed=key.seed, preset=preset,
                      updates=updates, max_wall_s=None if budget_min is None else budget_min * 60,
-                     threads=threads, look=look, device=device)
+                     threads=threads, look=look, device=device, overrides=overrides)
     bar = tqdm(total=max_steps, desc=label or key.name, unit="step", disable=not progress,
                leave=True)
     result = run_loop(cfg, workdir, on_progress=functools.partial(progress_tick, bar))

@@ -31,7 +31,7 @@ import math
 import os
 import shutil
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -133,7 +133,8 @@ class TrainerCore:
                  preset: str | None = None, updates: int | None = None, seed: int = 0,
                  limits: Limits | None = None, threads: int | None = None,
                  car_beside: bool = False, device: str | None = None,
-                 continuous: bool = False, train_ahead: float = 0.25) -> None:
+                 continuous: bool = False, train_ahead: float = 0.25,
+                 overrides: Mapping[str, str] | None = None) -> None:
         #: torch threads for training (:mod:`donkey_l2d.torch_threads`), set on the thread
         #: that builds the core, which is the thread that trains: every core, but with
         #: ``car_beside`` (a car on this machine) one fewer while ``car_driving()`` (the
@@ -157,6 +158,7 @@ class TrainerCore:
         self.on_progress: Callable[[TrainProgress], None] | None = None
         self.limits = limits or Limits()
         self.preset, self.seed = preset, seed
+        self.overrides = dict(overrides or {})  #: ``--set`` fields on the preset (learner side)
         self.device = device  #: auto, cpu or cuda (None: the agent preset's, auto)
         if train_ahead < 0:
             raise ValueError(f"train_ahead must be >= 0 (a share of the schedule), got "
@@ -168,7 +170,23 @@ class TrainerCore:
         #: one row per episode accepted, before its training: what the cars have driven
         self.received: list[dict] = []
         self._new_learner()
+        if self.overrides:
+            self._check_overrides()
         self._resume()
+
+    def _check_overrides(self) -> None:
+        """A ``--set`` field that changes the networks would only fail at the first weights
+        published, after an episode's training: refuse it before anything runs."""
+        from ..agents import PolicyContext
+        from ..agents.canary import WeightsCanaryError, check_weights
+
+        try:
+            check_weights(self.agent, PolicyContext(task=self.task, preset=self.preset),
+                          self.learner.policy_weights(), self.policy_version)
+        except WeightsCanaryError as e:
+            raise ValueError(f"--set {', '.join(sorted(self.overrides))}: a car builds its "
+                             f"policy from the preset alone, and these weights do not fit "
+                             f"it ({e.reason}); choose the preset instead") from None
 
     # --- state -------------------------------------------------------------------------------
     @property
@@ -180,7 +198,8 @@ class TrainerCore:
         if hasattr(self, "learner"):  # freed first: two learners may not fit in the GPU's memory
             del self.learner
         self.learner: Learner = make_learner(self.agent, self.task, preset=self.preset,
-                                             seed=self.seed, device=self.device)
+                                             seed=self.seed, device=self.device,
+                                             overrides=self.overrides)
         self.index: list[str] = []  #: accepted episode ids, in arrival order (the replay index)
         self.tubs: dict[str, str] = {}  #: episode id -> tub folder name
         self.total_steps = 0

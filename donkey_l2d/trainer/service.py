@@ -20,7 +20,7 @@ import threading
 import time
 from pathlib import Path
 
-from ..agents.base import DEVICES
+from ..agents.base import DEVICES, SET_HELP, parse_set
 from ..embedded_broker import EmbeddedBroker
 from ..episode_state import EPISODE_STATES, IDLE_STATES
 from ..mqtt_client import login_refusal, make_client, parse_broker_url, read_password_file
@@ -368,6 +368,8 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--preset", default=None,
                    help="the agent's preset (dreamer: cpu (default), paper; sac: paper "
                    "(default), fast); the car's L2D_MODEL_PRESET must match")
+    p.add_argument("--set", action="append", default=None, metavar="FIELD=VALUE",
+                   help=SET_HELP)
     p.add_argument("--updates", type=int, default=None,
                    help="updates per episode (default: the preset's)")
     p.add_argument("--max-episodes", type=int, default=None,
@@ -477,7 +479,7 @@ def main(argv: list[str] | None = None) -> int:
                            updates=args.updates, seed=args.seed, limits=limits,
                            threads=args.threads, car_beside=args.car_beside,
                            device=args.device, continuous=args.continuous,
-                           train_ahead=args.train_ahead)
+                           train_ahead=args.train_ahead, overrides=parse_set(args.set))
         service = TrainerService(core, broker.url if broker else args.broker,
                                  car_id=None if args.all_cars else args.car_id,
                                  username=args.username, password=password,

@@ -28,11 +28,12 @@ def _policy(ctx: PolicyContext) -> TrainablePolicy:
 
 
 def _learner(task=None, preset: str | None = None, seed: int = 0,
-             device: str | None = None) -> Learner:
+             device: str | None = None, overrides=None) -> Learner:
     from .config import DreamerConfig
     from .learner import DreamerLearner
 
-    config = DreamerConfig.preset(preset, **({} if device is None else {"device": device}))
+    config = DreamerConfig.preset(preset, **DreamerConfig.parse_overrides(overrides or {}),
+                                  **({} if device is None else {"device": device}))
     return DreamerLearner(config, task=task, seed=seed)
 
 

@@ -35,11 +35,12 @@ def _policy(name: str):
 
 def _learner(name: str, encoder_loss: str):
     def make(task=None, preset: str | None = None, seed: int = 0,
-             device: str | None = None) -> Learner:
+             device: str | None = None, overrides=None) -> Learner:
         from .config import SACConfig
         from .learner import SACLearner
 
-        config = replace(SACConfig.preset(preset), encoder_loss=encoder_loss)
+        config = replace(SACConfig.preset(preset, **SACConfig.parse_overrides(overrides or {})),
+                         encoder_loss=encoder_loss)
         if device is not None:
             config = replace(config, device=device)
         return SACLearner(config, task=task, seed=seed, name=name)
