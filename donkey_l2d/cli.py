@@ -86,6 +86,7 @@ def _add_bench(sub) -> None:
     ln.add_argument("--preset", default=None, help="the agent's preset (default: its own)")
     ln.add_argument("--out", default=None, help="run folder (default: runs/learn-...)")
     ln.add_argument("--json", action="store_true", help="print the summary JSON")
+    _stop_stuck_arg(ln)
     _set_arg(ln)
     _threads_arg(ln)
     lp = bsub.add_parser("loop", allow_abbrev=False,
@@ -255,6 +256,13 @@ def _suite_args(p, agents: str) -> None:
     _threads_arg(p)
 
 
+def _stop_stuck_arg(p) -> None:
+    p.add_argument("--stop-stuck", type=int, default=None, metavar="N",
+                   help="stop a run once N of its episodes in a row ended at one spot (within "
+                   "10 steps and 0.25 m: bench/stuck.py); it counts as reaching no full "
+                   "episode (default: drive on to the budget)")
+
+
 def _set_arg(p) -> None:
     from .agents.base import SET_HELP
 
@@ -277,6 +285,7 @@ def _add_suites(bsub) -> None:
     t1.add_argument("--budget-min", type=float, default=None,
                     help="wall-clock budget per run, minutes (default: none)")
     t1.add_argument("--preset", default=None, help="the agents' preset (default: their own)")
+    _stop_stuck_arg(t1)
     _set_arg(t1)
     t1.add_argument("--look", default="room",
                     help="the sim camera's look: room or clean (the look of the results until "
@@ -317,7 +326,7 @@ def _cmd_suite(args) -> int:
                             budget_min=args.budget_min, out=args.out, work=args.work,
                             preset=args.preset, progress=not args.quiet,
                             threads=args.threads, look=args.look,
-                            overrides=parse_set(args.set))
+                            overrides=parse_set(args.set), stop_stuck=args.stop_stuck)
         print(f"{summary['runs']} runs; table: {args.out}/task1/task1.json")
     elif args.bench == "task2":
         from .bench.task2 import run_task2
@@ -616,7 +625,7 @@ def _cmd_learn(args) -> int:
                          first_seed=args.first_seed,
                          max_steps=args.max_steps, out=args.out, updates=args.updates,
                          preset=args.preset, progress=not args.json, threads=args.threads,
-                         overrides=parse_set(args.set))
+                         overrides=parse_set(args.set), stop_stuck=args.stop_stuck)
     if args.json:
         print(json.dumps({k: v for k, v in result.items() if k != "per_seed"}))
         return 0
@@ -625,7 +634,8 @@ def _cmd_learn(args) -> int:
         print(f"seed {s['seed']}: " + (f"first full episode after {got} driving steps, "
               f"{s['episodes_to_first_full']} episodes, {s['disengagements_to_first_full']} "
               "disengagements" if got is not None else
-              f"no full episode in {s['driving_steps']} driving steps") +
+              f"no full episode in {s['driving_steps']} driving steps (stopped: "
+              f"{s['stopped']})") +
               f"; wall {s['wall_s']} s {s['wall_split_s']}" + stuck_text(s))
     print(f"results: {result['out']}/learn.json, {result['out']}/learning_curve.png")
     return 0

@@ -98,3 +98,20 @@ def test_compare_shows_them_beside_the_real_cars_runs(tmp_path):
     (t2,) = [r for r in cmp["stuck"] if (r["agent"], r["track"]) == ("dreamer", "2")]
     assert t2["looks"]["room"] == "-" and t2["real"].startswith("max 4")
     assert "| dreamer | T1 | max 11 (11, 3, 6, 6, 2)" in render_compare(cmp)
+
+
+def test_a_run_stops_once_it_is_stuck_for_stop_stuck_episodes(tmp_path):
+    """--stop-stuck: a policy that cannot change (step size 0, no exploration left) ends at
+    the same spot every time; the run stops at the episode that makes the streak."""
+    from donkey_l2d.bench.loop import LoopConfig, run_loop
+
+    frozen = {"step_size": "0", "min_std": "0.001", "std_decay": "0.01", "updates": "1"}
+    result = run_loop(LoopConfig(agent="example", episodes=12, episode_steps=300, warmup_steps=2,
+                                 stop_at_full=False, overrides=frozen, stop_stuck=4), tmp_path)
+    ends = [{k: e[k] for k in ("steps", "terminal", "end_xy")} for e in result.episodes]
+    assert result.stopped == "stuck (4 episodes in a row ending at one spot)"
+    made = next(i for i in range(len(ends)) if stuck.longest_streak(ends[:i + 1]) >= 4)
+    # the car may have finished one more episode while the streak's last one was trained
+    assert made >= 3 and len(ends) <= made + 2
+    with pytest.raises(ValueError, match="--stop-stuck must be >= 2"):
+        LoopConfig(stop_stuck=1)

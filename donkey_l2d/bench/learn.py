@@ -26,19 +26,21 @@ from .task1 import plot_learning_curves, run_cell, stuck_streak
 def bench_learn(agent: str, track: str = "1", seeds: int = 3, max_steps: int = 10_000,
                 out: str | Path | None = None, updates: int | None = None,
                 preset: str | None = None, progress: bool = True, first_seed: int = 0,
-                threads: int | None = None, overrides: dict[str, str] | None = None) -> dict:
+                threads: int | None = None, overrides: dict[str, str] | None = None,
+                stop_stuck: int | None = None) -> dict:
     out = Path(out or f"runs/learn-{agent}-track{track}-{time.strftime('%Y%m%d-%H%M%S')}")
     out.mkdir(parents=True, exist_ok=True)
     per_seed = [run_cell(RunKey(agent, track, seed), out / f"seed{seed}", max_steps,
                          preset=preset, threads=threads, updates=updates, progress=progress,
-                         label=f"{agent} seed {seed}", overrides=overrides)[1]
+                         label=f"{agent} seed {seed}", overrides=overrides,
+                         stop_stuck=stop_stuck)[1]
                 for seed in range(first_seed, first_seed + seeds)]
     steps = [s["steps_to_first_full"] for s in per_seed]
     reached = [x for x in steps if x is not None]
     summary = {
         "bench": "learn", "agent": agent, "track": track, "seeds": seeds, "first_seed": first_seed,
         "max_steps": max_steps, "preset": preset, "set": overrides or {},
-        "updates": updates,
+        "stop_stuck": stop_stuck, "updates": updates,
         "steps_to_first_full": steps,
         "episodes_to_first_full": [s["episodes_to_first_full"] for s in per_seed],
         "disengagements_to_first_full": [s["disengagements_to_first_full"] for s in per_seed],

@@ -25,12 +25,13 @@ from ..carfolder import template_config
 from ..config import L2DSettings
 from ..cpu import cpu_info
 from ..embedded_broker import EmbeddedBroker
+from ..episode_checks import BadEpisode
 from ..tasks import FULL_RETURN, MAX_EPISODE_STEPS
 from ..trainer.core import TrainerCore
 from ..trainer.service import TrainerService
 from ..tubs import read_tub
 from ..vehicle import DriveResult, drive
-from .stuck import tub_end
+from .stuck import longest_streak, tub_end
 
 #: the run's final policy, in the weights wire format (``manage.py drive --model <file>``)
 POLICY_FILE = "policy.l2dw"
@@ -70,6 +71,14 @@ class LoopConfig:
     drive_ahead: int = 1  #: train-while-driving: episodes a car may have awaiting training
     #: ``--set FIELD=VALUE`` texts on the learner's preset (``AgentConfig.parse_overrides``)
     overrides: dict[str, str] | None = None
+    #: also stop once this many episodes of one car in a row ended at one spot (bench.stuck):
+    #: a sweep's stuck run would otherwise drive its whole budget 40 steps at a time
+    stop_stuck: int | None = None
+
+    def __post_init__(self) -> None:
+        if self.stop_stuck is not None and self.stop_stuck < 2:
+            raise ValueError(f"--stop-stuck must be >= 2 (one episode is no streak), got "
+                             f"{self.stop_stuck}")
 
 
 @dataclass
@@ -83,6 +92,7 @@ class LoopResult:
     #: wall clock and the cars: what a person beside a car waits for the trainer
     car_idle_share: float | None = None
     wall_to_first_full_s: float | None = None  #: run start to the trainer storing it
+    stopped: str | None = None  #: why the run stopped (:func:`stop_reason`'s words)
 
     def to_json(self) -> str:
         return json.dumps(asdict(self), indent=2)
@@ -124,7 +134,8 @@ def run_loop(cfg: LoopConfig, workdir: str | Path, on_progress=None) -> LoopResu
         t0, t0_epoch = time.monotonic(), time.time()
         tick = None if on_progress is None else \
             lambda: on_progress(core.total_steps, core.history[-1] if core.history else None)
-        serve(core, url, cars, lambda: stop_reason(cfg, core, t0), tick)
+        watch = StuckWatch(core) if cfg.stop_stuck else None
+        stopped = serve(core, url, cars, lambda: stop_reason(cfg, core, t0, watch), tick)
     finally:
         if broker is not None:
             broker.stop()
@@ -133,6 +144,7 @@ def run_loop(cfg: LoopConfig, workdir: str | Path, on_progress=None) -> LoopResu
         raise RuntimeError(f"cars failed: {failed}")
     results = {car.car_id: car.result for car in cars if car.result is not None}
     result = _summarise(cfg, core, results, time.monotonic() - t0, t0_epoch)
+    result.stopped = stopped
     (workdir / "summary.json").write_text(result.to_json())
     # the policy after training on every episode of the run (the car may not have fetched it)
     (workdir / POLICY_FILE).write_bytes(core.weights_message())
@@ -189,7 +201,34 @@ def _watch(service, cars: list, stop_rule, on_tick, outcome: dict) -> None:
         service.stopped.set()
 
 
-def stop_reason(cfg: LoopConfig, core: TrainerCore, t0: float) -> str | None:
+class StuckWatch:
+    """The longest stuck streak (:mod:`bench.stuck`) of each car's episodes the trainer has
+    stored so far, each episode's end read once from its stored tub (the stop rule runs on
+    the watcher thread a few times a second)."""
+
+    def __init__(self, core: TrainerCore) -> None:
+        self.core = core
+        self.ends: dict[str, list[dict]] = {}  #: car id -> its episodes' ends, in order
+        self.seen = 0  #: history rows read
+
+    def longest(self) -> int:
+        for h in self.core.history[self.seen:]:
+            self.ends.setdefault(h["car_id"], []).append(self._end(h["episode_id"]))
+            self.seen += 1
+        return max((longest_streak(e) for e in self.ends.values()), default=0)
+
+    def _end(self, episode_id: str) -> dict:
+        name = self.core.tubs.get(episode_id)
+        try:
+            if name is not None:
+                return tub_end(read_tub(self.core.episodes_dir / name)[0], self.core.task)
+        except BadEpisode:
+            pass
+        return {"steps": 0, "terminal": False, "end_xy": [0.0, 0.0]}  # gone (rolled back)
+
+
+def stop_reason(cfg: LoopConfig, core: TrainerCore, t0: float,
+                stuck: StuckWatch | None = None) -> str | None:
     """Why the run should stop now (None: drive on)."""
     if cfg.stop_at_full and any(h["return"] >= FULL_RETURN for h in core.history):
         return "first full episode"
@@ -200,6 +239,8 @@ def stop_reason(cfg: LoopConfig, core: TrainerCore, t0: float) -> str | None:
     if cfg.converge_episodes and converged(core.history, cfg.converge_episodes,
                                            cfg.episode_steps):
         return f"converged ({cfg.converge_episodes} episodes)"
+    if stuck is not None and cfg.stop_stuck and stuck.longest() >= cfg.stop_stuck:
+        return f"stuck ({cfg.stop_stuck} episodes in a row ending at one spot)"
     return None
 
 

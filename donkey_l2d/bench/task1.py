@@ -58,7 +58,7 @@ def seed_summary(seed: int, result: LoopResult) -> dict:
             "steps_to_first_full": ff["steps"], "episodes_to_first_full": ff["episodes"],
             "disengagements_to_first_full": ff["disengagements"],
             "returns": [e["return"] for e in eps], "cumulative_steps": cum,
-            "wall_s": result.wall_s, "wall_split_s": split,
+            "wall_s": result.wall_s, "wall_split_s": split, "stopped": result.stopped,
             "stuck": run_stuck(eps) if all(e.get("end_xy") for e in eps) else None}
 
 
@@ -138,7 +138,7 @@ def run_task1(agents: list[str], tracks: list[str], seeds: int = 3, first_seed: 
               out: str | Path = "results", work: str | Path = "runs/bench",
               preset: str | None = None, progress: bool = True, log=print,
               threads: int | None = None, look: str = "room",
-              overrides: dict[str, str] | None = None) -> dict:
+              overrides: dict[str, str] | None = None, stop_stuck: int | None = None) -> dict:
     check_tracks(tracks)
     if look not in LOOKS:
         raise ValueError(f"--look must be one of {', '.join(LOOKS)}, got {look!r}")
@@ -153,9 +153,10 @@ def run_task1(agents: list[str], tracks: list[str], seeds: int = 3, first_seed: 
         shutil.rmtree(wd, ignore_errors=True)  # an interrupted run starts over
         result, summary = run_cell(key, wd, max_steps, budget_min=budget_min, preset=preset,
                                    threads=threads, look=look, progress=progress, label=label,
-                                   overrides=overrides)
+                                   overrides=overrides, stop_stuck=stop_stuck)
         write_json(path, {"bench": TASK, "agent": key.agent, "track": key.track,
                           "seed": key.seed, "max_steps": max_steps, "budget_min": budget_min,
+                          "stop_stuck": stop_stuck,
                           "preset": preset, "set": overrides or {}, "look": look,
                           "config": result.config,
                           "meta": run_meta(),
@@ -164,7 +165,8 @@ def run_task1(agents: list[str], tracks: list[str], seeds: int = 3, first_seed: 
         log(f"{label}: " + (
             f"first full episode after {got} steps ({summary['episodes_to_first_full']} "
             f"episodes, {summary['disengagements_to_first_full']} disengagements)"
-            if got is not None else f"no full episode in {summary['driving_steps']} steps")
+            if got is not None else f"no full episode in {summary['driving_steps']} steps "
+            f"(stopped: {summary['stopped']})")
             + f"; {summary['wall_s']:.0f} s" + stuck_text(summary))
     return aggregate(out)
 
@@ -172,8 +174,8 @@ def run_task1(agents: list[str], tracks: list[str], seeds: int = 3, first_seed: 
 def run_cell(key: RunKey, workdir: Path, max_steps: int, budget_min: float | None = None,
              preset: str | None = None, threads: int | None = None, look: str = "room",
              updates: int | None = None, progress: bool = True, label: str | None = None,
-             device: str | None = None, overrides: dict[str, str] | None = None
-             ) -> tuple[LoopResult, dict]:
+             device: str | None = None, overrides: dict[str, str] | None = None,
+             stop_stuck: int | None = None) -> tuple[LoopResult, dict]:
     """One run of the grid: the real loop for one agent, track and seed until its first full
     episode or the budget; (the loop's result, its L2D counts as :func:`seed_summary`)."""
     from tqdm import tqdm
@@ -181,7 +183,8 @@ def run_cell(key: RunKey, workdir: Path, max_steps: int, budget_min: float | Non
     cfg = LoopConfig(agent=key.agent, tracks=(key.track,), episodes=1_000_000,
                      max_steps=max_steps, stop_at_full=True, seed=key.seed, preset=preset,
                      updates=updates, max_wall_s=None if budget_min is None else budget_min * 60,
-                     threads=threads, look=look, device=device, overrides=overrides)
+                     threads=threads, look=look, device=device, overrides=overrides,
+                     stop_stuck=stop_stuck)
     bar = tqdm(total=max_steps, desc=label or key.name, unit="step", disable=not progress,
                leave=True)
     result = run_loop(cfg, workdir, on_progress=functools.partial(progress_tick, bar))
