@@ -78,12 +78,42 @@ def close_tub(tub) -> None:
     _EXIT_HOOKS.release(tub.manifest)
 
 
+#: loops of part timings donkeycar's profiler keeps for its report at shutdown
+PROFILE_LOOPS = 10_000
+
+
+class _RecentTimes(list):
+    """donkeycar's ``PartProfiler`` appends one float per part per loop and never drops one:
+    ~0.5 KB a loop for a car's 15 parts, 10 MB an hour at 20 Hz, and far more while a sim car
+    waits for weights at full speed. This keeps the latest ``PROFILE_LOOPS`` (its report's
+    percentiles need no more); a list still, so the profiler's slices and ``[-1]`` work."""
+
+    def append(self, value) -> None:
+        super().append(value)
+        if len(self) > 2 * PROFILE_LOOPS:
+            del self[:PROFILE_LOOPS]
+
+
+def bounded_profiler():
+    """A donkeycar ``PartProfiler`` whose timings are bounded (:class:`_RecentTimes`)."""
+    import_donkeycar()
+    from donkeycar.vehicle import PartProfiler
+
+    class BoundedProfiler(PartProfiler):
+        def profile_part(self, p) -> None:
+            self.records[p] = {"times": _RecentTimes()}
+
+    return BoundedProfiler()
+
+
 def new_vehicle():
     """A fresh donkeycar Vehicle (imported quietly)."""
     import_donkeycar()
     from donkeycar.vehicle import Vehicle
 
-    return Vehicle()
+    vehicle = Vehicle()
+    vehicle.profiler = bounded_profiler()
+    return vehicle
 
 
 def load_car_config(car_dir: str, myconfig: str = "myconfig.py"):

@@ -22,6 +22,7 @@ ODOMETRY = [SPEED, POSE_X, POSE_Y, YAW, CONFIDENCE]
 #: policy output: steering in [-1, 1] (+ = right, donkeycar's "angle") and speed set-point m/s
 PILOT_ANGLE = "pilot/angle"
 PILOT_SPEED = "pilot/speed"
+PILOT_FAILURE = "pilot/failure"  #: why the policy failed on a live frame (None: it did not)
 #: PD controller output
 PILOT_THROTTLE = "pilot/throttle"
 

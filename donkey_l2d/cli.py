@@ -581,7 +581,7 @@ def _cmd_loop(args) -> int:
     from pathlib import Path
 
     from .agents.base import parse_set
-    from .bench.loop import LoopConfig, run_loop
+    from .bench.loop import LoopConfig, control_period_text, run_loop
 
     tracks = tuple(t.strip() for t in args.tracks.split(",") if t.strip())
     out = Path(args.out or f"runs/loop-{args.agent}-{time.strftime('%Y%m%d-%H%M%S')}")
@@ -611,6 +611,8 @@ def _cmd_loop(args) -> int:
               f"{e['upload_s']} s, train {e['train_s']} s")
     print(f"{len(result.episodes)} episodes in {result.wall_s} s, car idle "
           f"{result.car_idle_share:.0%} of it; summary: {out}/summary.json")
+    if result.control_period:
+        print(control_period_text(result.control_period, args.realtime))
     return 0
 
 

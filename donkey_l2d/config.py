@@ -74,6 +74,7 @@ class L2DSettings:
     L2D_RESEND_AFTER_S: float = 30.0
     L2D_MAX_MESSAGE_MB: int = 64
     L2D_WEIGHTS_WAIT_S: float = 600.0
+    L2D_PROBATION_STEPS: int = 20
 
     @classmethod
     def from_cfg(cls, cfg: Any, **overrides: Any) -> L2DSettings:
@@ -119,6 +120,7 @@ class L2DSettings:
         need(self.L2D_MAX_MESSAGE_MB >= 1, "L2D_MAX_MESSAGE_MB", "must be >= 1")
         need(self.L2D_WEIGHTS_WAIT_S > 0, "L2D_WEIGHTS_WAIT_S", "must be > 0 (seconds)")
         need(self.L2D_DRIVE_AHEAD >= 1, "L2D_DRIVE_AHEAD", "must be >= 1 (episodes)")
+        need(self.L2D_PROBATION_STEPS >= 1, "L2D_PROBATION_STEPS", "must be >= 1 (steps)")
         need(self.SIM_RESET_S >= 0, "SIM_RESET_S", "must be >= 0 (seconds)")
         need(self.L2D_ODOMETRY in ("t265", "wheel"), "L2D_ODOMETRY", "must be 't265' or 'wheel'")
         need(self.T265_DISCOVER_S >= 0, "T265_DISCOVER_S", "must be >= 0")

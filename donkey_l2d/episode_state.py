@@ -19,3 +19,7 @@ BUSY_STATES = frozenset({State.WARMUP.value, State.DRIVING.value})
 #: every episode state, as a car's status names it, and those in which the car stands still
 EPISODE_STATES = frozenset(s.value for s in State)
 IDLE_STATES = EPISODE_STATES - BUSY_STATES
+#: the end reason of an episode whose policy failed on a live frame (the pilot dropped its
+#: weights): its last record is the failure's step, straight at set-point 0, not the policy's
+#: action, so a learner sees the steps before it (``tubs.load_episode``)
+POLICY_FAILED = "policy_failed"

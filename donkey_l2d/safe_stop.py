@@ -18,7 +18,7 @@ from __future__ import annotations
 import logging
 import time
 
-from ._donkeycar import import_donkeycar
+from ._donkeycar import bounded_profiler, import_donkeycar
 
 logger = logging.getLogger(__name__)
 
@@ -43,6 +43,7 @@ def new_safe_vehicle():
 
         def __init__(self) -> None:
             super().__init__()
+            self.profiler = bounded_profiler()  # before any part is added
             self.motors: list = []  #: parts that move the car; neutral first at stop
             self.last: list = []  #: parts shut down after all others
             self.stop_started: float | None = None  #: monotonic time stop() began

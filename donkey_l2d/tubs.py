@@ -24,6 +24,7 @@ from . import channels as ch
 from ._donkeycar import close_tub, import_donkeycar
 from .agents.base import Episode
 from .episode_checks import BadEpisode, check_episode, frame_path
+from .episode_state import POLICY_FAILED
 from .protocol.framing import HEX32, ProtocolError, check_depth, check_int, show
 from .tasks import Task
 
@@ -177,12 +178,25 @@ def read_image(tub_dir: str | os.PathLike, record: dict) -> np.ndarray:
         raise BadEpisode(f"image {path.name} cannot be decoded: {e}") from e
 
 
+def _policy_steps(records: list[dict], meta: dict) -> list[dict]:
+    """The records of the policy's own actions: an episode whose policy failed ends with the
+    failure's step, the car stopped by the pilot (set-point 0, outside a fixed-speed task's
+    range), so that step goes and the one before it ends the episode, truncated."""
+    if meta.get("end_reason") != POLICY_FAILED or not records:
+        return records
+    if len(records) == 1:
+        raise BadEpisode(f"the policy failed on its first step ({meta.get('policy_failure')}): "
+                         "no step of it to learn from")
+    return [*records[:-2], {**records[-2], ch.TERMINAL: False, ch.TRUNCATED: True}]
+
+
 def load_episode(tub_dir: str | os.PathLike, task: Task, agent: str | None = None) -> Episode:
     """Read a finished episode tub (see parts/recorder.py for its schema) into a learner's
     arrays; raises :class:`~donkey_l2d.episode_checks.BadEpisode` for one a learner must not
     see. ``agent``: the agent the tub must have been driven by (its manifest's ``model``)."""
     tub_dir = Path(tub_dir)
     records, meta = read_tub(tub_dir)
+    records = _policy_steps(records, meta)
     check_episode(tub_dir, records, meta, task, agent)
     images = np.stack([read_image(tub_dir, r) for r in records])
 

@@ -18,10 +18,12 @@ import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 from . import channels as ch
-from .agents import PolicyContext, load_policy
+from .agents import PolicyContext, load_car_policy
+from .agents.base import TrainablePolicy
+from .agents.trust import DROPPED_FILE, DroppedWeights
 from .config import ConfigError, L2DSettings
 from .episode_state import State
 from .hardware import HardwareError
@@ -111,12 +113,14 @@ def _one_torch_thread() -> None:
 def _assemble(s, cfg, episodes, car_path, quiet, started, stop_event=None) -> _Built:
     task = get_task(s.L2D_TASK)
     world = sim_world(s) if s.SIM else None
-    policy, agent = load_policy(s.L2D_MODEL, PolicyContext(task=task, seed=s.SIM_SEED,
-                                                           world=world,
-                                                           preset=s.L2D_MODEL_PRESET),
-                                models_dir=Path(car_path) / s.MODELS_PATH)
+    models = Path(car_path) / s.MODELS_PATH
+    dropped = DroppedWeights(models / DROPPED_FILE)
+    policy, agent, initial = load_car_policy(s.L2D_MODEL, PolicyContext(
+        task=task, seed=s.SIM_SEED, world=world, preset=s.L2D_MODEL_PRESET),
+        models_dir=models, dropped=dropped)
     _one_torch_thread()
-    pilot = PilotPart(policy, task)
+    pilot = PilotPart(policy, task, probation_steps=s.L2D_PROBATION_STEPS, dropped=dropped,
+                      initial=initial)
     veh = new_safe_vehicle()
     # first: a link the settings rule out fails before any hardware has started
     link = _add_link(veh, s, agent, policy, pilot, car_path, started, quiet)
@@ -127,13 +131,26 @@ def _assemble(s, cfg, episodes, car_path, quiet, started, stop_event=None) -> _B
     step = add_car_step(veh, s, cfg, pilot, task, world=world, recorder=recorder,
                         episodes=episodes, ready_check=link.ready if link else None,
                         quiet=quiet, started=started)
-    _report_episodes(step.manager, recorder, veh, quiet, link)
+    _report_episodes(step.manager, recorder, veh, quiet, link, pilot)
     if s.SIM and not s.SIM_REALTIME:
         veh.add(_IdleWhileWaiting(), inputs=[ch.EPISODE_STATE])
     if stop_event is not None:
         veh.add(StopOnEvent(stop_event, veh))
+    if link is None:  # offline: nothing else to drive, so the car stops with the line
+        pilot.on_unusable = _Stopper()
     return _Built(veh, step.manager, recorder, pilot, started, world,
                   link.link if link else None, link)
+
+
+class _Stopper:
+    """The pilot's line when it has no weights left to drive (offline: nothing else will
+    come); the loop stops once the recorder has closed that episode's tub."""
+
+    def __init__(self) -> None:
+        self.line = ""
+
+    def __call__(self, line: str) -> None:
+        self.line = line
 
 
 def sim_world(s: L2DSettings):
@@ -168,7 +185,8 @@ def add_car_step(veh, s: L2DSettings, cfg: Any, driver, task: Task, *, world=Non
     env all add it here, so every one of them detects, pays, gates and actuates the same way.
     With ``world`` the sim stands in for the camera, odometry and motors (and episodes start
     on their own); else ``cfg`` names the hardware. ``driver`` acts where the pilot does
-    (``run(image, speed, driving) -> (angle, speed set-point, policy version)``);
+    (``run(image, speed, driving) -> (angle, speed set-point, policy version, failure)``:
+    a failure line ends the episode, not counted);
     ``recorder`` (None: no tubs) closes the loop. ``started`` collects the parts to shut
     down should a later one fail to start.
     """
@@ -188,9 +206,10 @@ def add_car_step(veh, s: L2DSettings, cfg: Any, driver, task: Task, *, world=Non
     veh.add(detector, inputs=[ch.CAM_IMAGE, ch.USER_STOP],
             outputs=[ch.DISENGAGED, ch.DARK_FRACTION])
     veh.add(manager, inputs=[ch.DISENGAGED, ch.SPEED, ch.USER_START, ch.USER_STOP,
-                             ch.CONFIDENCE, ch.DARK_FRACTION], outputs=ch.EPISODE)
+                             ch.CONFIDENCE, ch.DARK_FRACTION, ch.PILOT_FAILURE],
+            outputs=ch.EPISODE)
     veh.add(driver, inputs=[ch.CAM_IMAGE, ch.SPEED, ch.EPISODE_DRIVING],
-            outputs=[ch.PILOT_ANGLE, ch.PILOT_SPEED, ch.POLICY_VERSION])
+            outputs=[ch.PILOT_ANGLE, ch.PILOT_SPEED, ch.POLICY_VERSION, ch.PILOT_FAILURE])
     veh.add(pd, inputs=[ch.PILOT_SPEED, ch.SPEED], outputs=[ch.PILOT_THROTTLE])
     veh.add(gate, inputs=[ch.PILOT_ANGLE, ch.PILOT_THROTTLE, ch.EPISODE_DRIVING, ch.SPEED],
             outputs=[ch.ANGLE, ch.THROTTLE])
@@ -311,9 +330,19 @@ class _LinkGate:
             go = self.link.pending <= self.drive_ahead
         else:
             go = self.pilot.newest_weights_id != self.driven
-        ok = self.link.weights_version >= 0 and (go or self._last_rejected())
+        ok = self._has_weights() and (go or self._last_rejected())
         self._tell_while_waiting(ok)
         return ok
+
+    def _has_weights(self) -> bool:
+        """Weights from the trainer fit to drive; or, when the only ones it has sent were
+        dropped ones (its retained message after a restart), the car's trusted ones."""
+        if not self.pilot.can_drive:
+            return False
+        if self.link.weights_version >= 0:
+            return True
+        return bool(self.link.dropped_refused) and self.driven is None and \
+            self.pilot.back_to_trusted()
 
     def _last_rejected(self) -> bool:
         """The trainer refused the last episode (a check failed, or training on it diverged
@@ -353,7 +382,9 @@ class _LinkGate:
     def _awaited(self) -> str:
         """What the car waits for, and whether it can hear the trainer at all."""
         what = "the first weights"
-        if self.train_while_driving and self.driven is not None:
+        if not self.pilot.can_drive:
+            what = f"new weights ({self.pilot.last_drop}: dropped, and none trusted to go back to)"
+        elif self.train_while_driving and self.driven is not None:
             what = (f"the trainer to catch up ({self.link.pending} episodes await training, "
                     f"L2D_DRIVE_AHEAD = {self.drive_ahead})")
         elif self.driven is not None:
@@ -379,7 +410,7 @@ class _LinkGate:
         self.vehicle.on = False
 
     def episode_done(self, path: Path) -> None:
-        self.driven = self.pilot.weights_id
+        self.driven = self.pilot.episode_weights_id
         self.last_episode, self._told_rejected = self.link.submit(path, self.driven[1]), False
 
 
@@ -398,7 +429,7 @@ def _add_link(veh, s: L2DSettings, agent: str, policy, pilot: PilotPart, car_pat
     if get_agent(agent).make_learner is None:  # random, expert, imitation (trained offline)
         raise ConfigError(f"model {agent!r} does not learn, so it needs no trainer: "
                           "drop --broker / L2D_BROKER_URL, or drive a trainable model")
-    from .parts.link import CarLink
+    from .parts.link import CarLink, latest_weights_path
 
     password = None
     if s.L2D_BROKER_PASSWORD_FILE:
@@ -414,13 +445,17 @@ def _add_link(veh, s: L2DSettings, agent: str, policy, pilot: PilotPart, car_pat
     from .agents.canary import check_weights
 
     context = PolicyContext(task=pilot.task, seed=s.SIM_SEED, preset=s.L2D_MODEL_PRESET)
+    models = Path(car_path) / s.MODELS_PATH
     link = CarLink(s.L2D_BROKER_URL, s.L2D_CAR_ID, s.data_path(car_path), agent=agent,
                    spec=policy.spec(), on_weights=pilot.offer_weights,
-                   canary=partial(check_weights, agent, context),
-                   models_dir=Path(car_path) / s.MODELS_PATH,
+                   canary=partial(check_weights, agent, context,
+                                  frames=pilot.recent_frames),
+                   models_dir=models, dropped=pilot.dropped,
                    username=s.L2D_BROKER_USERNAME or None, password=password,
                    tls_ca=s.L2D_BROKER_TLS_CA or None, resend_after_s=s.L2D_RESEND_AFTER_S,
                    limits=_limits(s.L2D_MAX_MESSAGE_MB))
+    pilot.keep = link.keep
+    _trust_from_disk(pilot, latest_weights_path(models, agent), agent, context)
     started.append(link)
     veh.add_last(link, inputs=[ch.EPISODE_STATE],
                  outputs=[ch.LINK_CONNECTED, ch.LINK_WEIGHTS_VERSION, ch.LINK_PENDING],
@@ -429,8 +464,31 @@ def _add_link(veh, s: L2DSettings, agent: str, policy, pilot: PilotPart, car_pat
                      s.L2D_DRIVE_AHEAD)
 
 
+def _trust_from_disk(pilot: PilotPart, path: Path, agent: str, context) -> None:
+    """The car's last trusted weights (``models/<agent>-latest.l2dw``) to go back to should
+    the trainer's fail: after a restart, the retained ones it dropped come again."""
+    if not path.is_file():
+        return
+    from .agents.trust import WeightsId, sha256_of
+    from .parts.pilot import Held
+    from .protocol.framing import ProtocolError
+    from .protocol.weights import unpack_weights
+
+    message = path.read_bytes()
+    try:
+        header, tensors = unpack_weights(message, expected_agent=agent,
+                                         expected_spec=cast(TrainablePolicy,
+                                                            pilot.policy).spec())
+    except ProtocolError as e:  # another preset's, or damaged: nothing to go back to
+        logger.warning("not going back to %s should new weights fail: %s", path, e.reason)
+        return
+    wid = WeightsId(header.run_id, header.policy_version, sha256_of(message))
+    if pilot.dropped.why(wid) is None:
+        pilot.trust(Held(tensors, wid, message))
+
+
 def _report_episodes(manager: EpisodeManager, recorder: EpisodeRecorder, veh, quiet: bool,
-                     link: _LinkGate | None) -> None:
+                     link: _LinkGate | None, pilot: PilotPart) -> None:
     """Print one line per episode, hand it to the link, and stop after the last one."""
     def on_episode(path: Path) -> None:
         if link is not None:
@@ -440,7 +498,7 @@ def _report_episodes(manager: EpisodeManager, recorder: EpisodeRecorder, veh, qu
             how = summary["end_reason"].replace("_", " ")
             print(f"episode {len(manager.history)}: {summary['steps']} steps, return "
                   f"{summary['return']:.1f} ({how}) -> {path}", flush=True)
-        if manager.done:
+        if manager.done or isinstance(pilot.on_unusable, _Stopper) and pilot.on_unusable.line:
             veh.on = False
 
     recorder.on_episode = on_episode
@@ -469,6 +527,10 @@ def _run(built: _Built, rate_hz: float) -> DriveResult:
             signal.signal(sig, handler)
     if built.gate is not None and built.gate.gave_up:
         raise VehicleError(f"{built.gate.gave_up} (the car stopped, throttle 0)")
+    stopper = built.pilot.on_unusable
+    if isinstance(stopper, _Stopper) and stopper.line:
+        raise VehicleError(f"{stopper.line}: these weights cannot drive this car; they were "
+                           "dropped (the car stopped, throttle 0)")
     out = DriveResult(list(built.manager.history), list(built.recorder.finished),
                       wall_s=time.perf_counter() - t0)
     if result is None:

@@ -149,3 +149,5 @@ L2D_RESEND_AFTER_S = 30.0      # re-send an episode the trainer has not acked af
 L2D_MAX_MESSAGE_MB = 64        # largest episode or weights message sent or accepted (MiB)
 L2D_WEIGHTS_WAIT_S = 600.0     # stop the car, saying why, after waiting this long for weights
                                # (raise it if the trainer needs longer to train an episode)
+L2D_PROBATION_STEPS = 20       # new weights are trusted (kept in models/, gone back to if later
+                               # ones fail on a live frame) once they drove this many steps

@@ -85,3 +85,24 @@ def test_train_while_driving_trains_the_same_schedule_continuously(tmp_path):
     assert all(e["train_s"] is not None for e in result.episodes)
     versions = [e["policy_version"] for e in result.episodes]
     assert versions == sorted(versions)
+
+
+def test_the_cars_control_period_is_measured_from_their_tubs(tmp_path):
+    """Paced at 20 Hz, a step is 50 ms apart from the next unless the loop ran late."""
+    cfg = LoopConfig(episodes=1, episode_steps=60, warmup_steps=2, realtime=True,
+                     stop_at_full=False)
+    period = run_loop(cfg, tmp_path).control_period
+    steps = sum(e["steps"] for e in json.loads((tmp_path / "summary.json").read_text())
+                ["episodes"])
+    assert period["steps"] == steps - 1  # the gaps between one episode's records
+    assert 45 <= period["p50_ms"] <= 60 and period["max_ms"] >= period["p99_ms"] >= 45
+    assert 0 <= period["late_share"] <= 1
+
+
+def test_control_period_figures():
+    from donkey_l2d.bench.loop import control_period
+
+    assert control_period([]) is None
+    p = control_period([50.0] * 98 + [80.0, 200.0])
+    assert (p["steps"], p["p50_ms"], p["max_ms"], p["late_share"]) == (100, 50.0, 200.0, 0.02)
+    assert 80 <= p["p99_ms"] <= 200

@@ -306,13 +306,20 @@ def test_the_entropy_estimate_is_minus_the_tanh_gaussians_log_prob():
     assert deep.grad.item() == pytest.approx(-2.0, abs=1e-4)
 
 
-def test_without_the_bonus_an_update_is_what_it_was(episode):
-    """actor_entropy 0 (the default) draws and computes the same: no range is tracked."""
-    a, b = tiny(), tiny(actor_entropy=0.0)
-    for lr in (a, b):
+def test_the_cpu_preset_has_the_bonus_and_the_paper_preset_has_none(episode):
+    """actor_entropy: 3e-4 in the cpu preset (issue 25), 0 in the paper's, and 0 tracks no
+    return range; the bonus changes the actor's update, nothing before it."""
+    assert DreamerConfig.preset("cpu").actor_entropy == 3e-4
+    assert DreamerConfig.preset("paper").actor_entropy == 0.0
+    on, off = tiny(), tiny(actor_entropy=0.0)
+    for lr in (on, off):
         lr.add_episode(episode)
-    ma, mb = a.train(updates=2), b.train(updates=2)
-    assert ma == mb and float(a.return_range) == 0.0
+    m_on, m_off = on.train(updates=1), off.train(updates=1)
+    assert float(off.return_range) == 0.0 and float(on.return_range) > 0.0
+    world = [k for k in m_on if k.startswith("losses/") and "actor" not in k
+             and "value" not in k and "imag" not in k]
+    assert world and all(m_on[k] == m_off[k] for k in world), world
+    assert m_on["losses/actor"] != m_off["losses/actor"]
 
 
 def test_the_bonus_pulls_a_saturated_actor_back_and_its_range_is_kept(episode, tmp_path):

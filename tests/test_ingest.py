@@ -255,10 +255,10 @@ def test_weights_that_fail_the_canary_are_rolled_back_too(tubs, tmp_path, monkey
     good = core.weights_message()
     real = canary.check_weights
 
-    def fails_at_v2(agent, context, weights, version):
+    def fails_at_v2(agent, context, weights, version, frames=()):
         if version == 2:
             raise canary.WeightsCanaryError("probe action nan")
-        real(agent, context, weights, version)
+        real(agent, context, weights, version, frames)
 
     monkeypatch.setattr(canary, "check_weights", fails_at_v2)
     out = core.handle_episode(_msg(tubs[1]), car_id="car1")

@@ -71,8 +71,9 @@ def test_five_episodes_and_five_weight_versions(mosquitto, tmp_path):
     assert versions == [0, 1, 2, 3, 4]  # each episode drove with the weights of the one before
     assert _state(tmp_path / "trainer")["policy_version"] == 5
     assert t_out.count("-> policy v") == 5
-    kept = car / "models" / "example-latest.l2dw"  # the newest weights, to drive offline
-    assert read_weights_header(kept.read_bytes()).policy_version == 5
+    # the newest weights that drove (v5 came after the last episode), to drive offline
+    kept = car / "models" / "example-latest.l2dw"
+    assert read_weights_header(kept.read_bytes()).policy_version == 4
 
 
 def test_broker_outage_loses_and_duplicates_nothing(mosquitto, tmp_path):
@@ -129,7 +130,7 @@ def test_malformed_weights_are_refused_and_the_old_policy_keeps_driving(mosquitt
     got = []
     spec = {"W": ("float32", (2, 102)), "log_std": ("float32", (2,))}
     link = CarLink(mosquitto.url, "car1", tmp_path, agent="example", spec=spec,
-                   on_weights=lambda t, v, run: got.append(v))
+                   on_weights=lambda t, v, run, msg: got.append(v))
     assert link.connected.wait(10)
     bad_nan = np.zeros((2, 102), np.float32)
     bad_nan[0, 3] = np.nan

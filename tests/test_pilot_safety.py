@@ -34,11 +34,11 @@ class _Const:
 def test_policy_swaps_only_at_the_next_episode_start():
     old, new = _Const(0.1, 1), _Const(-0.4, 2)
     pilot = PilotPart(old, get_task("steer"))
-    assert pilot.run(IMG, 0.5, True) == (0.1, 0.5, 1)  # Task 1 holds 0.5 m/s
+    assert pilot.run(IMG, 0.5, True) == (0.1, 0.5, 1, None)  # Task 1 holds 0.5 m/s
     pilot.offer(new)
-    assert pilot.run(IMG, 0.5, True) == (0.1, 0.5, 1)  # mid-episode: keep driving the old one
-    assert pilot.run(IMG, 0.5, False) == (0.0, 0.0, 1)  # between episodes: stopped
-    assert pilot.run(IMG, 0.5, True) == (-0.4, 0.5, 2)
+    assert pilot.run(IMG, 0.5, True) == (0.1, 0.5, 1, None)  # mid-episode: keep the old one
+    assert pilot.run(IMG, 0.5, False) == (0.0, 0.0, 1, None)  # between episodes: stopped
+    assert pilot.run(IMG, 0.5, True) == (-0.4, 0.5, 2, None)
     assert old.episodes == 1 and new.episodes == 1
 
 
@@ -53,12 +53,17 @@ def test_the_pilot_holds_the_policy_state_and_starts_it_fresh_each_episode():
 def test_task3_speed_mapping_and_nonfinite_policy_output():
     task = get_task("speed")
     pilot = PilotPart(_Const(2.0, 0), task)
-    angle, setpoint, _ = pilot.run(IMG, 0.0, True)
-    assert angle == 1.0  # clipped
+    angle, setpoint, _, failure = pilot.run(IMG, 0.0, True)
+    assert angle == 1.0 and failure is None  # clipped
     assert setpoint == pytest.approx(task.min_speed + 0.65 * (task.max_speed - task.min_speed))
+    lines = []
     pilot = PilotPart(_Const(math.nan, 0), task)
-    with pytest.raises(ValueError, match="non-finite action"):
-        pilot.run(IMG, 0.0, True)
+    pilot.on_unusable = lines.append
+    # straight and speed 0 (the PD's throttle 0) that step, and why, until the episode ends
+    angle, setpoint, _, failure = pilot.run(IMG, 0.0, True)
+    assert (angle, setpoint) == (0.0, 0.0) and "non-finite action (nan, 0.3)" in failure
+    assert lines == [failure] and not pilot.can_drive  # nothing trusted to go back to
+    assert pilot.run(IMG, 0.0, True) == (0.0, 0.0, 0, failure)  # it acts no more
 
 
 def test_safety_gate():

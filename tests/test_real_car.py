@@ -164,15 +164,14 @@ def failing_policy():
     agents._REGISTRY.pop("fails-while-driving")
 
 
-def test_a_policy_error_stops_the_motor_first(real_car, tmp_path, capfd, failing_policy):
+def test_a_policy_error_stops_the_motor_first(real_car, tmp_path, failing_policy):
     from donkey_l2d.vehicle import VehicleError, drive
 
     car, port = real_car
     cfg = load_car_config(str(car))
     threading.Thread(target=press, args=(port,), daemon=True).start()
-    with pytest.raises(VehicleError, match="stopped on an error"):
+    with pytest.raises(VehicleError, match="raised RuntimeError: policy bug on a live frame"):
         drive(cfg, model="fails-while-driving", car_path=car, quiet=True)
-    assert "policy bug" in capfd.readouterr().err
     check_neutral_first(hw_log(tmp_path / "fakehw.jsonl"), _FailsWhileDriving.failed_at[-1])
 
 

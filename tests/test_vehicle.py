@@ -15,6 +15,7 @@ from donkey_l2d._donkeycar import import_donkeycar
 from donkey_l2d.agents import register_policy
 from donkey_l2d.carfolder import create_car
 from donkey_l2d.parts.recorder import PARTIAL_PREFIX
+from donkey_l2d.tubs import read_tub
 from donkey_l2d.vehicle import VehicleError, drive
 
 import_donkeycar()
@@ -206,13 +207,19 @@ class _Exploding:
         return (0.0, 0.0), None
 
 
-def test_a_part_exception_stops_the_car_and_is_an_error(tmp_path, capfd):
+def test_a_policy_that_raises_while_driving_stops_the_car_in_one_line(tmp_path):
+    """Nothing trusted to go back to: the car stops; the episode up to the failure is a
+    whole tub that says why (the trainer learns from its steps), none is left half-written."""
     register_policy("exploding-test", lambda ctx: _Exploding())
-    with pytest.raises(VehicleError, match="stopped on an error"):
+    with pytest.raises(VehicleError) as stopped:
         drive(_Cfg(), model="exploding-test", episodes=1, car_path=tmp_path, quiet=True)
-    assert "boom" in capfd.readouterr().err  # donkeycar printed the traceback
+    assert str(stopped.value).startswith("policy exploding v0 raised RuntimeError: boom on a "
+                                         "live frame (step 31): these weights cannot drive")
     assert not list((tmp_path / "data").glob(PARTIAL_PREFIX + "*"))
-    assert not list((tmp_path / "data").glob("episode-*"))
+    (tub,) = (tmp_path / "data").glob("episode-*")
+    records, meta = read_tub(tub)
+    assert len(records) == 31 and meta["end_reason"] == "policy_failed"
+    assert records[-1][ch.USER_THROTTLE] == 0.0
 
 
 def test_drive_in_process_returns_the_episodes(tmp_path):

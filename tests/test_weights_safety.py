@@ -67,12 +67,12 @@ def test_the_car_refuses_weights_that_overflow_into_nan_actions(mosquitto, tmp_p
     bad = _overflowing("dreamer")
     pilot = PilotPart(make_policy("dreamer", CONTEXT), STEER)
     pilot.offer_weights(bad, 1, "a")
-    with pytest.raises(ValueError, match="non-finite action"):  # what they did to the car
-        pilot.run(FRAME, 0.5, True)
+    *_, failure = pilot.run(FRAME, 0.5, True)  # once this stopped the car (now: dropped)
+    assert "non-finite action" in failure
     got = []
     link = CarLink(mosquitto.url, "car1", tmp_path / "data", agent="dreamer",
                    spec=make_policy("dreamer", CONTEXT).spec(),
-                   on_weights=lambda t, v, run: got.append(v), models_dir=tmp_path / "models",
+                   on_weights=lambda t, v, run, msg: got.append(v), models_dir=tmp_path / "models",
                    canary=partial(check_weights, "dreamer", CONTEXT))
     try:
         assert link.connected.wait(10)
@@ -88,8 +88,7 @@ def test_the_car_refuses_weights_that_overflow_into_nan_actions(mosquitto, tmp_p
     finally:
         link.shutdown()
     assert got == [2] and link.rejected_weights == 1 and link.weights_version == 2
-    kept = (tmp_path / "models" / "dreamer-latest.l2dw").read_bytes()
-    assert read_weights_header(kept).policy_version == 2
+    assert not (tmp_path / "models").exists()  # kept only once they drove (the pilot says)
 
 
 def test_the_trainer_publishes_no_weights_that_fail_the_canary(tmp_path, monkeypatch):
@@ -142,7 +141,7 @@ def test_the_car_takes_a_new_run_at_any_version_and_orders_versions_within_a_run
 
     got = []
     link = CarLink(mosquitto.url, "car1", tmp_path, agent="example", spec=EXAMPLE_SPEC,
-                   on_weights=lambda t, v, run: got.append((run, v)))
+                   on_weights=lambda t, v, run, msg: got.append((run, v)))
     try:
         assert link.connected.wait(10)
         with caplog.at_level(logging.WARNING, logger=LINK_LOG), \
@@ -163,7 +162,7 @@ class _Link:
     """What _LinkGate reads of a CarLink."""
 
     def __init__(self) -> None:
-        self.weights_version, self.rejected_weights = -1, 0
+        self.weights_version, self.rejected_weights, self.dropped_refused = -1, 0, 0
         self.connected = threading.Event()
         self.url = SimpleNamespace(host="trainer.local", port=1883)
         self.car_id, self.agent = "car1", "example"

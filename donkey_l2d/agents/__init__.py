@@ -15,6 +15,7 @@ from collections.abc import Callable, Mapping
 from typing import Any
 
 from .base import AgentSpec, Learner, Policy, PolicyContext, TrainablePolicy
+from .trust import DroppedWeights, WeightsId
 
 _REGISTRY: dict[str, AgentSpec] = {}
 
@@ -72,14 +73,24 @@ def load_policy(model: str, context: PolicyContext,
     ``models_dir``. A file that is malformed or fails the canary (``agents/canary.py``) is a
     ValueError naming it: a car refuses to start on it, rather than stopping on the first
     NaN action at every restart."""
+    policy, agent, _ = load_car_policy(model, context, models_dir)
+    return policy, agent
+
+
+def load_car_policy(model: str, context: PolicyContext, models_dir: str | os.PathLike = "models",
+                    dropped: DroppedWeights | None = None
+                    ) -> tuple[Policy, str, WeightsId | None]:
+    """:func:`load_policy`, and which weights a file held (None: an agent's own start). A
+    file whose weights the car dropped (``dropped``, ``agents/trust.py``) is refused too."""
     from pathlib import Path
 
     model = _offline_weights(model, Path(models_dir))
     if not model.endswith(WEIGHTS_SUFFIX) and not Path(model).is_file():
-        return make_policy(model, context), model
+        return make_policy(model, context), model, None
     from ..protocol.framing import ProtocolError
     from ..protocol.weights import read_weights_header, unpack_weights
     from .canary import WeightsCanaryError, check_weights
+    from .trust import dropped_line, sha256_of
 
     path = Path(model).expanduser()
     try:
@@ -93,11 +104,16 @@ def load_policy(model: str, context: PolicyContext,
             raise ValueError(f"weights file {path}: agent {agent!r} takes no weights")
         header, tensors = unpack_weights(message, expected_agent=agent,
                                          expected_spec=policy.spec())
+        wid = WeightsId(header.run_id, header.policy_version, sha256_of(message))
+        was = dropped.why(wid) if dropped is not None else None
+        if was is not None:
+            raise ValueError(f"weights file {path}: {dropped_line(was)}; the car does not "
+                             "load them again")
         check_weights(agent, context, tensors, header.policy_version)
     except (ProtocolError, WeightsCanaryError) as e:
         raise ValueError(f"weights file {path}: {e.reason}") from e
     policy.load_weights(tensors, header.policy_version)
-    return policy, agent
+    return policy, agent, wid
 
 
 def _offline_weights(model: str, models_dir) -> str:

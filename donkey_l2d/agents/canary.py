@@ -19,6 +19,7 @@ Car side: small, CPU, no training imports (tests/test_car_imports.py).
 from __future__ import annotations
 
 import math
+from collections.abc import Callable, Sequence
 from dataclasses import replace
 
 import numpy as np
@@ -46,31 +47,37 @@ def probe_frame() -> np.ndarray:
     return frame
 
 
-def check_policy(policy: Policy) -> None:
-    """Act on the probe frame from the policy's initial state, feeding its state back;
-    WeightsCanaryError if an action is not a finite number in [-1, 1] or the policy raises."""
-    frame = probe_frame()
+def check_policy(policy: Policy, frames: Sequence[tuple[np.ndarray, float]] = ()) -> None:
+    """Act on the probe frame from the policy's initial state, feeding its state back, then
+    on ``frames`` ((image, speed): the car's own recent ones, on which weights can overflow
+    where the probe's grey floor does not); WeightsCanaryError if an action is not a finite
+    number in [-1, 1] or the policy raises."""
+    probe = [(probe_frame(), PROBE_SPEED, "the probe frame")] * PROBE_STEPS
+    own = [(image, speed, "one of the car's own frames") for image, speed in frames]
     state = policy.initial_state()
-    for step in range(1, PROBE_STEPS + 1):
+    for step, (frame, speed, what) in enumerate(probe + own, start=1):
         try:
             with np.errstate(all="ignore"):  # the overflow is the finding, not a warning
-                raw, state = policy.act(frame.copy(), PROBE_SPEED, state)
+                raw, state = policy.act(frame.copy(), speed, state)
                 action = tuple(float(a) for a in raw)
         except Exception as e:  # anything a broken policy raises must not reach the caller
-            raise WeightsCanaryError(f"the policy raised {type(e).__name__} on the probe "
-                                     f"frame: {e}") from None
+            raise WeightsCanaryError(f"the policy raised {type(e).__name__} on {what}: "
+                                     f"{e}") from None
         if not all(math.isfinite(a) and -1.0 <= a <= 1.0 for a in action):
-            raise WeightsCanaryError(f"the policy's action on the probe frame at step {step} "
-                                     f"is {action}, not finite in [-1, 1]")
+            raise WeightsCanaryError(f"the policy's action on {what} at step {step} is "
+                                     f"{action}, not finite in [-1, 1]")
 
 
 def check_weights(agent: str, context: PolicyContext, tensors: dict[str, np.ndarray],
-                  version: int) -> None:
+                  version: int, frames: Sequence[tuple[np.ndarray, float]]
+                  | Callable[[], Sequence[tuple[np.ndarray, float]]] = ()) -> None:
     """Load ``tensors`` into fresh policies of ``agent`` built from ``context`` (a
     ``PolicyContext``: task and preset as the car drives them), exploring and deterministic,
-    and probe each; WeightsCanaryError if one fails."""
+    and probe each (on ``frames`` too, or what calling it gives: the pilot's latest);
+    WeightsCanaryError if one fails."""
     from . import make_policy
 
+    own = list(frames() if callable(frames) else frames)
     for deterministic in (False, True):
         policy = make_policy(agent, replace(context, deterministic=deterministic))
         if not isinstance(policy, TrainablePolicy):
@@ -79,4 +86,4 @@ def check_weights(agent: str, context: PolicyContext, tensors: dict[str, np.ndar
             policy.load_weights(tensors, version)
         except ValueError as e:
             raise WeightsCanaryError(f"the weights do not load: {e}") from None
-        check_policy(policy)
+        check_policy(policy, own)

@@ -21,6 +21,9 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import cast
 
+import numpy as np
+
+from .. import channels as ch
 from ..carfolder import template_config
 from ..config import L2DSettings
 from ..cpu import cpu_info
@@ -93,6 +96,8 @@ class LoopResult:
     car_idle_share: float | None = None
     wall_to_first_full_s: float | None = None  #: run start to the trainer storing it
     stopped: str | None = None  #: why the run stopped (:func:`stop_reason`'s words)
+    #: the cars' control period while driving (:func:`control_period`), ms
+    control_period: dict | None = None
 
     def to_json(self) -> str:
         return json.dumps(asdict(self), indent=2)
@@ -333,20 +338,49 @@ def stop_process(proc: subprocess.Popen) -> int:
     return proc.returncode
 
 
-def _ends(res, task) -> dict[str, dict]:
-    """episode id -> its end (``bench.stuck``) from the car's tubs."""
+#: a control period longer than this is a step late (the real car's p99: 68.6 ms)
+LATE_MS = 75.0
+
+
+def control_period(periods_ms: list[float]) -> dict | None:
+    """p50, p99 and max of the time between a car's recorded steps, and the share over
+    ``LATE_MS``: the steps of one episode, its recorder's clock (the loop's, once per step),
+    so the waits between episodes are not in it. A real car's is median 50.1 ms, p99 68.6 ms
+    (L2D's logs); a sim car's includes its own rendering, which a real car does not do."""
+    if not periods_ms:
+        return None
+    p = np.asarray(periods_ms, float)
+    return {"steps": int(p.size), "p50_ms": round(float(np.percentile(p, 50)), 1),
+            "p99_ms": round(float(np.percentile(p, 99)), 1), "max_ms": round(float(p.max()), 1),
+            "late_share": round(float((p > LATE_MS).mean()), 4)}
+
+
+def control_period_text(period: dict, realtime: bool) -> str:
+    """One line for a person, beside the real car's figures."""
+    line = (f"control period over {period['steps']} steps: p50 {period['p50_ms']} ms, p99 "
+            f"{period['p99_ms']} ms, max {period['max_ms']} ms, {period['late_share']:.1%} over "
+            f"{LATE_MS:g} ms (the real car: p50 50.1 ms, p99 68.6 ms)")
+    return line if realtime else line + "; not paced at 20 Hz (--realtime paces it)"
+
+
+def _ends(res, task, periods: list[float]) -> dict[str, dict]:
+    """episode id -> its end (``bench.stuck``) from the car's tubs; each tub's step periods
+    go into ``periods``."""
     ends = {}
     for tub in res.tubs:
         records, meta = read_tub(tub)
         ends[meta.get("episode_id", Path(tub).name)] = tub_end(records, task)
+        times = [r[ch.OBS_TIME_MS] for r in records if isinstance(r.get(ch.OBS_TIME_MS), int)]
+        periods.extend(float(b - a) for a, b in zip(times, times[1:]))
     return ends
 
 
 def _summarise(cfg, core, results, wall_s, t0_epoch) -> LoopResult:
     trained = {h["episode_id"]: h for h in core.history}
-    rows = []
+    rows: list[dict] = []
+    periods: list[float] = []
     for car_id, res in sorted(results.items()):
-        ends = _ends(res, core.task)
+        ends = _ends(res, core.task, periods)
         for ep in res.episodes:
             t = trained.get(ep["episode_id"], {})
             end = ends.get(ep["episode_id"], {})
@@ -370,7 +404,8 @@ def _summarise(cfg, core, results, wall_s, t0_epoch) -> LoopResult:
                       car_idle_share=round(idle / (wall_s * max(1, len(results))), 4)
                       if wall_s > 0 else None,
                       wall_to_first_full_s=round(stored["train_started"] - t0_epoch, 2)
-                      if "train_started" in stored else None)
+                      if "train_started" in stored else None,
+                      control_period=control_period(periods))
 
 
 def _upload_s(ack_s: float | None, train_s: float | None) -> float | None:

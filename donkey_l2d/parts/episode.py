@@ -27,7 +27,7 @@ import uuid
 from collections.abc import Callable
 from dataclasses import dataclass
 
-from ..episode_state import State
+from ..episode_state import POLICY_FAILED, State
 from ..tasks import MAX_EPISODE_STEPS, Task, get_task
 from .disengagement import DEFAULT_MIN_DARK_FRACTION
 
@@ -47,6 +47,9 @@ class EndReason(enum.StrEnum):
     TIME_LIMIT = "time_limit"  #: truncated
     ODOMETRY_LOST = "odometry_lost"  #: truncated: the speed can no longer be measured
     NOT_MOVING = "not_moving"  #: truncated: the car stands while it should drive
+    #: truncated, and not counted: the policy failed on a live frame (the pilot dropped its
+    #: weights); the steps before it are real driving, the trainer learns from them
+    POLICY_FAILED = POLICY_FAILED
 
     @property
     def terminal(self) -> bool:
@@ -206,6 +209,7 @@ class EpisodeManager:
         self.episodes_done = 0
         self.history: list[dict] = []
         self.state = State.READY
+        self._failure: str | None = None
         self._new_episode_fields()
 
     def _new_episode_fields(self) -> None:
@@ -223,7 +227,9 @@ class EpisodeManager:
     # --- the loop ------------------------------------------------------------------------
     def run(self, disengaged: bool | None = False, speed: float | None = 0.0,
             start: bool | None = False, stop: bool | None = False,
-            confidence: float | None = None, dark_fraction: float | None = None) -> tuple:
+            confidence: float | None = None, dark_fraction: float | None = None,
+            policy_failure: str | None = None) -> tuple:
+        self._failure = policy_failure  # the pilot's, of the loop before (it runs after this)
         out = self._advance(bool(disengaged), speed, bool(start), bool(stop), confidence,
                             dark_fraction)
         return (out.state, out.driving, out.step, out.reward, out.terminal, out.truncated,
@@ -303,6 +309,8 @@ class EpisodeManager:
             self._t_drive = self.clock()
             return self._out(driving=True)
         reason = self.guard.update(speed, confidence)
+        if self._failure is not None:  # the failed step's record: straight, throttle 0
+            return self._end(0.0, EndReason.POLICY_FAILED)
         if disengaged or stop:
             reason = EndReason.MANUAL_STOP if stop else EndReason.DISENGAGED
             v = speed if speed is not None and math.isfinite(speed) else 0.0
@@ -325,12 +333,15 @@ class EpisodeManager:
                    "terminal": reason.terminal, "end_reason": reason.value,
                    "start_redraws": self.start_redraws,
                    "policy_wait_s": self._t_start - self._t_idle,
-                   "reset_s": self._reset_before, "driving_s": now - self._t_drive}
+                   "reset_s": self._reset_before, "driving_s": now - self._t_drive,
+                   "counts": reason != EndReason.POLICY_FAILED}
+        if reason == EndReason.POLICY_FAILED:
+            summary["policy_failure"] = self._failure
         self._t_idle = now
         self._reset_before = self.reset_s if reason.terminal else 0.0
         self._reset_until = now + self._reset_before
         self.history.append(summary)
-        self.episodes_done += 1
+        self.episodes_done += reason != EndReason.POLICY_FAILED
         self.state = State.ENDED
         logger.info("episode %s: %d steps, return %.1f (%s)", self.episode_id[:8], self.step,
                     self.ret, reason.value)

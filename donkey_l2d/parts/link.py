@@ -18,6 +18,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 from ..agents.canary import WeightsCanaryError
+from ..agents.trust import DroppedWeights, WeightsId, dropped_line, sha256_of
 from ..episode_state import BUSY_STATES
 from ..mqtt_client import login_refusal, make_client, parse_broker_url
 from ..protocol.episode_archive import pack_episode
@@ -40,14 +41,22 @@ ACKED = ".l2d_acked"
 REJECTED = ".l2d_rejected"
 
 
+def latest_weights_path(models_dir: Path, agent: str) -> Path:
+    """The car's last trusted weights of ``agent``."""
+    return Path(models_dir) / f"{agent}-latest.l2dw"
+
+
 class CarLink:
     """Threaded part: ``run_threaded() -> (connected, weights_version, pending_episodes)``.
 
-    ``on_weights(tensors, version, run_id)`` is called (from the network thread) with every
-    valid new weights message: newer within the trainer run the car holds, or of another run
-    (a trainer restarted on a new data dir counts from v0 again) whatever its version, and
+    ``on_weights(tensors, version, run_id, message)`` is called (from the network thread)
+    with every valid new weights message: newer within the trainer run the car holds, or of
+    another run (a trainer restarted on a new data dir counts from v0 again) whatever its
+    version, not among the car's ``dropped`` weights (``agents/trust.py``), and
     passing ``canary(tensors, version)`` (``agents.canary``: raises WeightsCanaryError).
-    Invalid ones are logged and counted in ``rejected_weights``.
+    Invalid ones are logged and counted in ``rejected_weights`` (``dropped_refused`` counts
+    the dropped ones: weights the car stopped trusting, which a retained message brings back
+    at every connect). :meth:`keep` writes weights the pilot came to trust to ``models/``.
     Only tubs the link's ``agent`` drove are sent (their manifest's ``model``): a car folder
     also holds expert and random drives, which would train the wrong agent.
     ``refused`` is one line saying the broker refused the car's login (None otherwise): the
@@ -55,12 +64,13 @@ class CarLink:
     """
 
     def __init__(self, broker_url: str, car_id: str, data_dir: str | Path, agent: str,
-                 spec: dict, on_weights: Callable[[dict, int, str], None] | None = None,
+                 spec: dict, on_weights: Callable[[dict, int, str, bytes], None] | None = None,
                  username: str | None = None, password: str | None = None,
                  tls_ca: str | None = None, limits: Limits | None = None,
                  resend_after_s: float = 30.0, flush_timeout_s: float = 10.0,
                  models_dir: str | Path | None = None,
-                 canary: Callable[[dict, int], None] | None = None) -> None:
+                 canary: Callable[[dict, int], None] | None = None,
+                 dropped: DroppedWeights | None = None) -> None:
         self.url = parse_broker_url(broker_url)
         self.car_id = car_id
         self.data_dir = Path(data_dir)
@@ -72,6 +82,8 @@ class CarLink:
         self.flush_timeout_s = flush_timeout_s
         self.models_dir = Path(models_dir) if models_dir else None
         self.canary = canary
+        self.dropped = dropped if dropped is not None else DroppedWeights(None)
+        self.dropped_refused = 0
         self.connected = threading.Event()
         self.username = username
         self.refused: str | None = None
@@ -242,6 +254,12 @@ class CarLink:
             return
         if not self._is_news(header):
             return
+        was = self.dropped.why(WeightsId(header.run_id, header.policy_version,
+                                         sha256_of(payload)))
+        if was is not None:
+            self.dropped_refused += 1
+            self._reject_weights(f"{dropped_line(was)}; the car does not load them again")
+            return
         if self.canary is not None:
             try:
                 self.canary(tensors, header.policy_version)
@@ -249,9 +267,8 @@ class CarLink:
                 self._reject_weights(f"v{header.policy_version} failed the canary: "
                                      f"{e.reason}")
                 return
-        self._keep(payload)
         if self.on_weights is not None:
-            self.on_weights(tensors, header.policy_version, header.run_id)
+            self.on_weights(tensors, header.policy_version, header.run_id, payload)
         # last: the gate (vehicle.py) reads these, and the pilot has the weights by now
         self.weights_run, self.weights_version = header.run_id, header.policy_version
 
@@ -270,13 +287,14 @@ class CarLink:
                            header.policy_version, header.run_id or "-", self.weights_version)
         return False
 
-    def _keep(self, payload: bytes) -> None:
-        """The newest valid weights, as received, in ``models/<agent>-latest.l2dw``: drive
-        them later without a trainer (``--model models/<agent>-latest.l2dw``)."""
+    def keep(self, payload: bytes) -> None:
+        """Weights that drove cleanly (the pilot trusts them), as received, in
+        ``models/<agent>-latest.l2dw``: drive them later without a trainer (``--model
+        models/<agent>-latest.l2dw``), or go back to them after a restart."""
         if self.models_dir is None:
             return
         self.models_dir.mkdir(parents=True, exist_ok=True)
-        final = self.models_dir / f"{self.agent}-latest.l2dw"
+        final = latest_weights_path(self.models_dir, self.agent)
         tmp = final.with_suffix(".tmp")
         tmp.write_bytes(payload)
         tmp.replace(final)

@@ -90,6 +90,7 @@ class EpisodeRecorder:
         self._pending: dict | None = None
         self._records = 0
         self._end_reason: str | None = None
+        self._failure: str | None = None  #: the pilot's line, for an episode it ended
         self.finished: list[Path] = []
         for stale in self.data_dir.glob(PARTIAL_PREFIX + "*"):
             logger.warning("removing partial episode %s left by an earlier run", stale.name)
@@ -129,6 +130,7 @@ class EpisodeRecorder:
         """The manager's ``on_end``: it runs before this part in the loop that ends the
         episode, so the reason is at hand when the tub closes."""
         self._end_reason = summary.get("end_reason")
+        self._failure = summary.get("policy_failure")
 
     def _write(self, pending: dict, reward: float, terminal: bool, truncated: bool) -> None:
         assert self.tub is not None, "a pending record implies an open tub (run() opens it)"
@@ -145,6 +147,8 @@ class EpisodeRecorder:
             return
         if reason is not None:  # donkeycar writes the manifest metadata when the tub closes
             self.tub.manifest.metadata["end_reason"] = reason
+        if self._failure is not None:  # the trainer hears why the car dropped its weights
+            self.tub.manifest.metadata["policy_failure"], self._failure = self._failure, None
         partial = self._close()
         final = self.data_dir / f"episode-{time.strftime('%Y%m%d-%H%M%S')}-{episode_id[:12]}"
         os.rename(partial, final)

@@ -51,9 +51,12 @@ from ..protocol.messages import Ack
 from ..protocol.weights import pack_weights
 from ..tasks import Task, get_task
 from ..torch_threads import trainer_threads, use_trainer_threads
-from ..tubs import load_episode
+from ..tubs import load_episode, read_manifest
 
 logger = logging.getLogger(__name__)
+
+#: frames of the newest stored episode the weights canary drives new weights on
+CANARY_FRAMES = 8
 
 
 @dataclass
@@ -169,6 +172,12 @@ class TrainerCore:
         self.history: list[dict] = []  #: one row per episode trained on in this process
         #: one row per episode accepted, before its training: what the cars have driven
         self.received: list[dict] = []
+        #: the cars' word that a policy failed on a live frame: one row per episode that
+        #: ended so ({"episode_id", "car_id", "policy_version", "failure"})
+        self.policy_failures: list[dict] = []
+        #: (image, speed) of the newest stored episode: the canary drives new weights on
+        #: them too, since weights can overflow on real frames where the probe's do not
+        self.canary_frames: list[tuple[np.ndarray, float]] = []
         self._new_learner()
         if self.overrides:
             self._check_overrides()
@@ -331,6 +340,8 @@ class TrainerCore:
     def _add(self, episode_id: str, tub: Path) -> float:
         episode = load_episode(tub, self.task, self.agent)
         self.learner.add_episode(episode)
+        picks = np.linspace(0, len(episode) - 1, min(CANARY_FRAMES, len(episode))).astype(int)
+        self.canary_frames = [(episode.images[i], float(episode.speeds[i])) for i in picks]
         self.index.append(episode_id)
         self.tubs[episode_id] = tub.name
         self.total_steps += len(episode)
@@ -360,14 +371,15 @@ class TrainerCore:
     # --- messages ----------------------------------------------------------------------------
     def weights_message(self) -> bytes:
         """The learner's policy weights as a message, once a car policy of this agent and
-        preset drove them on the probe frame (finite weights can still overflow into NaN
-        actions); raises ``agents.canary.WeightsCanaryError`` instead, publishing nothing."""
+        preset drove them on the probe frame and the newest episode's frames (finite weights
+        can still overflow into NaN actions, on real frames only, too); raises
+        ``agents.canary.WeightsCanaryError`` instead, publishing nothing."""
         from ..agents import PolicyContext
         from ..agents.canary import check_weights
 
         weights = self.learner.policy_weights()
         check_weights(self.agent, PolicyContext(task=self.task, preset=self.preset), weights,
-                      self.policy_version)
+                      self.policy_version, frames=self.canary_frames)
         return pack_weights(weights, agent=self.agent,
                             policy_version=self.policy_version,
                             config_hash=self.learner.config_hash(),
@@ -433,6 +445,7 @@ class TrainerCore:
             return Outcome(Ack(header.episode_id, "duplicate"))
         except ProtocolError as e:
             return _rejected(header.episode_id, e.reason)
+        self._hear_failure(header.episode_id, header.car_id, header.policy_version, tub)
         try:  # the content checks (episode_checks) run before the learner sees anything
             ret = self._add(header.episode_id, tub)
         except Exception as e:  # a refused or unreadable tub must not stay stored
@@ -440,6 +453,17 @@ class TrainerCore:
             return _rejected(header.episode_id,
                              str(e) if isinstance(e, BadEpisode) else f"unreadable tub: {e}")
         return header, tub, ret
+
+    def _hear_failure(self, episode_id: str, car_id: str, version: int, tub: Path) -> None:
+        """A car that dropped a policy on a live frame says why in the episode's tub
+        (``policy_failure``): logged and kept, so a person at the trainer sees it, and the
+        episode is stored as any other (its steps up to the failure are real driving)."""
+        failure = read_manifest(tub)[1].get("policy_failure")
+        if not isinstance(failure, str) or not failure:
+            return
+        self.policy_failures.append({"episode_id": episode_id, "car_id": car_id,
+                                     "policy_version": version, "failure": failure[:500]})
+        logger.warning("car %s dropped policy v%d: %s", car_id, version, failure[:500])
 
     def _record(self, episode_id: str, car_id: str, ret: float, steps: int, train_s: float,
                 started: float, drove_with: int) -> None:
