@@ -79,7 +79,7 @@ def close_tub(tub) -> None:
 
 
 #: loops of part timings donkeycar's profiler keeps for its report at shutdown
-PROFILE_LOOPS = 10_000
+PROFILE_LOOPS = 1_000
 
 
 class _RecentTimes(list):
