@@ -97,19 +97,22 @@ def _car(tmp_path):
     return SimpleNamespace(SIM=True, L2D_WARMUP_STEPS=0, CAR_PATH=str(tmp_path))
 
 
-def test_an_offline_weights_file_that_fails_on_live_frames_stops_in_one_line(tmp_path, capsys):
+@pytest.mark.parametrize("agent", ["example", "sac"])
+def test_an_offline_weights_file_that_fails_on_live_frames_stops_in_one_line(tmp_path, capsys,
+                                                                             agent):
+    crafted = _overflowing_example() if agent == "example" else _overflowing_sac()
     path = tmp_path / "mine.l2dw"
-    path.write_bytes(pack_weights(_overflowing_example(), "example", 7, "x", run_id="R"))
+    path.write_bytes(pack_weights(crafted, agent, 7, "x", run_id="R"))
     assert main_drive(_car(tmp_path), {"--model": str(path), "--episodes": "1"}) == 1
     (line,) = capsys.readouterr().err.strip().splitlines()
-    assert line.startswith("drive: error: policy example v7 returned a non-finite action "
-                           "(nan, nan) on a live frame (step 1): these weights cannot drive")
+    assert line.startswith(f"drive: error: policy {agent} v7 returned a non-finite action ")
+    assert "on a live frame (step 1): these weights cannot drive" in line
     # the motors never moved: the episode's one record is straight at throttle 0
     (tub,) = (tmp_path / "data").glob("episode-*")
     records, meta = read_tub(tub)
     assert [(r[ch.USER_ANGLE], r[ch.USER_THROTTLE]) for r in records] == [(0.0, 0.0)]
     assert meta["end_reason"] == "policy_failed" and "non-finite" in meta["policy_failure"]
-    assert not (tmp_path / "models" / "example-latest.l2dw").exists()
+    assert not (tmp_path / "models" / f"{agent}-latest.l2dw").exists()
     # restarted on the same file: refused before anything runs
     assert main_drive(_car(tmp_path), {"--model": str(path), "--episodes": "1"}) == 2
     (line,) = capsys.readouterr().err.strip().splitlines()
