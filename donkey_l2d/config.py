@@ -12,6 +12,7 @@ import os
 from dataclasses import dataclass, fields
 from typing import Any
 
+from .protocol.topics import CAR_ID
 from .tasks import MAX_EPISODE_STEPS, TASKS
 
 
@@ -125,9 +126,9 @@ class L2DSettings:
         need(self.L2D_ODOMETRY in ("t265", "wheel"), "L2D_ODOMETRY", "must be 't265' or 'wheel'")
         need(self.T265_DISCOVER_S >= 0, "T265_DISCOVER_S", "must be >= 0")
         need(self.ENCODER_STALL_S > 0, "ENCODER_STALL_S", "must be > 0")
-        need(bool(self.L2D_CAR_ID) and "/" not in self.L2D_CAR_ID and "+" not in self.L2D_CAR_ID
-             and "#" not in self.L2D_CAR_ID, "L2D_CAR_ID",
-             "must be a non-empty name without '/', '+' or '#'")
+        need(isinstance(self.L2D_CAR_ID, str) and CAR_ID.fullmatch(self.L2D_CAR_ID) is not None,
+             "L2D_CAR_ID", "must be 1-64 of A-Z a-z 0-9 _ . - starting with a letter or digit "
+             "(it names the car's MQTT topics and folders)")
 
     def control_parts(self):
         """(PD controller, safety gate, disengagement detector) from these settings: the one

@@ -10,7 +10,6 @@ class State(enum.StrEnum):
     WARMUP = "warmup"  #: standing still while sensors settle; not recorded
     DRIVING = "driving"
     ENDED = "ended"  #: one loop: the recorder closes the episode
-    UPLOADING = "uploading"  #: the episode is handed to the link (non-blocking)
 
 
 #: states in which the car's loop is busy driving: the car says so on its status topic, and a

@@ -279,7 +279,7 @@ class _IdleWhileWaiting:
     """Part (fast sim only): a sim car waiting for weights need not spin at full speed, rendering
     frames nobody uses and taking the trainer's CPU; it idles 20 ms per loop instead."""
 
-    WAITING = (State.WAITING_WEIGHTS, State.UPLOADING)
+    WAITING = (State.WAITING_WEIGHTS,)
 
     def run(self, state) -> None:
         if state in self.WAITING:

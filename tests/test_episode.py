@@ -94,21 +94,6 @@ def test_the_start_loop_never_drives_even_without_warmup():
     assert second[0] == "driving" and second[1] and second[2] == 0
 
 
-def test_uploading_holds_the_next_episode_without_blocking():
-    busy = {"n": 3}
-
-    def uploading():
-        busy["n"] -= 1
-        return busy["n"] >= 0
-
-    m = EpisodeManager(warmup_steps=0, auto_start=True, upload_check=uploading)
-    m.run()
-    m.run()
-    assert m.run(disengaged=True)[0] == "ended"
-    states = [m.run()[0] for _ in range(5)]
-    assert states == ["uploading", "uploading", "uploading", "warmup", "driving"]
-
-
 def test_the_sim_reset_pause_follows_a_disengagement_only():
     """After leaving the track the car stands still reset_s, as while a person puts it
     back; a full episode (time limit) needs no putting back."""

@@ -1,4 +1,4 @@
-"""The pilot swaps policies only between episodes; nothing unsafe reaches the motor."""
+"""The pilot swaps weights only between episodes; nothing unsafe reaches the motor."""
 
 import math
 
@@ -31,15 +31,23 @@ class _Const:
         return (self.steer, 0.3), state + 1
 
 
-def test_policy_swaps_only_at_the_next_episode_start():
-    old, new = _Const(0.1, 1), _Const(-0.4, 2)
-    pilot = PilotPart(old, get_task("steer"))
-    assert pilot.run(IMG, 0.5, True) == (0.1, 0.5, 1, None)  # Task 1 holds 0.5 m/s
-    pilot.offer(new)
-    assert pilot.run(IMG, 0.5, True) == (0.1, 0.5, 1, None)  # mid-episode: keep the old one
+def _steering(value: float) -> dict:
+    """Example-agent weights that steer ``value`` on any frame (the constant feature)."""
+    W = np.zeros((2, 102), np.float32)
+    W[0, -1] = np.arctanh(value)
+    return {"W": W, "log_std": np.full(2, -30, np.float32)}  # exploration noise ~1e-13
+
+
+def test_weights_swap_only_at_the_next_episode_start():
+    task = get_task("steer")
+    pilot = PilotPart(make_policy("example", PolicyContext(task=task)), task)
+    pilot.offer_weights(_steering(0.1), 1, "A")
+    assert pilot.run(IMG, 0.5, True) == (pytest.approx(0.1), 0.5, 1, None)  # 0.5 m/s: Task 1
+    pilot.offer_weights(_steering(-0.4), 2, "A")
+    assert pilot.run(IMG, 0.5, True)[:3] == (pytest.approx(0.1), 0.5, 1)  # mid-episode: v1
     assert pilot.run(IMG, 0.5, False) == (0.0, 0.0, 1, None)  # between episodes: stopped
-    assert pilot.run(IMG, 0.5, True) == (-0.4, 0.5, 2, None)
-    assert old.episodes == 1 and new.episodes == 1
+    assert pilot.run(IMG, 0.5, True)[:3] == (pytest.approx(-0.4), 0.5, 2)
+    assert pilot.weights_id == ("A", 2)
 
 
 def test_the_pilot_holds_the_policy_state_and_starts_it_fresh_each_episode():

@@ -258,3 +258,19 @@ def test_a_setting_of_none_means_its_default_not_the_text_none():
 
     s = L2DSettings.from_cfg(SimpleNamespace(L2D_BROKER_URL=None, L2D_CAR_ID=None))
     assert s.L2D_BROKER_URL == "" and s.L2D_CAR_ID == L2DSettings().L2D_CAR_ID
+
+
+@pytest.mark.parametrize("car_id", ["car 1", "../car", ".hidden", "x" * 65])
+def test_a_car_id_the_topics_would_refuse_is_refused_by_the_config(car_id):
+    """One rule (protocol.topics.CAR_ID): once "car 1" passed the config and failed later,
+    inside the link."""
+    from types import SimpleNamespace
+
+    from donkey_l2d.config import ConfigError, L2DSettings
+    from donkey_l2d.protocol.topics import check_car_id
+
+    with pytest.raises(ConfigError, match="L2D_CAR_ID = .*: must be 1-64 of A-Z a-z 0-9 _ . -"):
+        L2DSettings.from_cfg(SimpleNamespace(L2D_CAR_ID=car_id))
+    with pytest.raises(ValueError):
+        check_car_id(car_id)
+    assert L2DSettings.from_cfg(SimpleNamespace(L2D_CAR_ID="car-2.b")).L2D_CAR_ID == "car-2.b"

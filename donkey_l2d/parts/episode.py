@@ -160,9 +160,7 @@ class EpisodeManager:
     ``on_reset`` again, which redraws the lighting, and warms up anew (``start_redraws`` in
     the summary; :data:`START_DRAWS` draws at most). While driving, :class:`MotionGuard`
     (``odometry_lost_steps``, ``not_moving_steps``) ends an episode the car no longer
-    drives. ``upload_check``: returns True while the finished
-    episode is still being handed over (the state is UPLOADING meanwhile; the loop keeps
-    running). ``ready_check``: returns False while the policy waits for weights.
+    drives. ``ready_check``: returns False while the policy waits for weights.
     ``reset_s`` (the sim): after a terminal end the car stands still this long before the next
     start, as while a person puts a real car back on the track.
     Each ``history`` entry also says how long the car stood waiting before the episode
@@ -178,7 +176,6 @@ class EpisodeManager:
     def __init__(self, task: Task | str = "steer", max_steps: int = MAX_EPISODE_STEPS,
                  warmup_steps: int = 20, auto_start: bool = False, max_episodes: int | None = None,
                  ready_check: Callable[[], bool] | None = None,
-                 upload_check: Callable[[], bool] | None = None,
                  on_reset: Callable[[], None] | None = None,
                  on_end: Callable[[dict], None] | None = None,
                  min_dark_fraction: float = DEFAULT_MIN_DARK_FRACTION,
@@ -195,7 +192,6 @@ class EpisodeManager:
         self.auto_start = auto_start
         self.max_episodes = max_episodes
         self.ready_check = ready_check or (lambda: True)
-        self.upload_check = upload_check
         self.on_reset = on_reset
         self.on_end = on_end
         self.min_dark_fraction = min_dark_fraction
@@ -237,9 +233,8 @@ class EpisodeManager:
 
     def _advance(self, disengaged: bool, speed: float | None, start: bool, stop: bool,
                  confidence: float | None, dark_fraction: float | None) -> StepOutput:
-        if self.state in (State.ENDED, State.UPLOADING):
-            uploading = self.upload_check is not None and self.upload_check()
-            self.state = State.UPLOADING if uploading else State.READY
+        if self.state == State.ENDED:  # the recorder closed the episode on the last loop
+            self.state = State.READY
         just_started = False
         if self.state in (State.READY, State.WAITING_WEIGHTS):
             just_started = self._maybe_start(start)

@@ -70,7 +70,6 @@ class PilotPart:
         self.last_drop: str | None = None  #: the line of the last weights dropped
         #: (run id, version) the episode under way (or the last one) began with
         self.episode_weights_id: tuple[str, int] = self.weights_id
-        self._next: Policy | None = None
         self._next_weights: Held | None = None
         self._lock = threading.Lock()
         self._was_driving = False
@@ -78,11 +77,6 @@ class PilotPart:
         self._step = 0
         self._recent: deque[tuple[np.ndarray, float]] = deque(maxlen=RECENT_FRAMES)
         self._state: PolicyState = None  #: the policy's, within the episode being driven
-
-    def offer(self, policy: Policy) -> None:
-        """Queue a whole new policy object for the next episode."""
-        with self._lock:
-            self._next = policy
 
     def offer_weights(self, tensors: dict, version: int, run_id: str = "",
                       message: bytes | None = None) -> None:
@@ -109,7 +103,7 @@ class PilotPart:
     def can_drive(self) -> bool:
         """Weights fit to drive are at hand, or queued."""
         with self._lock:
-            return self.usable or self._next_weights is not None or self._next is not None
+            return self.usable or self._next_weights is not None
 
     @property
     def weights_id(self) -> tuple[str, int]:
@@ -123,8 +117,6 @@ class PilotPart:
         with self._lock:
             if self._next_weights is not None:
                 return self._next_weights.wid.run_id, self._next_weights.wid.version
-            if self._next is not None:
-                return "", self._next.version
             return self.weights_id
 
     def recent_frames(self) -> list[tuple[np.ndarray, float]]:
@@ -136,9 +128,6 @@ class PilotPart:
     # --- episodes ------------------------------------------------------------------------------
     def _begin_episode(self) -> None:
         with self._lock:
-            if self._next is not None:
-                self.policy, self._next, self.run_id, self.held = self._next, None, "", None
-                self.usable = True
             queued, self._next_weights = self._next_weights, None
         if queued is not None:
             self._load(queued)

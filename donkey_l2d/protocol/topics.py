@@ -34,7 +34,6 @@ CAR_WRITES = ("episodes", "status")
 CAR_READS = ("episodes/ack", "weights", "trainer")
 _SUFFIXES = (*CAR_WRITES, *CAR_READS)
 EPISODES_WILDCARD = f"{TOPIC_ROOT}/+/episodes"  #: a trainer serving all cars subscribes here
-ACK_WILDCARD = f"{TOPIC_ROOT}/+/episodes/ack"
 WEIGHTS_WILDCARD = f"{TOPIC_ROOT}/+/weights"
 STATUS_WILDCARD = f"{TOPIC_ROOT}/+/status"
 
