@@ -30,6 +30,7 @@ from .hardware import HardwareError
 from .parts.episode import EpisodeManager
 from .parts.pilot import PilotPart
 from .parts.recorder import RECORDER_INPUTS, EpisodeRecorder
+from .protocol.framing import message_limits
 from .safe_stop import StopOnEvent, new_safe_vehicle, shutdown_all
 from .tasks import Task, get_task
 
@@ -414,12 +415,6 @@ class _LinkGate:
         self.last_episode, self._told_rejected = self.link.submit(path, self.driven[1]), False
 
 
-def _limits(mib: int):
-    from .protocol.framing import Limits
-
-    return Limits(max_episode_bytes=mib * 2**20, max_weights_bytes=mib * 2**20)
-
-
 def _add_link(veh, s: L2DSettings, agent: str, policy, pilot: PilotPart, car_path: Path,
               started: list, quiet: bool):
     if not s.L2D_BROKER_URL:
@@ -453,7 +448,7 @@ def _add_link(veh, s: L2DSettings, agent: str, policy, pilot: PilotPart, car_pat
                    models_dir=models, dropped=pilot.dropped,
                    username=s.L2D_BROKER_USERNAME or None, password=password,
                    tls_ca=s.L2D_BROKER_TLS_CA or None, resend_after_s=s.L2D_RESEND_AFTER_S,
-                   limits=_limits(s.L2D_MAX_MESSAGE_MB))
+                   limits=message_limits(s.L2D_MAX_MESSAGE_MB))
     pilot.keep = link.keep
     _trust_from_disk(pilot, latest_weights_path(models, agent), agent, context)
     started.append(link)

@@ -578,3 +578,14 @@ def test_malformed_small_messages_are_rejected():
         with pytest.raises(ProtocolError) as e:
             cls.decode(data)
         assert reason in e.value.reason, (data[:60], e.value.reason)
+
+
+def test_one_message_cap_for_the_car_and_the_trainer():
+    """L2D_MAX_MESSAGE_MB (car) and --max-message-mb (trainer) read one rule."""
+    from donkey_l2d.protocol.framing import DEFAULT_LIMITS, message_limits
+
+    limits = message_limits(3)
+    assert limits.max_episode_bytes == limits.max_weights_bytes == 3 * 2**20
+    assert limits.max_header_bytes == DEFAULT_LIMITS.max_header_bytes
+    with pytest.raises(ValueError, match="must be a positive int"):
+        message_limits(0)

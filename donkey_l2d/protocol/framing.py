@@ -73,6 +73,12 @@ class Limits:
 DEFAULT_LIMITS = Limits()
 
 
+def message_limits(mib: int) -> Limits:
+    """The limits of a car's ``L2D_MAX_MESSAGE_MB`` / a trainer's ``--max-message-mb``: one
+    cap for episode and weights messages alike, the rest as default."""
+    return Limits(max_episode_bytes=mib * MiB, max_weights_bytes=mib * MiB)
+
+
 # --- field checks -----------------------------------------------------------------------------
 def show(value: Any, n: int = 60) -> str:
     """``repr(value)`` cut to ``n`` characters: a reason quotes what it refused, briefly."""

@@ -25,7 +25,7 @@ from ..embedded_broker import EmbeddedBroker
 from ..episode_state import EPISODE_STATES, IDLE_STATES
 from ..mqtt_client import login_refusal, make_client, parse_broker_url, read_password_file
 from ..protocol.episode_archive import read_episode_header
-from ..protocol.framing import Limits, ProtocolError
+from ..protocol.framing import ProtocolError, message_limits
 from ..protocol.messages import Status
 from ..protocol.topics import (
     EPISODES_WILDCARD,
@@ -473,8 +473,7 @@ def main(argv: list[str] | None = None) -> int:
                                     users=_read_users(args.broker_users),
                                     trainer_user=args.username or "trainer")
             broker.start()
-        mib = args.max_message_mb * 2**20
-        limits = Limits(max_episode_bytes=mib, max_weights_bytes=mib)
+        limits = message_limits(args.max_message_mb)
         core = TrainerCore(args.agent, args.data_dir, task=args.task, preset=args.preset,
                            updates=args.updates, seed=args.seed, limits=limits,
                            threads=args.threads, car_beside=args.car_beside,

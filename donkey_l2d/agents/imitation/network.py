@@ -27,7 +27,9 @@ import numpy as np
 import torch
 from torch import nn
 
-IMAGE_SHAPE = (120, 160, 3)  #: the camera frame (donkeycar's IMAGE_H, IMAGE_W, IMAGE_DEPTH)
+from ...channels import FRAME_SHAPE
+
+IMAGE_SHAPE = FRAME_SHAPE  #: the camera frame (donkeycar's IMAGE_H, IMAGE_W, IMAGE_DEPTH)
 CROP_TOP = 40  #: rows dropped at the top (tasks.Preprocess)
 STEERING_BINS = 15  #: donkeycar's KerasCategorical
 THROTTLE_BINS = 20  #: donkeycar's KerasCategorical
