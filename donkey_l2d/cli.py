@@ -288,8 +288,8 @@ def _add_suites(bsub) -> None:
     _stop_stuck_arg(t1)
     _set_arg(t1)
     t1.add_argument("--look", default="room",
-                    help="the sim camera's look: room or clean (the look of the results until "
-                    "2026-12-15); Tasks 2 and 3 follow the look Task 1 trained on")
+                    help="the sim camera's look: room (fitted to the real camera) or clean (flat "
+                    "colours); Tasks 2 and 3 follow the look Task 1 trained on")
     t2 = bsub.add_parser("task2", allow_abbrev=False,
                          help="L2D Task 2: each Task 1 policy, fixed, on all three "
                          "tracks; %% of the max return (Table I)")

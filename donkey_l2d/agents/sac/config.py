@@ -32,7 +32,7 @@ _PRESETS: dict[str, dict] = {
     #   paper: runner seed 0: 387; env seeds 1-4: 2239, 363, 488, 298       (median 387)
     #   fast:  runner seed 0: 1379; env seeds 0-4: 342, 58, 765, 172, 208    (median 275)
     # a small sample with a wide spread: a hint, not a proven win.
-    # (those numbers were measured with init_alpha 0.1, the paper preset's until 2026-12-15)
+    # (measured with init_alpha 0.1, which this preset keeps)
     "fast": {"lr": 3e-4, "alpha_lr": 3e-4, "tau": 0.01, "encoder_tau": 0.01,
              "random_episodes": 1, "init_alpha": 0.1},
 }
@@ -68,7 +68,7 @@ class SACConfig(AgentConfig):
     moves at the networks' 1e-4; ari-viitala/RLDonkeyCar, models/ae_sac.py). Adam moves
     log(alpha) by at most ~1e-4 an update, 0.06 an episode of 600, so alpha is still >= 0.5
     after 10 episodes: the paper's SAC explores for longer than one started at SAC-AE's 0.1
-    (the value here until 2026-12-15, now the ``fast`` preset's). Measured in the sim (room
+    (the ``fast`` preset's). Measured in the sim (room
     look, Track 1, Task 1): driving steps to the first full episode, seeds 0 / 1 / 2: 650 / 120
     / 695 at 0.1, 1339 / 1593 / 2992 at 1; real car 4.4k (1.9k-7.7k)."""
     lr: float = 1e-4
