@@ -240,7 +240,16 @@ def test_sigterm_checkpoints_and_exits_zero_and_tensorboard_logs(mosquitto, tmp_
     out, err = trainer.communicate(timeout=60)
     assert trainer.returncode == 0, err
     assert _state(data)["policy_version"] == 2
-    assert list((data / "runs").glob("example-*/events.out.tfevents.*"))
+    (events,) = (data / "runs").glob("example-*")
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    logged = EventAccumulator(str(events), size_guidance={"tensors": 0}).Reload()
+    scalars = set(logged.Tags()["scalars"])
+    assert {"car/return", "car/return/car1", "car/steps", "train/seconds"} <= scalars
+    assert all(tag.split("/")[0] in ("car", "train", "losses") for tag in scalars), scalars
+    (config,) = logged.Tensors("config/text_summary")
+    table = config.tensor_proto.string_val[0].decode()
+    assert "|agent|example|" in table and "|step_size|0.5|" in table  # the run and its config
 
 
 def test_embedded_broker_with_users(tmp_path):

@@ -383,9 +383,9 @@ class TrainerCore:
         return pack_weights(weights, agent=self.agent,
                             policy_version=self.policy_version,
                             config_hash=self.learner.config_hash(),
-                            run_id=self._run_id())
+                            run_id=self.run_id())
 
-    def _run_id(self) -> str:
+    def run_id(self) -> str:
         """This data dir's run id, made at its first weights: a car orders versions within a
         run and takes a new run's weights whatever their version (a trainer restarted on a new
         data dir starts at v0 again); a resumed run keeps its id."""

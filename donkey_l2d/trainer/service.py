@@ -287,10 +287,11 @@ class TrainerService:
     def _report(self, car_id: str, out) -> None:
         if self.tb is not None:
             step = self.core.total_steps
-            self.tb.add_scalar(f"episode/return/{car_id}", out.episode_return, step)
-            self.tb.add_scalar("episode/return", out.episode_return, step)
-            self.tb.add_scalar("episode/steps", out.steps, step)
-            self.tb.add_scalar("time/train_s", out.train_s, step)
+            # by who measured it: the car drove the episode, the trainer trained on it
+            self.tb.add_scalar(f"car/return/{car_id}", out.episode_return, step)
+            self.tb.add_scalar("car/return", out.episode_return, step)
+            self.tb.add_scalar("car/steps", out.steps, step)
+            self.tb.add_scalar("train/seconds", out.train_s, step)
             for key, value in out.metrics.items():
                 self.tb.add_scalar(key, value, step)
             self.tb.flush()
@@ -339,7 +340,21 @@ def _tensorboard(core: TrainerCore):
         logger.warning("tensorboard is not installed: no TensorBoard logs")
         return None
     folder = core.data_dir / "runs" / f"{core.agent}-{time.strftime('%Y%m%d-%H%M%S')}"
-    return SummaryWriter(str(folder))
+    writer = SummaryWriter(str(folder))
+    writer.add_text("config", config_table(core))  # the curves' run, in TensorBoard's text tab
+    return writer
+
+
+def config_table(core: TrainerCore) -> str:
+    """The run's settings and the learner's resolved config as a markdown table."""
+    run = {"agent": core.agent, "task": core.task.name, "preset": core.preset or "(default)",
+           "seed": core.seed, "device": core.device or "(preset)", "threads": core.threads_free,
+           "continuous": core.continuous, "set": core.overrides or "-",
+           "run_id": core.run_id()}
+    config = getattr(core.learner, "config", None)
+    fields = {**run, **(config.to_dict() if hasattr(config, "to_dict") else {})}
+    rows = "\n".join(f"|{key}|{value}|" for key, value in fields.items())
+    return f"|setting|value|\n|-|-|\n{rows}"
 
 
 def _parser() -> argparse.ArgumentParser:
