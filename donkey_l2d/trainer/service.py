@@ -20,7 +20,7 @@ import threading
 import time
 from pathlib import Path
 
-from ..agents.base import DEVICES, SET_HELP, parse_set
+from ..agents.base import DEVICES, SET_HELP, AgentConfig, parse_set
 from ..embedded_broker import EmbeddedBroker
 from ..episode_state import EPISODE_STATES, IDLE_STATES
 from ..mqtt_client import login_refusal, make_client, parse_broker_url, read_password_file
@@ -352,7 +352,7 @@ def config_table(core: TrainerCore) -> str:
            "continuous": core.continuous, "set": core.overrides or "-",
            "run_id": core.run_id()}
     config = getattr(core.learner, "config", None)
-    fields = {**run, **(config.to_dict() if hasattr(config, "to_dict") else {})}
+    fields = {**run, **(config.to_dict() if isinstance(config, AgentConfig) else {})}
     rows = "\n".join(f"|{key}|{value}|" for key, value in fields.items())
     return f"|setting|value|\n|-|-|\n{rows}"
 
