@@ -16,12 +16,14 @@ import logging
 import os
 import sys
 import threading
+import types
 from collections.abc import Callable
+from typing import Any
 
 _IMPORT_LOCK = threading.Lock()
 
 
-def import_donkeycar():
+def import_donkeycar() -> types.ModuleType:
     # redirect_stdout swaps the process-wide sys.stdout: only the first import may do it,
     # and only one thread at a time, or a racing thread restores the wrong stream
     with _IMPORT_LOCK:
@@ -54,15 +56,17 @@ class _ManifestExitHooks:
         self._hooks: dict[int, Callable[..., object]] = {}  #: id(manifest) -> its exit hook
         self._lock = threading.Lock()
 
-    def register(self, hook, *args, **kwargs):
+    def register(self, hook: Callable[..., object], *args: object,
+                 **kwargs: object) -> Callable[..., object]:
         atexit.register(hook, *args, **kwargs)
-        owner = hook.__closure__[0].cell_contents if getattr(hook, "__closure__", None) else None
+        closure = getattr(hook, "__closure__", None)
+        owner = closure[0].cell_contents if closure else None
         if owner is not None:
             with self._lock:
                 self._hooks[id(owner)] = hook
         return hook
 
-    def release(self, manifest) -> None:
+    def release(self, manifest: Any) -> None:
         with self._lock:
             hook = self._hooks.pop(id(manifest), None)
         if hook is not None:
@@ -72,7 +76,7 @@ class _ManifestExitHooks:
 _EXIT_HOOKS = _ManifestExitHooks()
 
 
-def close_tub(tub) -> None:
+def close_tub(tub: Any) -> None:
     """Close a donkeycar Tub and drop the exit hook that would keep it in memory."""
     tub.close()
     _EXIT_HOOKS.release(tub.manifest)
@@ -82,31 +86,31 @@ def close_tub(tub) -> None:
 PROFILE_LOOPS = 1_000
 
 
-class _RecentTimes(list):
+class _RecentTimes(list[float]):
     """donkeycar's ``PartProfiler`` appends one float per part per loop and never drops one:
     ~0.5 KB a loop for a car's 15 parts, 10 MB an hour at 20 Hz, and far more while a sim car
     waits for weights at full speed. This keeps the latest ``PROFILE_LOOPS`` (its report's
     percentiles need no more); a list still, so the profiler's slices and ``[-1]`` work."""
 
-    def append(self, value) -> None:
+    def append(self, value: float) -> None:
         super().append(value)
         if len(self) > 2 * PROFILE_LOOPS:
             del self[:PROFILE_LOOPS]
 
 
-def bounded_profiler():
+def bounded_profiler() -> Any:
     """A donkeycar ``PartProfiler`` whose timings are bounded (:class:`_RecentTimes`)."""
     import_donkeycar()
     from donkeycar.vehicle import PartProfiler
 
     class BoundedProfiler(PartProfiler):
-        def profile_part(self, p) -> None:
+        def profile_part(self, p: object) -> None:
             self.records[p] = {"times": _RecentTimes()}
 
     return BoundedProfiler()
 
 
-def new_vehicle():
+def new_vehicle() -> Any:
     """A fresh donkeycar Vehicle (imported quietly)."""
     import_donkeycar()
     from donkeycar.vehicle import Vehicle
@@ -116,7 +120,7 @@ def new_vehicle():
     return vehicle
 
 
-def load_car_config(car_dir: str, myconfig: str = "myconfig.py"):
+def load_car_config(car_dir: str, myconfig: str = "myconfig.py") -> Any:
     """config.py of ``car_dir`` overlaid by ``myconfig`` (a name beside it, or any path)."""
     import_donkeycar()
     from donkeycar.config import Config

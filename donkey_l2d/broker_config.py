@@ -129,7 +129,8 @@ def _write_private(path: Path, text: str) -> None:
         f.write(text)
 
 
-def add_parser(subparsers) -> argparse.ArgumentParser:
+def add_parser(subparsers: argparse._SubParsersAction[argparse.ArgumentParser],
+               ) -> argparse.ArgumentParser:
     p = subparsers.add_parser(
         "broker-config", allow_abbrev=False,
         help="write a mosquitto config, password file and ACL: each car reaches only its own "

@@ -92,7 +92,7 @@ def create_car(path: str | os.PathLike, overwrite: bool = False, quiet: bool = F
     return car
 
 
-def template_config(car: str | os.PathLike, **overrides: Any):
+def template_config(car: str | os.PathLike, **overrides: Any) -> Any:
     """The donkeycar config of a car made from the l2d template at ``car`` (its config.py,
     read as it would be there, so its paths point into ``car``), with ``overrides`` set as
     that car's myconfig.py would set them. Cars driven in-process (the benchmarks) run on

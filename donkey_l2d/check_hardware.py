@@ -8,6 +8,7 @@ before the first episode. Anything that moves the car is asked for first.
 
 from __future__ import annotations
 
+import argparse
 import math
 import socket
 import sys
@@ -393,7 +394,7 @@ def _parse_only(only: str | None) -> list[str]:
     return chosen
 
 
-def run(args) -> int:
+def run(args: argparse.Namespace) -> int:
     """0: every chosen check passed; 1: a check failed; 2: the car folder or its settings."""
     from ._donkeycar import load_car_config
 

@@ -7,18 +7,22 @@ import json
 import logging
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from . import broker_config
 from .agents.base import DEVICES
 from .agents.imitation import cli as imitation_cli
 from .sim.tracks import TRACK_NAMES, TrackError
 
+if TYPE_CHECKING:
+    from .config import L2DSettings
+
 DESCRIPTION = ("donkey-l2d: learning to drive (L2D) on donkeycar cars: the demo, the benchmarks, "
                "car folders, detector calibration, hardware checks and the imitation baseline. "
                "Run donkey-l2d COMMAND --help for one command's options.")
 
 
-def _add_demo(sub) -> None:
+def _add_demo(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p = sub.add_parser("demo", allow_abbrev=False,
                        help="the main job: Dreamer learns to drive the sim car "
                        "(embedded broker + trainer + a car from the l2d template); writes a report")
@@ -39,7 +43,7 @@ def _add_demo(sub) -> None:
     e.add_argument("--realtime", action="store_true", help="pace the loop at 20 Hz")
 
 
-def _add_bench(sub) -> None:
+def _add_bench(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p = sub.add_parser("bench", allow_abbrev=False, help="benchmarks (speed and learning targets)")
     bsub = p.add_subparsers(dest="bench", required=True)
     s = bsub.add_parser("sim", allow_abbrev=False,
@@ -158,7 +162,7 @@ def _add_bench(sub) -> None:
     _add_compare(bsub)
 
 
-def _add_compare(bsub) -> None:
+def _add_compare(bsub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     c = bsub.add_parser("compare", allow_abbrev=False,
                         help="the real car's L2D numbers and orderings beside one results "
                         "folder per sim look (Tasks 1-3; partly run folders show what they have)")
@@ -171,7 +175,7 @@ def _add_compare(bsub) -> None:
                    "object")
 
 
-def _cmd_compare(args) -> int:
+def _cmd_compare(args: argparse.Namespace) -> int:
     from .bench.compare import parse_looks, write_compare
 
     result = write_compare(parse_looks(args.looks), args.out)  # a bad --looks: exit 2
@@ -179,7 +183,7 @@ def _cmd_compare(args) -> int:
     return 0
 
 
-def _add_fidelity(bsub) -> None:
+def _add_fidelity(bsub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     fi = bsub.add_parser("fidelity", allow_abbrev=False,
                          help="the sim against policy-free real-car evidence: the camera view vs "
                          "the real onboard frame, random-policy episode lengths per track, "
@@ -195,7 +199,7 @@ def _add_fidelity(bsub) -> None:
     fi.add_argument("--json", action="store_true", help="print one JSON object")
 
 
-def _cmd_fidelity(args) -> int:
+def _cmd_fidelity(args: argparse.Namespace) -> int:
     from .bench.fidelity import bench_fidelity, check_looks, describe
 
     asked = None if args.looks is None else [s.strip() for s in args.looks.split(",")
@@ -206,7 +210,7 @@ def _cmd_fidelity(args) -> int:
     return 0
 
 
-def _add_fuzz_soak(bsub) -> None:
+def _add_fuzz_soak(bsub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     fz = bsub.add_parser("fuzz", allow_abbrev=False,
                          help="every wire decoder fed hostile input (hypothesis) for N minutes: "
                          "only ProtocolError may come out; exit 1 on a failure")
@@ -227,7 +231,7 @@ def _add_fuzz_soak(bsub) -> None:
     so.add_argument("--json", action="store_true", help="print one JSON object")
 
 
-def _cmd_fuzz(args) -> int:
+def _cmd_fuzz(args: argparse.Namespace) -> int:
     from .bench.fuzz import bench_fuzz, describe
 
     only = [n.strip() for n in args.only.split(",") if n.strip()] if args.only else None
@@ -236,7 +240,7 @@ def _cmd_fuzz(args) -> int:
     return 1 if result["failures"] else 0
 
 
-def _cmd_soak(args) -> int:
+def _cmd_soak(args: argparse.Namespace) -> int:
     from .bench.soak import bench_soak, describe
 
     result = bench_soak(episodes=args.episodes, steps=args.steps, out=args.out)
@@ -244,7 +248,7 @@ def _cmd_soak(args) -> int:
     return 0 if result["ok"] else 1
 
 
-def _suite_args(p, agents: str) -> None:
+def _suite_args(p: argparse.ArgumentParser, agents: str) -> None:
     p.add_argument("--agents", default=agents, help="comma-separated agents")
     p.add_argument("--seeds", type=int, default=3, help="seeds per agent and track")
     p.add_argument("--first-seed", type=int, default=0,
@@ -256,26 +260,26 @@ def _suite_args(p, agents: str) -> None:
     _threads_arg(p)
 
 
-def _stop_stuck_arg(p) -> None:
+def _stop_stuck_arg(p: argparse.ArgumentParser) -> None:
     p.add_argument("--stop-stuck", type=int, default=None, metavar="N",
                    help="stop a run once N of its episodes in a row ended at one spot (within "
                    "10 steps and 0.25 m: bench/stuck.py); it counts as reaching no full "
                    "episode (default: drive on to the budget)")
 
 
-def _set_arg(p) -> None:
+def _set_arg(p: argparse.ArgumentParser) -> None:
     from .agents.base import SET_HELP
 
     p.add_argument("--set", action="append", default=None, metavar="FIELD=VALUE", help=SET_HELP)
 
 
-def _threads_arg(p) -> None:
+def _threads_arg(p: argparse.ArgumentParser) -> None:
     from .torch_threads import describe_default
 
     p.add_argument("--threads", type=int, default=None, metavar="N", help=describe_default())
 
 
-def _add_suites(bsub) -> None:
+def _add_suites(bsub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     t1 = bsub.add_parser("task1", allow_abbrev=False,
                          help="L2D Task 1: steps to the first full episode and return "
                          "vs driving time, agents x tracks x seeds (resumable)")
@@ -313,7 +317,7 @@ def _add_suites(bsub) -> None:
                     help="expert driving steps the imitation CNN learns from")
 
 
-def _cmd_suite(args) -> int:
+def _cmd_suite(args: argparse.Namespace) -> int:
     from .agents.base import parse_set
     from .bench.suite import parse_list
 
@@ -350,7 +354,7 @@ def _cmd_suite(args) -> int:
     return 0
 
 
-def _add_detector(sub) -> None:
+def _add_detector(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p = sub.add_parser("calibrate-detector", allow_abbrev=False,
                        help="dark fraction over a tub recorded on the track: pick a threshold")
     p.add_argument("tub", help="a tub recorded on the track, e.g. data/manual-<time> from "
@@ -368,7 +372,7 @@ def _add_detector(sub) -> None:
                    "DETECTOR_MIN_DARK_FRACTION)")
 
 
-def _add_car(sub) -> None:
+def _add_car(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     sub.add_parser("install-template", allow_abbrev=False,
                    help="make `donkey createcar --template l2d` work (idempotent)")
     sub.add_parser("uninstall-template", allow_abbrev=False,
@@ -380,7 +384,7 @@ def _add_car(sub) -> None:
     p.add_argument("--overwrite", action="store_true", help="replace manage.py and config.py")
 
 
-def _add_movie(sub) -> None:
+def _add_movie(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p = sub.add_parser("movie", allow_abbrev=False,
                        help="a tub as an MP4 with the commanded and the policy's steering, "
                        "throttle, speed and return drawn on (donkey makemovie without "
@@ -394,7 +398,7 @@ def _add_movie(sub) -> None:
     p.add_argument("--fps", type=float, default=20.0, help="frames per second (the car's 20 Hz)")
 
 
-def _cmd_movie(args) -> int:
+def _cmd_movie(args: argparse.Namespace) -> int:
     from .movie import make_movie
 
     r = make_movie(args.tub, args.out, scale=args.scale, start=args.start, end=args.end,
@@ -403,7 +407,7 @@ def _cmd_movie(args) -> int:
     return 0
 
 
-def _add_check_hardware(sub) -> None:
+def _add_check_hardware(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p = sub.add_parser("check-hardware", allow_abbrev=False,
                        help="try the real car's camera, detector strip, odometry, servo/ESC "
                        "and buttons: one PASS/FAIL line each, exit 1 on any failure")
@@ -416,13 +420,13 @@ def _add_check_hardware(sub) -> None:
                    help="how long to push the car and to wait for the button presses")
 
 
-def _cmd_check_hardware(args) -> int:
+def _cmd_check_hardware(args: argparse.Namespace) -> int:
     from .check_hardware import run
 
     return run(args)
 
 
-def _add_step_test(sub) -> None:
+def _add_step_test(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     from .step_test import DEFAULT_SECONDS, DEFAULT_THROTTLES
 
     p = sub.add_parser("step-test", allow_abbrev=False,
@@ -444,13 +448,13 @@ def _add_step_test(sub) -> None:
                    "folder)")
 
 
-def _cmd_step_test(args) -> int:
+def _cmd_step_test(args: argparse.Namespace) -> int:
     from .step_test import run
 
     return run(args)
 
 
-def _cmd_install_template(args) -> int:
+def _cmd_install_template(args: argparse.Namespace) -> int:
     from .carfolder import donkeycar_templates_dir, install_template
 
     written = install_template()
@@ -460,7 +464,7 @@ def _cmd_install_template(args) -> int:
     return 0
 
 
-def _cmd_uninstall_template(args) -> int:
+def _cmd_uninstall_template(args: argparse.Namespace) -> int:
     from .carfolder import CHANGED, REMOVED, uninstall_template
 
     for path, what in uninstall_template():
@@ -474,7 +478,7 @@ def _cmd_uninstall_template(args) -> int:
     return 0
 
 
-def _cmd_createcar(args) -> int:
+def _cmd_createcar(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     from .carfolder import create_car
@@ -492,7 +496,7 @@ def _cmd_createcar(args) -> int:
     return 0
 
 
-def _cmd_demo(args) -> int:
+def _cmd_demo(args: argparse.Namespace) -> int:
     if not args.expert:
         return _learning_demo(args)
     from .sim.expert_laps import run_expert_demo
@@ -511,7 +515,7 @@ def _cmd_demo(args) -> int:
     return 0 if summary["laps"] >= args.laps and not summary["left_track"] else 1
 
 
-def _learning_demo(args) -> int:
+def _learning_demo(args: argparse.Namespace) -> int:
     from .bench.loop import LoopError
     from .demo import run_demo
 
@@ -527,7 +531,7 @@ def _learning_demo(args) -> int:
     return 0 if summary["steps_to_first_full"] is not None else 1
 
 
-def _cmd_calibrate_detector(args) -> int:
+def _cmd_calibrate_detector(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     from .bench.calibrate_detector import MIN_USEFUL_THRESHOLD, calibrate_detector
@@ -558,7 +562,7 @@ def _cmd_calibrate_detector(args) -> int:
     return 0
 
 
-def _detector_settings(car: str | None):
+def _detector_settings(car: str | None) -> tuple[L2DSettings, Path | None]:
     """(the car's L2DSettings, its folder), so the strip calibrated is the strip the car's
     detector watches; (the defaults, None) outside a car folder."""
     from pathlib import Path
@@ -575,7 +579,7 @@ def _detector_settings(car: str | None):
     return L2DSettings.from_cfg(load_car_config(car)), Path(car).resolve()
 
 
-def _cmd_loop(args) -> int:
+def _cmd_loop(args: argparse.Namespace) -> int:
     import time
     from dataclasses import replace
     from pathlib import Path
@@ -616,7 +620,7 @@ def _cmd_loop(args) -> int:
     return 0
 
 
-def _cmd_learn(args) -> int:
+def _cmd_learn(args: argparse.Namespace) -> int:
     from .agents.base import parse_set
     from .bench.learn import bench_learn
     from .bench.task1 import stuck_text
@@ -643,7 +647,7 @@ def _cmd_learn(args) -> int:
     return 0
 
 
-def _cmd_gpu(args) -> int:
+def _cmd_gpu(args: argparse.Namespace) -> int:
     from .bench.gpu_check import bench_gpu, print_gpu
 
     result = bench_gpu(args.task1_steps, args.budget_min, cpu_too=not args.no_cpu,
@@ -655,7 +659,7 @@ def _cmd_gpu(args) -> int:
     return 0
 
 
-def _cmd_actor_probe(args) -> int:
+def _cmd_actor_probe(args: argparse.Namespace) -> int:
     from .bench.actor_probe import print_probe, probe_run, trainer_dir
 
     if args.episodes < 1:
@@ -668,7 +672,7 @@ def _cmd_actor_probe(args) -> int:
     return 0
 
 
-def _cmd_bench(args) -> int:
+def _cmd_bench(args: argparse.Namespace) -> int:
     if args.bench in ("latency", "updates"):
         from .bench.agent_speed import bench_latency, bench_updates
 

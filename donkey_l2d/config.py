@@ -10,10 +10,15 @@ from __future__ import annotations
 import math
 import os
 from dataclasses import dataclass, fields
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from .protocol.topics import CAR_ID
 from .tasks import MAX_EPISODE_STEPS, TASKS
+
+if TYPE_CHECKING:
+    from .parts.disengagement import DisengagementDetector
+    from .parts.safety import SafetyGate
+    from .parts.speed_controller import PDSpeedController
 
 
 class ConfigError(ValueError):
@@ -130,7 +135,7 @@ class L2DSettings:
              "L2D_CAR_ID", "must be 1-64 of A-Z a-z 0-9 _ . - starting with a letter or digit "
              "(it names the car's MQTT topics and folders)")
 
-    def control_parts(self):
+    def control_parts(self) -> tuple[PDSpeedController, SafetyGate, DisengagementDetector]:
         """(PD controller, safety gate, disengagement detector) from these settings: the one
         place the car (vehicle.py) and the gymnasium env build them, so they cannot drift."""
         from .parts.disengagement import DisengagementDetector

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import json
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -31,7 +32,7 @@ from .carfolder import create_car
 from .cpu import cpu_info
 from .embedded_broker import EmbeddedBroker
 from .sim.report import plot_trajectories, pyplot, write_clip
-from .sim.tracks import load_track
+from .sim.tracks import Track, load_track
 from .tasks import FULL_RETURN
 from .trainer.core import TrainerCore
 from .tubs import read_tub
@@ -39,7 +40,8 @@ from .tubs import read_tub
 
 def run_demo(agent: str = "dreamer", track: str = "1", out: str | Path = "runs",
              preset: str | None = None, seed: int = 0, budget_min: float = 30.0,
-             max_steps: int = 20_000, echo=print, threads: int | None = None) -> dict:
+             max_steps: int = 20_000, echo: Callable[[str], object] = print,
+             threads: int | None = None) -> dict:
     """Run the loop (``bench.loop``, with the car as its own process) until the first full
     episode or a budget; returns the summary."""
     load_track(track)  # a bad track or agent fails here, before anything starts
@@ -87,7 +89,8 @@ def _write_myconfig(car: Path, track: str, seed: int, preset: str | None) -> Non
                 f"SIM_SEED = {seed}\nL2D_MODEL_PRESET = {preset!r}\n")
 
 
-def _episode_lines(core: TrainerCore, t0: float, echo):
+def _episode_lines(core: TrainerCore, t0: float,
+                   echo: Callable[[str], object]) -> Callable[[], None]:
     """The loop's tick: a bar while the trainer trains (updates done of due, seconds left),
     then one line per episode it has trained on."""
     from tqdm import tqdm
@@ -118,7 +121,7 @@ def _episode_lines(core: TrainerCore, t0: float, echo):
     return tick
 
 
-def _episode_paths(tub_dirs: list[Path], track) -> dict[str, dict]:
+def _episode_paths(tub_dirs: list[Path], track: Track) -> dict[str, dict]:
     """Per episode id: its (N, 2) path in track coordinates and, for the last, its frames.
     Odometry poses start at the episode's start point, which is the track's start pose."""
     out = {}
@@ -176,7 +179,8 @@ def plot_wall_clock(spans: list[dict], path: Path, title: str) -> Path:
 
 
 def write_report(run_dir: Path, car: Path, core: TrainerCore, track_name: str, agent: str,
-                 reason: str, wall_s: float, echo=print, started: float | None = None) -> dict:
+                 reason: str, wall_s: float, echo: Callable[[str], object] = print,
+                 started: float | None = None) -> dict:
     from PIL import Image
 
     track = load_track(track_name)

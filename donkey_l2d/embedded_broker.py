@@ -75,7 +75,8 @@ class _Broker(Broker):
     would get car1's weights. Here a filter the client may not subscribe to sends nothing.
     """
 
-    async def _publish_retained_messages_for_subscription(self, subscription, session) -> None:
+    async def _publish_retained_messages_for_subscription(self, subscription: tuple[str, int],
+                                                          session: Any) -> None:
         if await self._topic_filtering(session, subscription[0], Action.SUBSCRIBE):
             await super()._publish_retained_messages_for_subscription(subscription, session)
 

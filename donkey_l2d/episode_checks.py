@@ -42,7 +42,7 @@ class BadEpisode(ValueError):
     """A tub a learner must not see; the message is one log line (it goes back in the ack)."""
 
 
-def _show(value, n: int = 40) -> str:
+def _show(value: object, n: int = 40) -> str:
     text = repr(value)
     return text if len(text) <= n else text[:n] + "..."
 
@@ -125,7 +125,7 @@ def _flag(i: int, record: dict, key: str) -> bool:
     return value
 
 
-def frame_path(tub_dir: str | os.PathLike, name) -> Path:
+def frame_path(tub_dir: str | os.PathLike, name: object) -> Path:
     """The file of a record's frame, refused unless it is a plain name in ``images/`` of a
     regular file within :data:`MAX_IMAGE_BYTES`: never a path out of the tub, a FIFO that
     blocks the reader forever, a device or a symlink."""
@@ -144,7 +144,7 @@ def frame_path(tub_dir: str | os.PathLike, name) -> Path:
     return path
 
 
-def _check_frame(tub_dir: str | os.PathLike, name) -> None:
+def _check_frame(tub_dir: str | os.PathLike, name: object) -> None:
     """The frame's header, read without decoding a pixel, must say a JPEG of the car's camera
     size: decoding it later (``tubs.load_episode``) then costs one camera frame."""
     path = frame_path(tub_dir, name)

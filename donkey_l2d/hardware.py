@@ -89,7 +89,7 @@ def make_camera(cfg: Any) -> list[tuple[Any, list, list, bool]]:
     return parts
 
 
-def _open_camera(kind: str, cfg: Any):
+def _open_camera(kind: str, cfg: Any) -> Any:
     w, h, d = IMAGE_W, IMAGE_H, IMAGE_DEPTH
     fps = _setting(cfg, "CAMERA_FRAMERATE", 20)
     if kind == "PICAM":
@@ -214,7 +214,8 @@ class ButtonMap:
     def press_stop(self) -> None:
         self.stop = True
 
-    def run(self, web_start=None, web_stop=None) -> tuple[bool, bool]:
+    def run(self, web_start: bool | None = None,
+            web_stop: bool | None = None) -> tuple[bool, bool]:
         out = (bool(web_start) or self.start, bool(web_stop) or self.stop)
         self.start = self.stop = False
         return out
@@ -236,7 +237,7 @@ def check_web_port(port: int) -> None:
                                 "WEB_CONTROL_PORT in myconfig.py") from e
 
 
-def add_buttons(veh, cfg: Any, s: L2DSettings, started: list) -> ButtonMap:
+def add_buttons(veh: Any, cfg: Any, s: L2DSettings, started: list) -> ButtonMap:
     """The web controller (donkeycar's own, with its w1..w5 buttons) and optionally a joystick."""
     check_web_port(s.WEB_CONTROL_PORT)
     import_donkeycar()
@@ -276,7 +277,7 @@ class _JoystickCfg:
         self.AUTO_RECORD_ON_THROTTLE = False
 
 
-def make_joystick(cfg: Any, max_throttle: float | None = None):
+def make_joystick(cfg: Any, max_throttle: float | None = None) -> Any:
     """donkeycar's controller for ``CONTROLLER_TYPE``, opened now: donkeycar's own would
     wait for a missing pad forever in its thread, without a word."""
     jcfg = _JoystickCfg(cfg, max_throttle)

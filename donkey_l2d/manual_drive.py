@@ -21,9 +21,10 @@ import socket
 import sys
 import threading
 import time
+import types
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -32,6 +33,10 @@ from ._donkeycar import import_donkeycar
 from .config import ConfigError, L2DSettings
 from .hardware import HardwareError, check_web_port
 from .safe_stop import StopOnEvent, new_safe_vehicle, shutdown_all
+
+if TYPE_CHECKING:
+    from .parts.safety import SafetyGate
+    from .sim.world import SimWorld
 
 WEB_ANGLE, WEB_THROTTLE, WEB_MODE, WEB_BUTTONS = "web/angle", "web/throttle", "web/mode", \
     "web/buttons"
@@ -81,7 +86,8 @@ class TakeOver:
         self.js: tuple = (None, None)
         self.source = "web"
 
-    def run(self, web_angle=None, web_throttle=None, js_angle=None, js_throttle=None):
+    def run(self, web_angle: object = None, web_throttle: object = None, js_angle: object = None,
+            js_throttle: object = None) -> tuple[object, object, str]:
         web, js = (web_angle, web_throttle), (js_angle, js_throttle)
         if js != self.js:
             self.source = "js"
@@ -113,10 +119,11 @@ class ThrottleCap:
     own user/throttle is the command after JOYSTICK_MAX_THROTTLE scaling, as here).
     """
 
-    def __init__(self, gate) -> None:
+    def __init__(self, gate: SafetyGate) -> None:
         self.gate = gate
 
-    def run(self, angle=None, throttle=None):
+    def run(self, angle: object = None,
+            throttle: object = None) -> tuple[float, float, float, float]:
         a, t = self.gate.run(_number(angle), _number(throttle), True)
         return a, t, a, t
 
@@ -130,7 +137,7 @@ def _recordable(value: Any) -> Any:
     return value
 
 
-def _tub_writer(path: Path, metadata: list[str]):
+def _tub_writer(path: Path, metadata: list[str]) -> Any:
     """donkeycar's TubWriter, leaving out non-finite numbers (a lost T265 reading, the
     dark fraction before the first frame): donkeycar's catalog refuses NaN, and a key left
     out of a record reads as missing to donkeycar's tools."""
@@ -138,7 +145,7 @@ def _tub_writer(path: Path, metadata: list[str]):
     from donkeycar.parts.tub_v2 import TubWriter
 
     class ManualTubWriter(TubWriter):
-        def run(self, *args):
+        def run(self, *args: object) -> int:
             return super().run(*(_recordable(a) for a in args))
 
     return ManualTubWriter(str(path), inputs=[k for k, _ in TUB_SCHEMA],
@@ -154,7 +161,9 @@ def _new_tub_path(data_dir: str) -> Path:
     return path
 
 
-def _sensors(s: L2DSettings, cfg: Any, started: list):
+def _sensors(s: L2DSettings, cfg: Any, started: list
+             ) -> tuple[SimWorld | None, list[tuple[Any, list, list, bool]],
+                        list[tuple[Any, list[str], bool]]]:
     if s.SIM:
         from .sim.devices import SimActuator, SimCamera, SimOdometry
         from .sim.world import SimConfig, SimWorld
@@ -174,7 +183,7 @@ def _sensors(s: L2DSettings, cfg: Any, started: list):
     return None, [*camera, *sensors], actuators
 
 
-def _add_controllers(veh, s: L2DSettings, cfg: Any, started: list):
+def _add_controllers(veh: Any, s: L2DSettings, cfg: Any, started: list) -> Any:
     import_donkeycar()
     from donkeycar.parts.web_controller.web import LocalWebController
 
@@ -220,7 +229,7 @@ def _assemble(s: L2DSettings, cfg: Any, car_path: Path, started: list,
     return _Built(veh, writer, tub, js, world)
 
 
-def _record_button(js) -> str | None:
+def _record_button(js: Any) -> str | None:
     for button, action in js.button_down_trigger_map.items():
         if getattr(action, "__name__", "") == "toggle_manual_recording":
             return button
@@ -264,13 +273,13 @@ def drive_manual(cfg: Any, sim: bool | None = None, track: str | None = None,
     return ManualResult(built.tub if records else None, records, loops)
 
 
-def _run(veh, rate_hz: float, max_loops: int | None) -> int:
+def _run(veh: Any, rate_hz: float, max_loops: int | None) -> int:
     """The loop, until the first Ctrl-C / SIGTERM ends it after the current loop (so no
     record is cut in half); a second one interrupts at once. Either way the vehicle's stop
     sends the ESC neutral first."""
     signals: list[int] = []
 
-    def on_signal(signum, frame):
+    def on_signal(signum: int, frame: types.FrameType | None) -> None:
         signals.append(signum)
         if len(signals) > 1:
             raise KeyboardInterrupt

@@ -78,7 +78,7 @@ def _frame(tub: Path, record: dict) -> np.ndarray:
         return np.asarray(im.convert("RGB"))
 
 
-def _num(value) -> float:
+def _num(value: object) -> float:
     return float(value) if isinstance(value, (int, float)) and math.isfinite(value) else 0.0
 
 

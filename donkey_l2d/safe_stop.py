@@ -16,14 +16,17 @@ covers that; the README's real-car section says so.
 from __future__ import annotations
 
 import logging
+import threading
 import time
+from collections.abc import Callable, Iterable
+from typing import Any
 
 from ._donkeycar import bounded_profiler, import_donkeycar
 
 logger = logging.getLogger(__name__)
 
 
-def neutral(part) -> None:
+def neutral(part: Any) -> None:
     """Motor command 0, now: donkeycar's PWMThrottle (``run(0)`` writes the zero pulse
     synchronously) or any part with ``run(throttle)`` semantics of its own (``neutral()``)."""
     if hasattr(part, "neutral"):
@@ -33,7 +36,7 @@ def neutral(part) -> None:
         part.controller.set_pulse(part.zero_pulse)
 
 
-def new_safe_vehicle():
+def new_safe_vehicle() -> Any:
     """A :class:`SafeVehicle` (donkeycar imported quietly)."""
     import_donkeycar()
     from donkeycar.vehicle import Vehicle
@@ -48,11 +51,11 @@ def new_safe_vehicle():
             self.last: list = []  #: parts shut down after all others
             self.stop_started: float | None = None  #: monotonic time stop() began
 
-        def add_motor(self, part, inputs, threaded: bool = False) -> None:
+        def add_motor(self, part: object, inputs: list[str], threaded: bool = False) -> None:
             self.motors.append(part)
             self.add(part, inputs=inputs, threaded=threaded)
 
-        def add_last(self, part, **kwargs) -> None:
+        def add_last(self, part: object, **kwargs: Any) -> None:
             self.last.append(part)
             self.add(part, **kwargs)
 
@@ -69,7 +72,7 @@ def new_safe_vehicle():
     return SafeVehicle()
 
 
-def shutdown_all(parts) -> None:
+def shutdown_all(parts: Iterable[object]) -> None:
     """Shut each part down in the order given, whatever one of them raises (a builder that
     failed half-way passes the parts it started, newest first)."""
     for part in parts:
@@ -79,7 +82,7 @@ def shutdown_all(parts) -> None:
 class StopOnEvent:
     """Part: ends the loop when another thread sets the event (benchmarks, tests)."""
 
-    def __init__(self, event, vehicle) -> None:
+    def __init__(self, event: threading.Event, vehicle: Any) -> None:
         self.event = event
         self.vehicle = vehicle
 
@@ -88,12 +91,12 @@ class StopOnEvent:
             self.vehicle.on = False
 
 
-def _shutdown(part) -> None:
+def _shutdown(part: object) -> None:
     if hasattr(part, "shutdown"):
         part.shutdown()
 
 
-def _safely(action, part) -> None:
+def _safely(action: Callable[[object], None], part: object) -> None:
     try:
         action(part)
     except Exception as e:  # stopping must go on for the other parts

@@ -28,6 +28,7 @@ Rules (one number each, all below):
 
 from __future__ import annotations
 
+import argparse
 import math
 import sys
 import time
@@ -483,7 +484,7 @@ def _finish(steps: list[Step], s: L2DSettings, car: str, plot: Path) -> int:
     return 0
 
 
-def run(args) -> int:
+def run(args: argparse.Namespace) -> int:
     """0: the steps ran; 1: not confirmed, odometry or actuators failed, or nothing moved;
     2: the car folder, its settings or an option."""
     from ._donkeycar import load_car_config

@@ -200,7 +200,7 @@ def load_episode(tub_dir: str | os.PathLike, task: Task, agent: str | None = Non
     check_episode(tub_dir, records, meta, task, agent)
     images = np.stack([read_image(tub_dir, r) for r in records])
 
-    def col(key, dtype):
+    def col(key: str, dtype: type) -> np.ndarray:
         return np.array([r[key] for r in records], dtype=dtype)
 
     actions = np.stack([col(ch.PILOT_ANGLE, np.float32),

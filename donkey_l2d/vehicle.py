@@ -16,13 +16,15 @@ import signal
 import sys
 import threading
 import time
+import types
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, cast
+from typing import TYPE_CHECKING, Any, cast
 
 from . import channels as ch
 from .agents import PolicyContext, load_car_policy
-from .agents.base import TrainablePolicy
+from .agents.base import Policy, TrainablePolicy
 from .agents.trust import DROPPED_FILE, DroppedWeights
 from .config import ConfigError, L2DSettings
 from .episode_state import State
@@ -33,6 +35,12 @@ from .parts.recorder import RECORDER_INPUTS, EpisodeRecorder
 from .protocol.framing import message_limits
 from .safe_stop import StopOnEvent, new_safe_vehicle, shutdown_all
 from .tasks import Task, get_task
+
+if TYPE_CHECKING:
+    from .parts.disengagement import DisengagementDetector
+    from .parts.link import CarLink
+    from .parts.speed_controller import PDSpeedController
+    from .sim.world import SimWorld
 
 logger = logging.getLogger(__name__)
 
@@ -111,7 +119,8 @@ def _one_torch_thread() -> None:
         torch.set_num_threads(1)
 
 
-def _assemble(s, cfg, episodes, car_path, quiet, started, stop_event=None) -> _Built:
+def _assemble(s: L2DSettings, cfg: Any, episodes: int | None, car_path: Path, quiet: bool,
+              started: list, stop_event: threading.Event | None = None) -> _Built:
     task = get_task(s.L2D_TASK)
     world = sim_world(s) if s.SIM else None
     models = Path(car_path) / s.MODELS_PATH
@@ -154,7 +163,7 @@ class _Stopper:
         self.line = line
 
 
-def sim_world(s: L2DSettings):
+def sim_world(s: L2DSettings) -> SimWorld:
     """The sim car's world, as ``SIM_TRACK``, ``SIM_SEED`` and ``SIM_LOOK`` set it."""
     from .sim.world import SimConfig, SimWorld
 
@@ -176,10 +185,11 @@ class CarStep:
     recorder: EpisodeRecorder | None = None
 
 
-def add_car_step(veh, s: L2DSettings, cfg: Any, driver, task: Task, *, world=None,
+def add_car_step(veh: Any, s: L2DSettings, cfg: Any, driver: object, task: Task, *,
+                 world: SimWorld | None = None,
                  recorder: EpisodeRecorder | None = None, episodes: int | None = None,
-                 ready_check=None, quiet: bool = True, started: list | None = None
-                 ) -> CarStep:
+                 ready_check: Callable[[], bool] | None = None, quiet: bool = True,
+                 started: list | None = None) -> CarStep:
     """Add the car step to ``veh`` in the loop order of the module docstring.
 
     The one wiring of the car step: the car, the sim demos, the benchmarks and the gymnasium
@@ -221,7 +231,8 @@ def add_car_step(veh, s: L2DSettings, cfg: Any, driver, task: Task, *, world=Non
     return CarStep(veh, manager, detector, driver, pd, gate, world, recorder)
 
 
-def _add_sources(veh, s: L2DSettings, cfg: Any, world, started: list):
+def _add_sources(veh: Any, s: L2DSettings, cfg: Any, world: SimWorld | None,
+                 started: list) -> object:
     """Camera and odometry (and the real car's buttons); returns the odometry part."""
     sensors: list[tuple[Any, list, list, bool]]  # (part, inputs, outputs, threaded)
     if world is not None:
@@ -246,7 +257,8 @@ def _add_sources(veh, s: L2DSettings, cfg: Any, world, started: list):
     return sensors[-1][0]
 
 
-def _on_reset(world, odometry, detector, pd):
+def _on_reset(world: SimWorld | None, odometry: object, detector: DisengagementDetector,
+              pd: PDSpeedController) -> Callable[[], None]:
     """What a new episode (or a redrawn start) begins from: the sim's world reset (the real
     car's odometry re-zeroed), the detector's latch and the PD's memory cleared."""
     def on_reset() -> None:
@@ -260,7 +272,7 @@ def _on_reset(world, odometry, detector, pd):
     return on_reset
 
 
-def _add_actuators(veh, cfg: Any, world, started: list) -> None:
+def _add_actuators(veh: Any, cfg: Any, world: SimWorld | None, started: list) -> None:
     if world is not None:
         from .sim.devices import SimActuator
 
@@ -282,7 +294,7 @@ class _IdleWhileWaiting:
 
     WAITING = (State.WAITING_WEIGHTS,)
 
-    def run(self, state) -> None:
+    def run(self, state: str | None) -> None:
         if state in self.WAITING:
             time.sleep(0.02)
 
@@ -306,8 +318,8 @@ class _LinkGate:
 
     FIRST_WORD_S, EVERY_S = 3.0, 10.0
 
-    def __init__(self, link, pilot: PilotPart, train_while_driving: bool, quiet: bool,
-                 vehicle, wait_s: float, drive_ahead: int = 1) -> None:
+    def __init__(self, link: CarLink, pilot: PilotPart, train_while_driving: bool, quiet: bool,
+                 vehicle: Any, wait_s: float, drive_ahead: int = 1) -> None:
         self.link = link
         self.pilot = pilot
         self.train_while_driving = train_while_driving
@@ -415,8 +427,8 @@ class _LinkGate:
         self.last_episode, self._told_rejected = self.link.submit(path, self.driven[1]), False
 
 
-def _add_link(veh, s: L2DSettings, agent: str, policy, pilot: PilotPart, car_path: Path,
-              started: list, quiet: bool):
+def _add_link(veh: Any, s: L2DSettings, agent: str, policy: Policy, pilot: PilotPart,
+              car_path: Path, started: list, quiet: bool) -> _LinkGate | None:
     if not s.L2D_BROKER_URL:
         return None
     from .agents import get_agent
@@ -442,7 +454,7 @@ def _add_link(veh, s: L2DSettings, agent: str, policy, pilot: PilotPart, car_pat
     context = PolicyContext(task=pilot.task, seed=s.SIM_SEED, preset=s.L2D_MODEL_PRESET)
     models = Path(car_path) / s.MODELS_PATH
     link = CarLink(s.L2D_BROKER_URL, s.L2D_CAR_ID, s.data_path(car_path), agent=agent,
-                   spec=policy.spec(), on_weights=pilot.offer_weights,
+                   spec=cast(TrainablePolicy, policy).spec(), on_weights=pilot.offer_weights,
                    canary=partial(check_weights, agent, context,
                                   frames=pilot.recent_frames),
                    models_dir=models, dropped=pilot.dropped,
@@ -459,7 +471,8 @@ def _add_link(veh, s: L2DSettings, agent: str, policy, pilot: PilotPart, car_pat
                      s.L2D_DRIVE_AHEAD)
 
 
-def _trust_from_disk(pilot: PilotPart, path: Path, agent: str, context) -> None:
+def _trust_from_disk(pilot: PilotPart, path: Path, agent: str,
+                     context: PolicyContext) -> None:
     """The car's last trusted weights (``models/<agent>-latest.l2dw``) to go back to should
     the trainer's fail: after a restart, the retained ones it dropped come again."""
     if not path.is_file():
@@ -482,7 +495,7 @@ def _trust_from_disk(pilot: PilotPart, path: Path, agent: str, context) -> None:
         pilot.trust(Held(tensors, wid, message))
 
 
-def _report_episodes(manager: EpisodeManager, recorder: EpisodeRecorder, veh, quiet: bool,
+def _report_episodes(manager: EpisodeManager, recorder: EpisodeRecorder, veh: Any, quiet: bool,
                      link: _LinkGate | None, pilot: PilotPart) -> None:
     """Print one line per episode, hand it to the link, and stop after the last one."""
     def on_episode(path: Path) -> None:
@@ -503,7 +516,8 @@ def _report_episodes(manager: EpisodeManager, recorder: EpisodeRecorder, veh, qu
 def _run(built: _Built, rate_hz: float) -> DriveResult:
     interrupted: dict[str, Any] = {"signal": None, "count": 0}
 
-    def on_signal(signum, frame):  # SIGTERM must stop the car like Ctrl-C does
+    def on_signal(signum: int, frame: types.FrameType | None
+                  ) -> None:  # SIGTERM must stop the car like Ctrl-C does
         interrupted["count"] += 1
         if interrupted["count"] == 2:
             return  # already stopping: a second signal (GNU timeout sends two) must not

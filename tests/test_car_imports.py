@@ -7,6 +7,8 @@ import re
 import subprocess
 import sys
 
+import pytest
+
 from donkey_l2d.agents import get_agent, make_learner, policy_names
 from donkey_l2d.agents.base import Learner
 from donkey_l2d.bench.startup import car_process
@@ -68,3 +70,15 @@ def test_a_car_driving_a_policy_without_torch_never_imports_torch():
     starts a second faster and ~30 MB smaller."""
     car = car_process(["random", "expert"])
     assert not [m for m in car["modules"] if m.split(".")[0] == "torch"]
+
+
+@pytest.mark.parametrize("package", ["donkey_l2d.agents", "donkey_l2d.envs",
+                                     "donkey_l2d.parts", "donkey_l2d.sim"])
+def test_each_public_name_imports(package):
+    """What ``__all__`` promises is there, typed (py.typed ships beside the package)."""
+    import importlib
+    from pathlib import Path
+
+    module = importlib.import_module(package)
+    assert module.__all__ and all(getattr(module, name) is not None for name in module.__all__)
+    assert (Path(importlib.import_module("donkey_l2d").__file__).parent / "py.typed").is_file()

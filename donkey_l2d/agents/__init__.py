@@ -12,10 +12,17 @@ from __future__ import annotations
 
 import os
 from collections.abc import Callable, Mapping
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from .base import AgentSpec, Learner, Policy, PolicyContext, TrainablePolicy
 from .trust import DroppedWeights, WeightsId
+
+if TYPE_CHECKING:
+    from pathlib import Path
+
+__all__ = ["AgentSpec", "DroppedWeights", "Learner", "Policy", "PolicyContext",
+           "TrainablePolicy", "WeightsId", "get_agent", "load_car_policy", "load_policy",
+           "make_learner", "make_policy", "policy_names", "register_agent", "register_policy"]
 
 _REGISTRY: dict[str, AgentSpec] = {}
 
@@ -116,7 +123,7 @@ def load_car_policy(model: str, context: PolicyContext, models_dir: str | os.Pat
     return policy, agent, wid
 
 
-def _offline_weights(model: str, models_dir) -> str:
+def _offline_weights(model: str, models_dir: Path) -> str:
     """``--model imitation`` -> ``<models_dir>/imitation.l2dw``: a policy with no learner
     has no trainer to send it weights, and untrained it would only drive off the track."""
     _load_builtins()

@@ -20,13 +20,13 @@ from __future__ import annotations
 
 import json
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from ..tasks import Preprocess
+from ..tasks import Preprocess, Task
 from ..tensor_spec import TensorSpec, spec_of
 from . import register_agent
 from .base import (
@@ -188,8 +188,9 @@ def _policy(ctx: PolicyContext) -> ExamplePolicy:
     return ExamplePolicy(seed=ctx.seed)
 
 
-def _learner(task=None, preset: str | None = None, seed: int = 0,
-             device: str | None = None, overrides=None) -> ExampleLearner:
+def _learner(task: Task | str | None = None, preset: str | None = None, seed: int = 0,
+             device: str | None = None,
+             overrides: Mapping[str, str] | None = None) -> ExampleLearner:
     if device == "cuda":
         raise ValueError("the example agent trains with numpy, on the CPU only: use --device "
                          "cpu or auto")

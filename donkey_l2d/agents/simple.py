@@ -3,10 +3,16 @@
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 
 from . import register_policy
 from .base import Action, PolicyContext
+
+if TYPE_CHECKING:
+    from ..sim.world import SimWorld
+    from ..tasks import Task
 
 
 class RandomPolicy:
@@ -33,7 +39,7 @@ class ExpertPolicy:
     name = "expert"
     version = 0
 
-    def __init__(self, world, task) -> None:
+    def __init__(self, world: SimWorld, task: Task) -> None:
         from ..sim.expert import ExpertDriver
 
         self.world = world

@@ -9,7 +9,8 @@ A torch optimiser's ``state_dict()`` is ``{"state": {param_id: {key: tensor | nu
 
 from __future__ import annotations
 
-from typing import Any
+from collections.abc import Mapping
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import torch
@@ -17,6 +18,9 @@ import torch
 from ..cpu import has_bf16
 from ..tensor_spec import TensorSpec
 from .base import DEVICES
+
+if TYPE_CHECKING:
+    from pathlib import Path
 
 
 def flatten_optimizer(prefix: str, optimizer: torch.optim.Optimizer
@@ -48,12 +52,12 @@ def unflatten_optimizer(prefix: str, optimizer: torch.optim.Optimizer,
     optimizer.load_state_dict({"state": state, "param_groups": groups})
 
 
-def rng_to_json(rng) -> dict[str, Any]:
+def rng_to_json(rng: np.random.Generator) -> Mapping[str, Any]:
     """numpy Generator state (plain dicts and ints)."""
     return rng.bit_generator.state
 
 
-def rng_from_json(rng, state: dict[str, Any]) -> None:
+def rng_from_json(rng: np.random.Generator, state: dict[str, Any]) -> None:
     rng.bit_generator.state = state
 
 
@@ -142,8 +146,9 @@ def load_module_arrays(modules: dict[str, torch.nn.Module], tensors: dict[str, n
 
 
 # --- whole learner checkpoints --------------------------------------------------------------
-def save_checkpoint(folder, stem: str, modules: dict[str, torch.nn.Module],
-                    optimizers: dict[str, torch.optim.Optimizer], gen: torch.Generator, rng,
+def save_checkpoint(folder: str | Path, stem: str, modules: dict[str, torch.nn.Module],
+                    optimizers: dict[str, torch.optim.Optimizer], gen: torch.Generator,
+                    rng: np.random.Generator,
                     meta: dict[str, Any], extra: dict[str, torch.Tensor] | None = None) -> None:
     """``<stem>.safetensors``: every module's state as ``<module>.<key>``, the optimiser
     tensors, ``extra`` and the torch RNG; ``<stem>.json``: ``meta`` + numpy RNG + optimiser
@@ -169,16 +174,17 @@ def save_checkpoint(folder, stem: str, modules: dict[str, torch.nn.Module],
     (folder / f"{stem}.json").write_text(json.dumps(full, indent=1))
 
 
-def read_checkpoint_meta(folder, stem: str) -> dict[str, Any]:
+def read_checkpoint_meta(folder: str | Path, stem: str) -> dict[str, Any]:
     import json
     from pathlib import Path
 
     return json.loads((Path(folder) / f"{stem}.json").read_text())
 
 
-def restore_checkpoint(folder, stem: str, meta: dict[str, Any],
+def restore_checkpoint(folder: str | Path, stem: str, meta: dict[str, Any],
                        modules: dict[str, torch.nn.Module],
-                       optimizers: dict[str, torch.optim.Optimizer], gen: torch.Generator, rng,
+                       optimizers: dict[str, torch.optim.Optimizer], gen: torch.Generator,
+                       rng: np.random.Generator,
                        device: str = "cpu") -> dict[str, torch.Tensor]:
     """Load what :func:`save_checkpoint` wrote into the same modules and optimisers; returns
     all tensors (for the learner's ``extra`` ones)."""
@@ -198,7 +204,8 @@ def restore_checkpoint(folder, stem: str, meta: dict[str, Any],
 
 
 # --- starting a task from another task's weights (Task 3 from Task 1) -----------------------
-def widen_from_checkpoint(folder, stem: str, modules: dict[str, torch.nn.Module]) -> dict:
+def widen_from_checkpoint(folder: str | Path, stem: str,
+                          modules: dict[str, torch.nn.Module]) -> dict[str, torch.Tensor]:
     """Copy a checkpoint's module weights into modules whose action is WIDER (Task 1 steers,
     Task 3 also sets the speed). Our networks take the action as the LAST input columns and
     put Gaussian heads' outputs as ``[means | stds]`` rows, so a tensor that differs only in

@@ -23,6 +23,7 @@ import torch
 
 from ..agents.dreamer.learner import DreamerLearner, lambda_returns
 from ..agents.dreamer.networks import VIEW
+from ..agents.dreamer.replay import SequenceReplay
 from .stuck import SATURATED
 
 #: the first steering of the imagined rollouts at the probe points
@@ -42,7 +43,7 @@ def trainer_dir(run: str | Path) -> Path:
                      "bench learn/task1 run folder with trainer/checkpoint/)")
 
 
-def _episodes(replay) -> list[np.ndarray]:
+def _episodes(replay: SequenceReplay) -> list[np.ndarray]:
     """Slot indices of each episode in the replay, oldest first."""
     oldest = (replay.ptr - replay.steps) % replay.capacity
     idx = (oldest + np.arange(replay.steps)) % replay.capacity

@@ -12,13 +12,14 @@ import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Iterator
 from pathlib import Path
 from typing import cast
 
 import numpy as np
 
 from ..agents import PolicyContext, make_learner, make_policy
-from ..agents.base import Episode, TrainablePolicy
+from ..agents.base import Episode, Learner, TrainablePolicy
 from ..cpu import cpu_info
 from ..sim.world import SimConfig, SimWorld
 from ..tasks import MAX_EPISODE_STEPS, get_task
@@ -109,7 +110,7 @@ def bench_updates(agent: str, preset: str | None = None, updates: int = 50,
             "train_s_per_full_episode": round(s_per_update * per_episode, 3)}
 
 
-def _flops_per_update(learner) -> float | None:
+def _flops_per_update(learner: Learner) -> float | None:
     """The floating-point operations of one update, counted by torch (matrix products and
     convolutions: what bounds the update; None for a learner without torch)."""
     if not hasattr(learner, "device"):
@@ -171,7 +172,7 @@ def _die_with_parent() -> None:
 
 
 @contextlib.contextmanager
-def sim_car_beside(agent: str, start_timeout_s: float = 120.0):
+def sim_car_beside(agent: str, start_timeout_s: float = 120.0) -> Iterator[_CarBeside]:
     """A sim car driving in its own process until the block ends; yields once it drives."""
     from ..carfolder import create_car
     from .loop import stop_process

@@ -13,6 +13,7 @@ import json
 import tempfile
 from collections.abc import Callable
 from pathlib import Path
+from types import ModuleType
 from typing import Any
 
 import numpy as np
@@ -54,7 +55,7 @@ def parse_looks(spec: str) -> dict[str, Path]:
     return folders
 
 
-def _summary(folder: Path, suite) -> tuple[dict | None, str | None]:
+def _summary(folder: Path, suite: ModuleType) -> tuple[dict | None, str | None]:
     """The suite's aggregate of the folder's run JSONs as they are now, computed in a scratch
     folder (``aggregate`` also writes its JSON and figures); without run JSONs, the folder's
     own aggregate file; neither: None. An unreadable file is a note, not a traceback."""

@@ -15,8 +15,9 @@ trim, friction, noise), so two methods meet the same conditions.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -24,10 +25,18 @@ from ..config import L2DSettings
 from ..sim.world import SimConfig
 from ..tasks import FULL_RETURN, MAX_EPISODE_STEPS, get_task
 
+if TYPE_CHECKING:
+    from ..agents.base import Policy
+    from ..agents.simple import ExpertPolicy
+    from ..envs import L2DEnv
+
+    #: a policy, or ``make(env) -> policy`` for one made per env (the expert)
+    PolicyOrMaker = Policy | Callable[[L2DEnv], Policy]
+
 WARMUP_STEPS = L2DSettings.L2D_WARMUP_STEPS  #: the car's warm-up standing still (L2D_FACTS)
 
 
-def load_policy_file(path: str | Path, task: str = "steer", deterministic: bool = True):
+def load_policy_file(path: str | Path, task: str = "steer", deterministic: bool = True) -> Policy:
     """A trained policy from a ``.l2dw`` weights file (checked; no pickle), acting without
     exploration by default."""
     from ..agents import PolicyContext, load_policy
@@ -39,14 +48,16 @@ def load_policy_file(path: str | Path, task: str = "steer", deterministic: bool 
     return policy
 
 
-def run_episode(policy, env, seed: int, max_steps: int | None = None,
+def run_episode(policy: PolicyOrMaker, env: L2DEnv, seed: int, max_steps: int | None = None,
                 stop_after_laps: int | None = None) -> dict:
     """One episode; ``policy`` may be a callable ``make(env) -> policy`` (the expert needs the
     env's world, which exists after reset)."""
     obs, restarts = _clean_start(env, seed)
     if callable(policy) and not hasattr(policy, "act"):
         policy = policy(env)
-    state = policy.initial_state()
+    # the ignore: a callable with an ``act`` is a policy; mypy's hasattr narrowing vouches for
+    # its .act only
+    state = policy.initial_state()  # type: ignore[union-attr]
     truth: dict[str, Any]
     ret, steps, terminated, truth = 0.0, 0, False, {"laps": 0, "lap_times": ()}
     limit = max_steps or env.max_episode_steps
@@ -65,7 +76,7 @@ def run_episode(policy, env, seed: int, max_steps: int | None = None,
             "lap_times": [round(t, 3) for t in truth["lap_times"]]}
 
 
-def _clean_start(env, seed: int):
+def _clean_start(env: L2DEnv, seed: int) -> tuple[dict[str, np.ndarray], int]:
     """Reset; the env redraws a start the detector reads as "off track" (the sim's glare
     lighting, 3 % of draws, can fool the fixed threshold), as the car's sim does and an
     operator would. (observation, redraws)."""
@@ -75,7 +86,7 @@ def _clean_start(env, seed: int):
     return obs, info[INFO_START_REDRAWS]
 
 
-def evaluate_returns(policy, track: str, episodes: int = 5, seed: int = 1000,
+def evaluate_returns(policy: PolicyOrMaker, track: str, episodes: int = 5, seed: int = 1000,
                      task: str = "steer", look: str = "room") -> dict:
     """Task 2: ``episodes`` episodes of 1000 steps on ``track``; mean and std of the return
     as % of 1000."""
@@ -89,7 +100,7 @@ def evaluate_returns(policy, track: str, episodes: int = 5, seed: int = 1000,
             "mean_pct": round(float(np.mean(pct)), 2), "std_pct": round(float(np.std(pct)), 2)}
 
 
-def lap_times(policy, track: str = "1", laps: int = 5, seed: int = 2000,
+def lap_times(policy: PolicyOrMaker, track: str = "1", laps: int = 5, seed: int = 2000,
               task: str = "speed", max_steps: int = 4000, look: str = "room") -> dict:
     """Task 3: drive until ``laps`` flying laps are done (plus the first, from standstill), or
     the car leaves the track; mean over the flying laps. One long episode: the 1000-step limit
@@ -107,8 +118,9 @@ def lap_times(policy, track: str = "1", laps: int = 5, seed: int = 2000,
             "restarts": ep["restarts"]}
 
 
-def expert(task: str = "speed"):
+def expert(task: str = "speed") -> Callable[[L2DEnv], ExpertPolicy]:
     """The sim expert (the "human" row): it drives from ground truth, so it is made per env."""
     from ..agents.simple import ExpertPolicy
 
-    return lambda env: ExpertPolicy(env.world, get_task(task))
+    # the ignore: the env's world exists once it is reset, and run_episode resets it first
+    return lambda env: ExpertPolicy(env.world, get_task(task))  # type: ignore[arg-type]

@@ -20,8 +20,10 @@ from __future__ import annotations
 import json
 import math
 import time
+from collections.abc import Callable, Iterable, Iterator
 from importlib import resources
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import cv2
 import numpy as np
@@ -37,6 +39,11 @@ from ..sim.tracks import Pose
 from ..sim.world import LOOKS, SimConfig, SimWorld
 from ..tasks import Preprocess, get_task
 from ..vehicle import add_car_step, sim_world
+
+if TYPE_CHECKING:
+    from importlib.resources.abc import Traversable
+
+    from matplotlib.axes import Axes
 
 REAL_FRAME = "real_onboard_frame.png"
 REAL_EPISODES = "real_early_episodes.json"
@@ -65,7 +72,7 @@ ORIGIN = Pose(0.0, 0.0, math.pi / 2)
 
 
 # --- reference data ------------------------------------------------------------------------
-def _data(name: str):
+def _data(name: str) -> Traversable:
     return resources.files("donkey_l2d.sim").joinpath("data", name)
 
 
@@ -121,7 +128,7 @@ def profile_rms(a: list[float], b: list[float]) -> float:
 
 
 # --- a pose like the real frame's ----------------------------------------------------------
-def _candidates(world: SimWorld):
+def _candidates(world: SimWorld) -> Iterator[tuple[Pose, float, float]]:
     """(pose, arclength, lateral) on and near the centerline, heading along the track."""
     track = world.track
     for s in np.arange(0.0, track.length, POSE_STEP_M):
@@ -236,7 +243,7 @@ def episode_lengths(look: str, episodes: int, seed: int, real: dict[str, dict]) 
 
 
 # --- the car's responses (shared with tests/test_car.py) -----------------------------------
-def calibrated_car(seed: int = 0, **overrides) -> tuple[CarModel, np.random.Generator]:
+def calibrated_car(seed: int = 0, **overrides: Any) -> tuple[CarModel, np.random.Generator]:
     """The calibrated car at rest with zero per-episode trim: the calibration's numbers are
     per command, so a random trim would only blur them."""
     car = CarModel(CarParams.from_calibration(**overrides))
@@ -246,7 +253,8 @@ def calibrated_car(seed: int = 0, **overrides) -> tuple[CarModel, np.random.Gene
     return car, rng
 
 
-def drive_car(car: CarModel, rng, steering, steps: int, setpoint: float = 0.5, pd=None,
+def drive_car(car: CarModel, rng: np.random.Generator, steering: float | Callable[[int], float],
+              steps: int, setpoint: float = 0.5, pd: PDSpeedController | None = None,
               dt: float = 1.0 / L2DSettings.DRIVE_LOOP_HZ) -> np.ndarray:
     """Drive with the paper's PD at ``setpoint``; rows of (camera-point speed, heading,
     throttle, camera-point distance, measured speed the PD read): the calibration measures
@@ -353,7 +361,7 @@ def _steering_comparison(cal: dict) -> dict:
 
 
 # --- the bench -----------------------------------------------------------------------------
-def check_looks(looks) -> tuple[str, ...]:
+def check_looks(looks: Iterable[str] | None) -> tuple[str, ...]:
     """The looks to measure (all of LOOKS by default); one clear error for an unknown one."""
     looks = tuple(LOOKS) if looks is None else tuple(looks)
     bad = [lk for lk in looks if lk not in LOOKS]
@@ -363,7 +371,7 @@ def check_looks(looks) -> tuple[str, ...]:
     return looks
 
 
-def _out_dir(out) -> Path:
+def _out_dir(out: str | Path | None) -> Path:
     """The output folder, made before any driving: a bad --out fails in a second, in words."""
     out = Path(out or f"runs/fidelity-{time.strftime('%Y%m%d-%H%M%S')}")
     try:
@@ -373,7 +381,8 @@ def _out_dir(out) -> Path:
     return out
 
 
-def _measure_look(look: str, episodes: int, seed: int, real: dict, det) -> tuple[dict, np.ndarray]:
+def _measure_look(look: str, episodes: int, seed: int, real: dict,
+                  det: DisengagementDetector) -> tuple[dict, np.ndarray]:
     frame, pose = sim_frame(look, seed)
     stats = frame_stats(frame, det)
     return {"pose": pose, "frame": stats,
@@ -381,7 +390,8 @@ def _measure_look(look: str, episodes: int, seed: int, real: dict, det) -> tuple
             "episode_steps": episode_lengths(look, episodes, seed, real["episode_steps"])}, frame
 
 
-def bench_fidelity(looks=None, episodes: int = 30, seed: int = 0, out=None) -> dict:
+def bench_fidelity(looks: Iterable[str] | None = None, episodes: int = 30, seed: int = 0,
+                   out: str | Path | None = None) -> dict:
     """Per look: frame comparison and random-policy episode lengths vs the real car; once:
     speed and steering responses vs the calibration. Writes ``fidelity.json`` and
     ``fidelity.png`` in ``out`` (default ``runs/fidelity-<time>``). JSON-friendly."""
@@ -432,13 +442,13 @@ def _plot(result: dict, frames: dict[str, np.ndarray], path: Path) -> None:
         plt.close(fig)
 
 
-def _show(ax, img, title, cmap=None) -> None:
+def _show(ax: Axes, img: np.ndarray, title: str, cmap: str | None = None) -> None:
     ax.imshow(img, cmap=cmap, vmin=0, vmax=255, interpolation="nearest")
     ax.set_title(title, fontsize=9)
     ax.set_axis_off()
 
 
-def _plot_profiles(ax, result: dict) -> None:
+def _plot_profiles(ax: Axes, result: dict) -> None:
     real = result["real"]["frame"]
     ax.plot(real["row_profile"], color="black", lw=2, label=f"real (wall-floor row "
             f"{real['wall_floor_row']})")
@@ -452,7 +462,7 @@ def _plot_profiles(ax, result: dict) -> None:
     ax.legend(fontsize=7)
 
 
-def _plot_lengths(ax, result: dict) -> None:
+def _plot_lengths(ax: Axes, result: dict) -> None:
     series = [("real", result["real"]["episode_steps"])]
     series += [(look, r["episode_steps"]) for look, r in result["per_look"].items()]
     width = 0.8 / len(series)

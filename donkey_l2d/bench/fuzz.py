@@ -29,10 +29,11 @@ import tempfile
 import time
 import traceback
 import warnings
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Literal
+from types import ModuleType
+from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
 
@@ -49,6 +50,9 @@ from ..protocol.weights import pack_weights, read_weights_header, unpack_weights
 from ..tensor_spec import DTYPES, TensorSpec, spec_of
 from ..tubs import episode_id_of, parse_manifest, policy_version_of
 
+if TYPE_CHECKING:
+    from hypothesis.strategies import SearchStrategy
+
 CAR_ID = "car1"
 AGENT = "example"
 #: examples per hypothesis run of the bench: small, so the time limit is kept within seconds
@@ -58,7 +62,7 @@ _DELETE = "<delete>"  #: a field edit that removes the field
 _NASTY = "__l2d_fuzz_nasty__"  #: placeholder replaced by raw nasty JSON after json.dumps
 
 
-def hypothesis_api():
+def hypothesis_api() -> ModuleType:
     """The hypothesis package, or a one-line error saying how to get it."""
     try:
         import hypothesis
@@ -243,11 +247,11 @@ def _dumps(doc: Any, ascii_only: bool, nasty: bytes | None = None) -> bytes:
 class Strategies:
     """The hypothesis strategies of every decoder, from valid messages of the corpus."""
 
-    def __init__(self, st, c: Corpus) -> None:
+    def __init__(self, st: ModuleType, c: Corpus) -> None:
         self.st, self.c = st, c
 
     # generic -----------------------------------------------------------------------------------
-    def json_values(self):
+    def json_values(self) -> SearchStrategy[object]:
         st = self.st
         leaves = (st.none() | st.booleans() | st.integers() | st.floats()
                   | st.text(max_size=24) | st.sampled_from(["", "0" * 32, "a" * 64, "car1"]))
@@ -255,7 +259,7 @@ class Strategies:
                             | st.dictionaries(st.text(max_size=8), kids, max_size=3),
                             max_leaves=8)
 
-    def nasty_json(self):
+    def nasty_json(self) -> SearchStrategy[bytes]:
         """JSON (or nearly JSON) that breaks parsers: deep nesting, digits, NaN, bad UTF-8."""
         st = self.st
         n = st.sampled_from([1, 999, 1000, 1001, 4300, 4301, 6000]) | st.integers(1, 6000)
@@ -267,14 +271,14 @@ class Strategies:
             st.sampled_from([b"NaN", b"-Infinity", b"1e999", b'"\\ud800"', b"\xff\xfe", b"",
                              b'{"a":1,"a":2}', b"null", b"[]", b"{}", b'"\x00"', b"tru"]))
 
-    def byte_mutations(self, data: bytes, hot: int | None = None):
+    def byte_mutations(self, data: bytes, hot: int | None = None) -> SearchStrategy[bytes]:
         st = self.st
         op = st.tuples(st.sampled_from(_BYTE_OPS), st.integers(0, 2**32),
                        st.binary(min_size=1, max_size=16), st.booleans())
         return st.lists(op, min_size=1, max_size=8).map(
             functools.partial(_apply_byte_ops, data, hot or len(data)))
 
-    def json_doc(self, doc: dict, fields: tuple[str, ...]):
+    def json_doc(self, doc: dict, fields: tuple[str, ...]) -> SearchStrategy[bytes]:
         """``doc`` as JSON with fields set to random values, deleted, or one made nasty."""
         st = self.st
         key = st.sampled_from(fields) | st.text(max_size=8)
@@ -289,7 +293,7 @@ class Strategies:
             return _dumps(doc, ascii_only)
         return _dumps({**doc, nasty[0]: _NASTY}, ascii_only, nasty[1])
 
-    def frames(self, valid: bytes, fields: tuple[str, ...]):
+    def frames(self, valid: bytes, fields: tuple[str, ...]) -> SearchStrategy[bytes]:
         """Raw bytes, byte edits of the whole frame, and header edits over the real payload
         (or a mutated one, resealed or not)."""
         st = self.st
@@ -304,7 +308,8 @@ class Strategies:
         return st.one_of(st.binary(max_size=256), st.binary(max_size=256).map(magic.__add__),
                          self.byte_mutations(valid, hot), edited)
 
-    def small_json(self, valids: tuple[bytes, ...], fields: tuple[str, ...]):
+    def small_json(self, valids: tuple[bytes, ...],
+                   fields: tuple[str, ...]) -> SearchStrategy[bytes]:
         st = self.st
         valid = st.sampled_from(valids)
         return st.one_of(st.binary(max_size=256),
@@ -313,7 +318,7 @@ class Strategies:
                          self.nasty_json(), self.json_values().map(lambda v: _dumps(v, True)))
 
     # episodes --------------------------------------------------------------------------------
-    def member_names(self):
+    def member_names(self) -> SearchStrategy[str]:
         st, t = self.st, self.c.tub_name
         known = [t, f"{t}/images", *(f"{t}/{p}" for p in self.c.tub_files)]
         nasty = [f"{t}/../escape", "../escape", f"/{t}/manifest.json", "/etc/passwd",
@@ -325,7 +330,7 @@ class Strategies:
         return (st.sampled_from(known + nasty) | st.text(max_size=40)
                 | st.builds("{}/{}".format, st.sampled_from(known), st.text(max_size=16)))
 
-    def member_edits(self):
+    def member_edits(self) -> SearchStrategy[tuple[object, ...]]:
         st = self.st
         i = st.integers(0, 64)
         size = st.integers() | st.sampled_from([-1, 0, 1, 511, 512, 16 * MiB + 1, 8**11, 2**63])
@@ -340,7 +345,7 @@ class Strategies:
             st.tuples(st.just("data"), i, st.binary(max_size=64)),
             st.tuples(st.just("copy"), i, self.member_names()), st.tuples(st.just("drop"), i))
 
-    def tar_payloads(self):
+    def tar_payloads(self) -> SearchStrategy[bytes]:
         st = self.st
         return st.builds(self._edited_tar, st.lists(self.member_edits(), min_size=1, max_size=4),
                          st.sampled_from([tarfile.USTAR_FORMAT, tarfile.GNU_FORMAT,
@@ -366,13 +371,13 @@ class Strategies:
                 members.remove(m)
         return tar_bytes(members, fmt, end)
 
-    def episode_payloads(self):
+    def episode_payloads(self) -> SearchStrategy[bytes]:
         """Frames with a correct sha256 over a hostile tar: the tar parser's turn."""
         payload = split_frame(self.c.episode)[2]
         return (self.tar_payloads() | self.byte_mutations(payload)).map(
             functools.partial(sealed, self.c.episode))
 
-    def manifests(self):
+    def manifests(self) -> SearchStrategy[bytes]:
         """manifest.json with a line replaced, a catalog or metadata field set, bytes edited."""
         st = self.st
         lines = self.c.tub_files["manifest.json"].decode().splitlines()
@@ -400,7 +405,7 @@ class Strategies:
         lines[k] = json.dumps(_set_fields(json.loads(lines[k]), [(key, value)]))
         return ("\n".join(lines) + "\n").encode()
 
-    def tub_files(self):
+    def tub_files(self) -> SearchStrategy[dict[str, bytes]]:
         """A tub's files (names from a fixed safe set) with contents mangled or missing."""
         st = self.st
         files = self.c.tub_files
@@ -435,7 +440,7 @@ class Strategies:
         return b"\n".join(lines) + b"\n"
 
     # weights ---------------------------------------------------------------------------------
-    def tensor_specs(self):
+    def tensor_specs(self) -> SearchStrategy[object]:
         st = self.st
         name = st.sampled_from(sorted(self.c.spec)) | st.text(max_size=12)
         dtype = (st.sampled_from(sorted(DTYPES) + ["bfloat16", "object", "<f4"])
@@ -444,7 +449,7 @@ class Strategies:
         entry = st.tuples(dtype, shape | self.json_values()).map(list) | self.json_values()
         return st.dictionaries(name, entry, max_size=4) | self.json_values()
 
-    def safetensors_payloads(self):
+    def safetensors_payloads(self) -> SearchStrategy[bytes]:
         """Payloads whose safetensors header lies: dtypes, shapes, offsets, its own length."""
         st = self.st
         payload = split_frame(self.c.weights)[2]
@@ -466,7 +471,7 @@ class Strategies:
         text = json.dumps(_set_fields(head, edits)).encode()
         return struct.pack("<Q", len(text) if declared is None else declared) + text + data
 
-    def weights_messages(self):
+    def weights_messages(self) -> SearchStrategy[bytes]:
         st = self.st
         valid = self.c.weights
         magic, header, payload = split_frame(valid)
@@ -482,7 +487,8 @@ class Finding(AssertionError):
     """A decoder broke its contract in a way other than raising: files left, files escaped."""
 
 
-def _only(allowed: tuple[type[BaseException], ...], fn: Callable, *args, **kwargs):
+def _only(allowed: tuple[type[BaseException], ...], fn: Callable[..., Any], *args: Any,
+          **kwargs: Any) -> Any:
     """``fn``'s result, or None when it raised one of ``allowed``; anything else propagates."""
     try:
         return fn(*args, **kwargs)
@@ -617,7 +623,7 @@ def run_decoder(name: str, max_examples: int, derandomize: bool = False,
     decoder = DECODERS[name]
     probe = probe if probe is not None else Probe()
 
-    def prop(data) -> None:
+    def prop(data: bytes | dict[str, bytes]) -> None:
         probe.examples += 1
         try:
             decoder.check(data)
@@ -670,7 +676,7 @@ def bench_fuzz(minutes: float, out: str | Path | None = None, only: list[str] | 
 
 
 @contextlib.contextmanager
-def _quiet_logs():
+def _quiet_logs() -> Iterator[None]:
     """donkeycar's tub reader logs an ERROR line for each broken record, and the fuzzer feeds
     it broken records by the thousand (a level set on its logger does not hold: every
     import_donkeycar resets it): logging is off up to ERROR for the run."""

@@ -17,9 +17,10 @@ import subprocess
 import sys
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import cast
+from typing import Any, cast
 
 import numpy as np
 
@@ -29,7 +30,7 @@ from ..config import L2DSettings
 from ..cpu import cpu_info
 from ..embedded_broker import EmbeddedBroker
 from ..episode_checks import BadEpisode
-from ..tasks import FULL_RETURN, MAX_EPISODE_STEPS
+from ..tasks import FULL_RETURN, MAX_EPISODE_STEPS, Task
 from ..trainer.core import TrainerCore
 from ..trainer.service import TrainerService
 from ..tubs import read_tub
@@ -103,7 +104,7 @@ class LoopResult:
         return json.dumps(asdict(self), indent=2)
 
 
-def car_config(cfg: LoopConfig, index: int, track: str, url: str, car: str | Path):
+def car_config(cfg: LoopConfig, index: int, track: str, url: str, car: str | Path) -> Any:
     """The config of sim car ``index`` of a run: the l2d template's, with what the run sets
     put in its myconfig.py."""
     return template_config(
@@ -125,7 +126,8 @@ def trainer_core(cfg: LoopConfig, workdir: Path) -> TrainerCore:
     return core
 
 
-def run_loop(cfg: LoopConfig, workdir: str | Path, on_progress=None) -> LoopResult:
+def run_loop(cfg: LoopConfig, workdir: str | Path,
+             on_progress: Callable[[int, dict | None], object] | None = None) -> LoopResult:
     """Run the benchmark's thread cars to the stop condition; writes ``workdir/summary.json``
     and returns the result. ``on_progress(total_steps, last_trained_episode_or_None)`` is
     called a few times a second (progress bars)."""
@@ -148,7 +150,8 @@ def run_loop(cfg: LoopConfig, workdir: str | Path, on_progress=None) -> LoopResu
     if failed:
         raise RuntimeError(f"cars failed: {failed}")
     results = {car.car_id: car.result for car in cars if car.result is not None}
-    result = _summarise(cfg, core, results, time.monotonic() - t0, t0_epoch)
+    # the ignore: a car's exception was raised above, so only DriveResults are left
+    result = _summarise(cfg, core, results, time.monotonic() - t0, t0_epoch)  # type: ignore[arg-type]
     result.stopped = stopped
     (workdir / "summary.json").write_text(result.to_json())
     # the policy after training on every episode of the run (the car may not have fetched it)
@@ -156,7 +159,8 @@ def run_loop(cfg: LoopConfig, workdir: str | Path, on_progress=None) -> LoopResu
     return result
 
 
-def serve(core: TrainerCore, url: str, cars: list, stop_rule, on_tick=None) -> str:
+def serve(core: TrainerCore, url: str, cars: list, stop_rule: Callable[[], str | None],
+          on_tick: Callable[[], object] | None = None) -> str:
     """Train on this thread while ``cars`` drive; the reason the run stopped.
 
     A watcher thread starts the cars once the trainer is online and stops them all when
@@ -177,7 +181,8 @@ def serve(core: TrainerCore, url: str, cars: list, stop_rule, on_tick=None) -> s
     return outcome.get("reason", "interrupted")
 
 
-def _watch(service, cars: list, stop_rule, on_tick, outcome: dict) -> None:
+def _watch(service: TrainerService, cars: list, stop_rule: Callable[[], str | None],
+           on_tick: Callable[[], object] | None, outcome: dict) -> None:
     try:
         if not service.connected.wait(CONNECT_TIMEOUT_S):
             raise LoopError("the trainer cannot reach the broker")
@@ -363,7 +368,7 @@ def control_period_text(period: dict, realtime: bool) -> str:
     return line if realtime else line + "; not paced at 20 Hz (--realtime paces it)"
 
 
-def _ends(res, task, periods: list[float]) -> dict[str, dict]:
+def _ends(res: DriveResult, task: Task, periods: list[float]) -> dict[str, dict]:
     """episode id -> its end (``bench.stuck``) from the car's tubs; each tub's step periods
     go into ``periods``."""
     ends = {}
@@ -375,7 +380,8 @@ def _ends(res, task, periods: list[float]) -> dict[str, dict]:
     return ends
 
 
-def _summarise(cfg, core, results, wall_s, t0_epoch) -> LoopResult:
+def _summarise(cfg: LoopConfig, core: TrainerCore, results: dict[str, DriveResult], wall_s: float,
+               t0_epoch: float) -> LoopResult:
     trained = {h["episode_id"]: h for h in core.history}
     rows: list[dict] = []
     periods: list[float] = []

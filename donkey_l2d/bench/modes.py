@@ -10,6 +10,7 @@ weights, over the wall clock); per mode, their medians over the seeds.
 from __future__ import annotations
 
 import statistics
+from collections.abc import Callable
 from dataclasses import replace
 from pathlib import Path
 
@@ -21,7 +22,7 @@ MODES = ("alternating", "train-while-driving")
 
 
 def compare_modes(cfg: LoopConfig, modes: list[str], seeds: int, out: Path,
-                  log=print) -> dict:
+                  log: Callable[[str], object] = print) -> dict:
     bad = sorted(set(modes) - set(MODES))
     if bad or not modes:
         raise ValueError(f"--modes: {', '.join(bad) or '(none)'}: choose from {', '.join(MODES)}")

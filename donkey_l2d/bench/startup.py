@@ -19,8 +19,12 @@ import statistics
 import subprocess
 import sys
 import time
+from typing import TYPE_CHECKING
 
 from ..agents import get_agent
+
+if TYPE_CHECKING:
+    from ..embedded_broker import EmbeddedBroker
 
 #: the car's process: builds the car for each agent in turn, prints one JSON line
 _CAR = """
@@ -72,7 +76,7 @@ def car_process(agents: list[str], broker: str | None = None) -> dict:
     return {"built_s": result.pop("built_at") - spawned, **result}
 
 
-def _broker_for(agent: str):
+def _broker_for(agent: str) -> contextlib.AbstractContextManager[EmbeddedBroker | None]:
     """A learning agent's car builds a link, so it needs a broker to connect to; the others
     refuse one."""
     if get_agent(agent).make_learner is None:

@@ -5,7 +5,7 @@ starting it), and the grid of agents x tracks x seeds the user asked for."""
 from __future__ import annotations
 
 import os
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -86,11 +86,12 @@ class Claim:
     def __enter__(self) -> Claim:
         return self
 
-    def __exit__(self, *exc) -> None:
+    def __exit__(self, *exc: object) -> None:
         self.release()
 
 
-def pending(runs: list[tuple[str, Path]], log) -> Iterator[tuple[str, Path]]:
+def pending(runs: list[tuple[str, Path]], log: Callable[[str], object]
+            ) -> Iterator[tuple[str, Path]]:
     """For each ``(name, result file)``: skip it when done, or when another process holds its
     claim; else yield ``("[i/n] name", result file)`` while holding the claim (released when
     the caller asks for the next one, or stops)."""

@@ -20,7 +20,9 @@ import functools
 import json
 import shutil
 import warnings
+from collections.abc import Callable
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -31,6 +33,9 @@ from .loop import POLICY_FILE, LoopConfig, LoopResult, run_loop
 from .meta import run_meta, write_json
 from .stuck import run_stuck
 from .suite import RunKey, check_tracks, grid, pending
+
+if TYPE_CHECKING:
+    from tqdm import tqdm
 
 TASK = "task1"
 #: driving minutes = driving steps / the car's 20 Hz (L2D_FACTS), whatever the sim's clock
@@ -84,7 +89,8 @@ def seed_curve(summary: dict, at_steps: np.ndarray) -> np.ndarray:
     return np.array([np.nan] + summary["returns"], float)[idx]
 
 
-def mean_curve(per_seed: list[dict], points: int = 200):
+def mean_curve(per_seed: list[dict], points: int = 200
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(driving minutes, mean, std) over seeds of the latest finished episode's return. A seed
     that stopped (at its first full episode) holds its last return from then on: the run ends
     because it succeeded, and its policy drives on as well as it last did."""
@@ -136,7 +142,8 @@ def work_path(work: Path, key: RunKey) -> Path:
 def run_task1(agents: list[str], tracks: list[str], seeds: int = 3, first_seed: int = 0,
               max_steps: int = 10_000, budget_min: float | None = None,
               out: str | Path = "results", work: str | Path = "runs/bench",
-              preset: str | None = None, progress: bool = True, log=print,
+              preset: str | None = None, progress: bool = True,
+              log: Callable[[str], object] = print,
               threads: int | None = None, look: str = "room",
               overrides: dict[str, str] | None = None, stop_stuck: int | None = None) -> dict:
     check_tracks(tracks)
@@ -291,7 +298,7 @@ def _figures(out: Path, runs: list[dict]) -> list[Path]:
     return paths
 
 
-def progress_tick(bar, steps: int, last: dict | None) -> None:
+def progress_tick(bar: tqdm, steps: int, last: dict | None) -> None:
     if steps > bar.n:
         bar.update(min(steps, bar.total) - bar.n)
     if last is not None and getattr(bar, "_l2d_last", None) != last["episode_id"]:

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import json
 import shutil
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -34,8 +35,8 @@ CHECK_SEED = 500  #: sim seed of the "is it trained" check (evaluation uses 1000
 
 def run_task2(agents: list[str], tracks: list[str], seeds: int = 3, first_seed: int = 0,
               episodes: int = 5, max_extra: int = 10, out: str | Path = "results",
-              work: str | Path = "runs/bench", progress: bool = True, log=print,
-              threads: int | None = None) -> dict:
+              work: str | Path = "runs/bench", progress: bool = True,
+              log: Callable[[str], object] = print, threads: int | None = None) -> dict:
     from tqdm import tqdm
 
     check_tracks(tracks)
@@ -67,7 +68,8 @@ def run_task2(agents: list[str], tracks: list[str], seeds: int = 3, first_seed: 
     return aggregate(out)
 
 
-def trained_policy(key: RunKey, preset: str | None, work: Path, max_extra: int, log,
+def trained_policy(key: RunKey, preset: str | None, work: Path, max_extra: int,
+                   log: Callable[[str], object],
                    threads: int | None = None, look: str = "clean") -> tuple[Path, int | None]:
     """The run's policy once its fixed policy drives a full episode on its training track;
     extra episodes are trained in a copy (``<work>/task2/<run>``), so Task 1's folder stays as

@@ -43,8 +43,8 @@ def _row_path(out: Path, name: str) -> Path:
 def run_task3(agents: list[str], seeds: int = 1, first_seed: int = 0, max_steps: int = 10_000,
               budget_min: float | None = None, converge: int = 3, laps: int = 5,
               imitation_steps: int = 10_000, out: str | Path = "results",
-              work: str | Path = "runs/bench", progress: bool = True, log=print,
-              threads: int | None = None) -> dict:
+              work: str | Path = "runs/bench", progress: bool = True,
+              log: Callable[[str], object] = print, threads: int | None = None) -> dict:
     if laps < 1 or max_steps < 1 or imitation_steps < MAX_EPISODE_STEPS or converge < 1:
         raise ValueError("--laps, --max-steps, --converge must be >= 1 and --imitation-steps "
                          f">= {MAX_EPISODE_STEPS} (one episode)")
@@ -83,7 +83,8 @@ def _expert_row(laps: int, look: str) -> dict:
             "laps_result": lap_times(expert("speed"), TRACK, laps=laps, look=look)}
 
 
-def _imitation_row(work: Path, laps: int, steps: int, progress: bool, log, look: str) -> dict:
+def _imitation_row(work: Path, laps: int, steps: int, progress: bool,
+                   log: Callable[[str], object], look: str) -> dict:
     from ..agents.imitation.train import train_imitation
 
     folder = work / TASK / "imitation"

@@ -93,7 +93,7 @@ def bench_transfer(rounds: int = 30, broker: str | None = None) -> dict:
     got = threading.Event()
     arrived: dict[int, float] = {}
 
-    def on_weights(_, version: int, _run_id: str, _message: bytes) -> None:
+    def on_weights(_: dict[str, np.ndarray], version: int, _run_id: str, _message: bytes) -> None:
         arrived[version] = time.perf_counter()
         got.set()
 

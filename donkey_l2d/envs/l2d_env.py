@@ -72,7 +72,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import replace
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import gymnasium as gym
 import numpy as np
@@ -86,6 +86,9 @@ from ..sim.camera import CameraModel
 from ..sim.world import SimConfig, SimWorld, Truth
 from ..tasks import MAX_EPISODE_STEPS, Preprocess, Task, get_task
 from ..vehicle import CarStep, add_car_step
+
+if TYPE_CHECKING:
+    from ..parts.disengagement import DisengagementDetector
 
 #: info keys (the car's channel names, see the module docstring)
 INFO_STEP = ch.EPISODE_STEP
@@ -146,11 +149,12 @@ class _EnvPolicy:
     def initial_state(self) -> None:
         return None
 
-    def act(self, image, speed, state) -> tuple[tuple[float, float], None]:
+    def act(self, image: np.ndarray, speed: float, state: object
+            ) -> tuple[tuple[float, float], None]:
         return self.action, None
 
 
-def _run_parts(vehicle, entries: list) -> None:
+def _run_parts(vehicle: Any, entries: list) -> None:
     """One stretch of the vehicle's loop, through donkeycar's own ``update_parts``."""
     vehicle.parts, whole = entries, vehicle.parts
     try:
@@ -225,7 +229,7 @@ class L2DEnv(gym.Env):
         return self.track == RANDOM_TRACK and self.track_seed is None
 
     @property
-    def detector(self):
+    def detector(self) -> DisengagementDetector | None:
         """The car step's disengagement detector (None before the first reset)."""
         return self.car.detector if self.car is not None else None
 

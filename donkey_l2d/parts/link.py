@@ -16,6 +16,9 @@ import threading
 import time
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any
+
+import paho.mqtt.client as mqtt
 
 from ..agents.canary import WeightsCanaryError
 from ..agents.trust import DroppedWeights, WeightsId, dropped_line, sha256_of
@@ -176,7 +179,9 @@ class CarLink:
                 self.upload_s[eid] = time.monotonic() - self._submitted.pop(eid)
 
     # --- network thread ------------------------------------------------------------------------
-    def _on_connect(self, client, userdata, flags, reason_code, properties=None) -> None:
+    def _on_connect(self, client: mqtt.Client, userdata: Any, flags: mqtt.ConnectFlags,
+                    reason_code: mqtt.ReasonCode,
+                    properties: mqtt.Properties | None = None) -> None:
         if reason_code.is_failure:
             self._on_refused(reason_code)
             return
@@ -190,7 +195,7 @@ class CarLink:
         self._busy = None  # say whether it drives again, on this connection
         self.connected.set()
 
-    def _on_refused(self, reason_code) -> None:
+    def _on_refused(self, reason_code: mqtt.ReasonCode) -> None:
         """paho retries every few seconds; a login refusal is kept for the vehicle to say and
         stop on (once), anything else is logged."""
         refusal = login_refusal(reason_code)
@@ -202,7 +207,7 @@ class CarLink:
                             f"of user {user}: {refusal}: check L2D_BROKER_USERNAME and "
                             "L2D_BROKER_PASSWORD_FILE")
 
-    def _on_message(self, client, userdata, msg) -> None:
+    def _on_message(self, client: mqtt.Client, userdata: Any, msg: mqtt.MQTTMessage) -> None:
         if msg.topic == ack_topic(self.car_id):
             self._on_ack(bytes(msg.payload))
         elif msg.topic == weights_topic(self.car_id):

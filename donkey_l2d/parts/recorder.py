@@ -14,8 +14,11 @@ import math
 import os
 import shutil
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
+
+import numpy as np
 
 from .. import channels as ch
 from .._donkeycar import close_tub, import_donkeycar
@@ -56,7 +59,7 @@ RECORDER_INPUTS = [ch.EPISODE_STATE, ch.EPISODE_STEP, ch.REWARD, ch.TERMINAL, ch
 PARTIAL_PREFIX = ".partial-"
 
 
-def _or(value, default):
+def _or(value: float | None, default: float | None) -> float | None:
     return default if value is None else float(value)
 
 
@@ -68,7 +71,7 @@ class EpisodeRecorder:
     """Part: ``run(*RECORDER_INPUTS)``; finished tubs go to ``finished`` and ``on_episode``.
 
     ``metadata``: extra ``key: value`` strings stored in each tub's manifest (car id, task,
-    track, agent). ``on_episode(path, summary)`` is called with every finished tub.
+    track, agent). ``on_episode(path)`` is called with every finished tub.
     :meth:`episode_ended` (the episode manager's ``on_end``) adds the manifest's ``end_reason``
     (``parts/episode.py`` ``EndReason``: a truncation is a time limit, lost odometry or a car
     that stopped moving; the last record's flags cannot tell them apart). Tubs without it
@@ -76,7 +79,7 @@ class EpisodeRecorder:
     """
 
     def __init__(self, data_dir: str | os.PathLike, metadata: dict[str, str] | None = None,
-                 on_episode=None) -> None:
+                 on_episode: Callable[[Path], object] | None = None) -> None:
         import_donkeycar()
         from donkeycar.parts.tub_v2 import Tub
 
@@ -96,9 +99,13 @@ class EpisodeRecorder:
             logger.warning("removing partial episode %s left by an earlier run", stale.name)
             shutil.rmtree(stale, ignore_errors=True)
 
-    def run(self, state, step, reward, terminal, truncated, episode_id, image, speed, x, y, yaw,
-            angle, speed_setpoint, throttle, policy_version, actuated_angle=None,
-            actuated_throttle=None) -> None:
+    def run(self, state: str | None, step: int | None, reward: float | None,
+            terminal: bool | None, truncated: bool | None, episode_id: str,
+            image: np.ndarray | None, speed: float | None, x: float | None, y: float | None,
+            yaw: float | None, angle: float | None, speed_setpoint: float | None,
+            throttle: float | None, policy_version: int | None,
+            actuated_angle: float | None = None,
+            actuated_throttle: float | None = None) -> None:
         """``actuated_*``: what the safety gate passed to the motors (None: the pilot's)."""
         if self._pending is not None and reward is not None:
             self._write(self._pending, reward, bool(terminal), bool(truncated))

@@ -23,7 +23,8 @@ class SafetyGate:
         self.max_throttle = max_throttle
         self.blocked = 0  #: loops on which a non-finite value was caught
 
-    def run(self, angle, throttle, driving, speed=0.0) -> tuple[float, float]:
+    def run(self, angle: float | None, throttle: float | None, driving: bool | None,
+            speed: float | None = 0.0) -> tuple[float, float]:
         values = (angle, throttle, speed)
         if any(v is not None and not math.isfinite(v) for v in values):
             self.blocked += 1

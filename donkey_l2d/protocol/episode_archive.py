@@ -110,7 +110,8 @@ def pack_episode(tub_dir: str | os.PathLike, car_id: str, agent: str, policy_ver
     return msg
 
 
-def _read_header(msg, limits: Limits, expected_car_id: str | None):
+def _read_header(msg: bytes, limits: Limits,
+                 expected_car_id: str | None) -> tuple[EpisodeHeader, memoryview]:
     header, payload = read_frame(msg, EpisodeHeader, EPISODE_MAGIC, limits.max_episode_bytes,
                                  limits)
     if expected_car_id is not None and header.car_id != expected_car_id:

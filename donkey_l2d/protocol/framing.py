@@ -15,7 +15,7 @@ import json
 import re
 import struct
 from dataclasses import asdict, dataclass, fields
-from typing import Any
+from typing import Any, NoReturn
 
 import numpy as np
 
@@ -113,7 +113,7 @@ def check_version_kind(obj: dict, kind: str) -> None:
         raise ProtocolError(f"wrong kind {show(obj.get('kind'))}, expected {kind!r}")
 
 
-def build(cls, obj: dict):
+def build(cls: type, obj: dict) -> Any:
     """``cls(**obj)`` with exactly its fields: a missing or unknown one is refused."""
     names = {f.name for f in fields(cls)}
     missing, unknown = sorted(names - set(obj)), sorted(set(obj) - names)
@@ -153,13 +153,13 @@ def check_depth(data: bytes | memoryview, what: str) -> None:
 def json_loads(data: bytes | memoryview, what: str) -> Any:
     check_depth(data, what)
 
-    def no_duplicates(pairs):
+    def no_duplicates(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
         keys = [k for k, _ in pairs]
         if len(keys) != len(set(keys)):
             raise ProtocolError(f"{what} has a duplicate key")
         return dict(pairs)
 
-    def no_constants(name):
+    def no_constants(name: str) -> NoReturn:
         raise ProtocolError(f"{what} holds {name}, which is not JSON")
 
     try:
@@ -214,7 +214,7 @@ def _unframe(msg: Any, magic: bytes, max_bytes: int, limits: Limits) -> tuple[di
 
 
 def read_frame(msg: Any, cls: type, magic: bytes, max_bytes: int, limits: Limits,
-               defaults: dict | None = None):
+               defaults: dict | None = None) -> tuple[Any, memoryview]:
     """(header as ``cls``, payload) of a binary frame; the payload is not hashed here.
     ``defaults``: header fields a frame may leave out."""
     obj, payload = _unframe(msg, magic, max_bytes, limits)

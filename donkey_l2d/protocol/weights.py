@@ -86,7 +86,7 @@ def pack_weights(tensors: Mapping[str, Any], agent: str, policy_version: int, co
     return msg
 
 
-def _read_header(msg: Any, limits: Limits):
+def _read_header(msg: Any, limits: Limits) -> tuple[WeightsHeader, memoryview]:
     # weights from before run ids carry none (WeightsHeader.run_id)
     return read_frame(msg, WeightsHeader, WEIGHTS_MAGIC, limits.max_weights_bytes, limits,
                       defaults={"run_id": ""})

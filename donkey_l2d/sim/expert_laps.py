@@ -45,7 +45,8 @@ class RunRecorder:
     frames: list = field(default_factory=list)
     reason: str = ""
 
-    def run(self, image, laps, off_track, driving, state) -> None:
+    def run(self, image: np.ndarray | None, laps: int | None, off_track: bool, driving: bool,
+            state: State) -> None:
         t = self.world.truth
         if driving:
             self.poses.append((t.x, t.y))

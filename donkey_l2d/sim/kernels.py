@@ -27,14 +27,16 @@ import numpy as np
 
 
 @numba.njit(cache=True, nogil=True)
-def _nearest(v, hi):
+def _nearest(v: float | np.float32, hi: int) -> int | np.int64:
     """Texel index of coordinate ``v`` in [0, hi]: round half to even, then clamp."""
     r = np.int64(np.rint(v))
     return 0 if r < 0 else (hi if r > hi else r)
 
 
 @numba.njit(cache=True, nogil=True)
-def _floor_point(c, s, fx, lx, fy, ly, ox, oy, j):
+def _floor_point(c: np.float32, s: np.float32, fx: np.ndarray, lx: np.ndarray, fy: np.ndarray,
+                 ly: np.ndarray, ox: np.float32, oy: np.float32,
+                 j: int) -> tuple[np.float32, np.float32]:
     """Texture coordinates of floor ray ``j`` for heading (cos ``c``, sin ``s``): the ray's
     floor point in the car frame turned into the world, plus the pose's offset ``(ox, oy)``
     (texels, at the slice's mip level). One definition for both floor kernels: their texels
@@ -43,7 +45,9 @@ def _floor_point(c, s, fx, lx, fy, ly, ox, oy, j):
 
 
 @numba.njit(cache=True, nogil=True)
-def floor_coords(c, s, fx, lx, fy, ly, ox, oy, mx, my):
+def floor_coords(c: np.float32, s: np.float32, fx: np.ndarray, lx: np.ndarray, fy: np.ndarray,
+                 ly: np.ndarray, ox: np.float32, oy: np.float32, mx: np.ndarray,
+                 my: np.ndarray) -> None:
     """``_floor_point`` of a slice of floor rays, for OpenCV's bilinear remap. The arrays
     are the slice's own views: a loop from 0 is one LLVM vectorises (from an offset it did
     not, 5x slower)."""
@@ -52,7 +56,9 @@ def floor_coords(c, s, fx, lx, fy, ly, ox, oy, mx, my):
 
 
 @numba.njit(cache=True, nogil=True)
-def floor_nearest(c, s, fx, lx, fy, ly, ox, oy, texels, out):
+def floor_nearest(c: np.float32, s: np.float32, fx: np.ndarray, lx: np.ndarray, fy: np.ndarray,
+                  ly: np.ndarray, ox: np.float32, oy: np.float32, texels: np.ndarray,
+                  out: np.ndarray) -> None:
     """``_floor_point`` and a nearest lookup in ``texels`` (a mip level as uint32 RGBA),
     into ``out``: the far mip levels, where bilinear filtering adds nothing."""
     hr, hc = texels.shape[0] - 1, texels.shape[1] - 1
@@ -62,7 +68,8 @@ def floor_nearest(c, s, fx, lx, fy, ly, ox, oy, texels, out):
 
 
 @numba.njit(cache=True, nogil=True)
-def wall_table(consts, x, y, x0, y0, dist, col):
+def wall_table(consts: tuple[np.ndarray, ...], x: float, y: float, x0: float, y0: float,
+               dist: np.ndarray, col: np.ndarray) -> None:
     """Per tabulated world direction, the horizontal distance from (x, y) to the wall it
     meets (the room is a box: the nearer of the two walls it faces) and that point's wall
     atlas column. ``consts`` from ``room_camera._direction_constants``; (x0, y0) the room's
@@ -82,8 +89,11 @@ def wall_table(consts, x, y, x0, y0, dist, col):
 
 
 @numba.njit(cache=True, nogil=True)
-def wall_rays(consts, x, y, x0, y0, shift, bins, row0, row_slope, row_floor, rf, row_refl,
-              atlas, atlas_blur, walls, spec, behind):
+def wall_rays(consts: tuple[np.ndarray, ...], x: float, y: float, x0: float, y0: float,
+              shift: int, bins: np.ndarray, row0: np.float32, row_slope: np.ndarray,
+              row_floor: np.float32, rf: np.ndarray, row_refl: np.ndarray, atlas: np.ndarray,
+              atlas_blur: np.ndarray, walls: np.ndarray, spec: np.ndarray,
+              behind: np.ndarray) -> None:
     """For the rays that may meet a wall: the wall atlas's texel where they do (``walls``),
     and for the far-floor rays (the first ``len(spec)``) the blurred atlas's texel their
     mirror image meets (``spec``) and whether the wall is nearer than the floor
@@ -110,7 +120,7 @@ def wall_rays(consts, x, y, x0, y0, shift, bins, row0, row_slope, row_floor, rf,
 
 
 @numba.njit(cache=True, nogil=True)
-def gain_image(vignette, gains, out):
+def gain_image(vignette: np.ndarray, gains: np.ndarray, out: np.ndarray) -> None:
     """The exposure's per-pixel gain image: vignette x channel gain, cut to uint8 (numpy's
     broadcast of a column by 4 channels took 0.18 ms, a tenth of a frame, on every
     exposure step)."""
@@ -121,7 +131,8 @@ def gain_image(vignette, gains, out):
 
 
 @numba.njit(cache=True, nogil=True)
-def nearest_segment(points, seg, seg_len2, x, y):
+def nearest_segment(points: np.ndarray, seg: np.ndarray, seg_len2: np.ndarray, x: float,
+                    y: float) -> tuple[int, float, float, float, float]:
     """The centerline segment nearest to (x, y) over the whole loop: its index, how far
     along it (0-1), the squared distance, and (x, y) minus its start point."""
     best, best_t, best_d2, best_dx, best_dy = 0, 0.0, np.inf, 0.0, 0.0
@@ -136,7 +147,8 @@ def nearest_segment(points, seg, seg_len2, x, y):
 
 
 @numba.njit(cache=True, nogil=True)
-def distances(points, centerline, seg, seg_len2, out):
+def distances(points: np.ndarray, centerline: np.ndarray, seg: np.ndarray,
+              seg_len2: np.ndarray, out: np.ndarray) -> None:
     """Unsigned distance of each of (M, 2) points to the centerline: the car's outline,
     checked every step its centre is off the band."""
     for m in range(points.shape[0]):

@@ -263,7 +263,8 @@ def _window_pool(room: RoomLayout, a: np.ndarray, h: int, w: int) -> np.ndarray:
     return cv2.resize(pool.astype(np.float32), (w, h), interpolation=cv2.INTER_LINEAR)
 
 
-def _wall_coords(room: RoomLayout, wall: int, xs, ys):
+def _wall_coords(room: RoomLayout, wall: int, xs: np.ndarray,
+                 ys: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(position along the wall from its start, distance from it) of floor points."""
     if wall == 0:
         return xs - room.x0, ys - room.y0
@@ -309,7 +310,8 @@ _COLOURS = {"cabinets": (236.0, 236.0, 232.0), "sofa": (70.0, 72.0, 84.0),
             "shelf": (120.0, 90.0, 66.0)}
 
 
-def _paint_furniture(atlas, room, wall, start, width, height, kind, rng) -> None:
+def _paint_furniture(atlas: np.ndarray, room: RoomLayout, wall: int, start: float, width: float,
+                     height: float, kind: str, rng: np.random.Generator) -> None:
     ppm = WALL_PX_PER_M
     rows = atlas.shape[0]
     c0 = int((room.wall_start(wall) + start) * ppm)

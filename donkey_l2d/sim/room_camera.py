@@ -22,7 +22,7 @@ import cv2
 import numpy as np
 
 from . import kernels
-from .camera import rgb_floats
+from .camera import PoseLike, rgb_floats
 from .lens import FisheyeLens
 from .room import (
     FLOOR_PX_PER_M,
@@ -30,6 +30,7 @@ from .room import (
     WALL_HEIGHT_M,
     WALL_PX_PER_M,
     RoomEffects,
+    RoomLayout,
     build_floor,
     build_walls,
     room_for,
@@ -247,8 +248,9 @@ class RoomRenderer:
         cv2.add(img, self._noise_pos[r:r + H], dst=img)
         return cv2.subtract(img, self._noise_neg[r:r + H], dst=img)
 
-    def render_pose(self, pose, rng: np.random.Generator | None = None) -> np.ndarray:
-        x, y, heading = (pose.x, pose.y, pose.heading) if hasattr(pose, "x") else pose
+    def render_pose(self, pose: PoseLike, rng: np.random.Generator | None = None) -> np.ndarray:
+        # the ignore: mypy's hasattr(pose, "x") narrowing vouches for .x only, not .y, .heading
+        x, y, heading = (pose.x, pose.y, pose.heading) if hasattr(pose, "x") else pose  # type: ignore[union-attr]
         return self.render(float(x), float(y), float(heading), rng=rng)
 
     def _floor(self, x: float, y: float, c: np.float32, s: np.float32) -> np.ndarray:
@@ -360,7 +362,7 @@ def _with_ceiling(walls: np.ndarray) -> np.ndarray:
     return np.ascontiguousarray(np.dstack([rgb, np.zeros(rgb.shape[:2], np.uint8)]))
 
 
-def _direction_constants(room, angles: np.ndarray) -> tuple[np.ndarray, ...]:
+def _direction_constants(room: RoomLayout, angles: np.ndarray) -> tuple[np.ndarray, ...]:
     """Per world direction (rad): 1/w and (wall coordinate)/w for the walls it faces, and
     the atlas-column offsets and signs of those walls (``RoomLayout.wall_start`` order)."""
     wx, wy = np.cos(angles), np.sin(angles)

@@ -13,9 +13,12 @@ import math
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from importlib.resources.abc import Traversable
 
 #: Width of the HSP 94186 Donkey car (L2D_FACTS: "a car about 0.2 m wide").
 CAR_WIDTH_M = 0.20
@@ -132,7 +135,7 @@ class Track:
         b = np.roll(a, -1, axis=0)
         n = len(a)
 
-        def orient(p, q, r):
+        def orient(p: np.ndarray, q: np.ndarray, r: np.ndarray) -> np.ndarray:
             return np.sign((q[..., 0] - p[..., 0]) * (r[..., 1] - p[..., 1])
                            - (q[..., 1] - p[..., 1]) * (r[..., 0] - p[..., 0]))
 
@@ -165,7 +168,7 @@ class Track:
 
 
 # --- loading -----------------------------------------------------------------------------
-def _data_path(name: str):
+def _data_path(name: str) -> Traversable:
     return resources.files("donkey_l2d.sim").joinpath("data", name)
 
 

@@ -18,7 +18,7 @@ from .car import CarModel, CarParams, ControlTiming
 from .lens import FisheyeLens
 from .room import RoomEffects
 from .room_camera import RoomRenderer
-from .tracks import DEFAULT_WIDTH_M, Pose, Track, load_track
+from .tracks import DEFAULT_WIDTH_M, Pose, Projection, Track, load_track
 
 #: Per-track floor friction: the paper's three tracks lie in different rooms (our choice of
 #: spread; the point is that one fixed throttle cannot serve every track).
@@ -188,7 +188,7 @@ class SimWorld:
         while prog.total >= (len(prog.lap_marks) + 1) * length:
             prog.lap_marks.append(self.t)
 
-    def _measure_truth(self, proj) -> Truth:
+    def _measure_truth(self, proj: Projection) -> Truth:
         pose, prog = self._pose, self._progress
         off_track = self._off_track(proj.lateral)
         marks = [0.0] + prog.lap_marks
@@ -235,7 +235,8 @@ class SimWorld:
         return Observation(image=self.render(), speed=speed, x=x, y=y, yaw=yaw)
 
 
-def _renderer(config: SimConfig, track: Track, camera):
+def _renderer(config: SimConfig, track: Track,
+              camera: CameraModel | FisheyeLens | None) -> RoomRenderer | CameraRenderer:
     if config.look == "room":
         if camera is not None and not isinstance(camera, FisheyeLens):
             raise ValueError("the room look's camera is a FisheyeLens (a CameraModel is the "
@@ -243,6 +244,7 @@ def _renderer(config: SimConfig, track: Track, camera):
         return RoomRenderer(track, camera, seed=config.seed,
                             lighting_variation=config.lighting_variation,
                             noise=config.sensor_noise, effects=config.room_effects)
-    return CameraRenderer(track, camera or CameraModel(), seed=config.seed,
+    # the ignore: the clean look does not reject a FisheyeLens (it is passed on as it comes)
+    return CameraRenderer(track, camera or CameraModel(), seed=config.seed,  # type: ignore[arg-type]
                           lighting_variation=config.lighting_variation,
                           noise=config.sensor_noise)

@@ -42,6 +42,7 @@ from ..agents.canary import WeightsCanaryError
 from ..episode_checks import BadEpisode
 from ..protocol.episode_archive import (
     DuplicateEpisode,
+    EpisodeHeader,
     read_episode_header,
     remove_stale_incoming,
     unpack_episode,
@@ -425,7 +426,8 @@ class TrainerCore:
         return Outcome(Ack(header.episode_id, "stored"), weights=weights,
                        episode_return=ret, steps=header.steps, train_s=train_s, metrics=metrics)
 
-    def _accept(self, message: bytes, car_id: str | None):
+    def _accept(self, message: bytes,
+                car_id: str | None) -> tuple[EpisodeHeader, Path, float] | Outcome:
         """(header, tub, return) of an episode now stored and in the replay, or the Outcome
         of one refused (a reason) or already here (duplicate; an owed one gets its ack later)."""
         try:

@@ -18,7 +18,11 @@ import signal
 import sys
 import threading
 import time
+from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
+
+import paho.mqtt.client as mqtt
 
 from ..agents.base import DEVICES, SET_HELP, AgentConfig, parse_set
 from ..embedded_broker import EmbeddedBroker
@@ -39,7 +43,7 @@ from ..protocol.topics import (
     weights_topic,
 )
 from ..torch_threads import describe_default
-from .core import TrainerCore
+from .core import Outcome, TrainerCore, TrainProgress
 
 logger = logging.getLogger("donkey_l2d.trainer")
 
@@ -88,7 +92,9 @@ class TrainerService:
     def _episodes_filter(self) -> str:
         return episodes_topic(self.car_id) if self.car_id else EPISODES_WILDCARD
 
-    def _on_connect(self, client, userdata, flags, reason_code, properties=None) -> None:
+    def _on_connect(self, client: mqtt.Client, userdata: Any, flags: mqtt.ConnectFlags,
+                    reason_code: mqtt.ReasonCode,
+                    properties: mqtt.Properties | None = None) -> None:
         if reason_code.is_failure:
             self._on_refused(reason_code)
             return
@@ -99,7 +105,7 @@ class TrainerService:
         if self.car_id:
             self.inbox.put(("hello", self.car_id, b""))
 
-    def _on_refused(self, reason_code) -> None:
+    def _on_refused(self, reason_code: mqtt.ReasonCode) -> None:
         """A refused login at start ends ``run`` at once: retrying the same credentials
         cannot change the answer. Anything else (or later) is logged, and paho retries."""
         refusal = login_refusal(reason_code)
@@ -113,7 +119,7 @@ class TrainerService:
     def _status_filter(self) -> str:
         return status_topic(self.car_id) if self.car_id else STATUS_WILDCARD
 
-    def _on_message(self, client, userdata, msg) -> None:
+    def _on_message(self, client: mqtt.Client, userdata: Any, msg: mqtt.MQTTMessage) -> None:
         try:
             car_id = car_id_from_topic(msg.topic)
         except ProtocolError as e:
@@ -215,7 +221,7 @@ class TrainerService:
         if out.weights is not None:
             self._publish_weights(car_id, out.weights)
 
-    def _answer(self, car_id: str, out) -> None:
+    def _answer(self, car_id: str, out: Outcome) -> None:
         """Ack an episode (none yet for one the continuous schedule owes) and report it."""
         if out.ack is None:
             return
@@ -241,7 +247,7 @@ class TrainerService:
     PROGRESS_EVERY_S = 2.0
 
     @contextlib.contextmanager
-    def _showing_progress(self, cars: list[str]):
+    def _showing_progress(self, cars: list[str]) -> Iterator[None]:
         """While an episode (a chunk: continuous) trains: the ``cars`` waiting for it hear how
         far (updates done of due, seconds left) every couple of seconds, and (without
         ``quiet``) a bar on stderr shows it, gone once the episode's one-line report is
@@ -251,7 +257,7 @@ class TrainerService:
         bar = None
         told = 0.0
 
-        def show(p) -> None:
+        def show(p: TrainProgress) -> None:
             nonlocal bar, told
             if not self.quiet:
                 if bar is None:
@@ -284,7 +290,7 @@ class TrainerService:
             return False
         return status.role == "car" and status.state == "online"
 
-    def _report(self, car_id: str, out) -> None:
+    def _report(self, car_id: str, out: Outcome) -> None:
         if self.tb is not None:
             step = self.core.total_steps
             # by who measured it: the car drove the episode, the trainer trained on it
@@ -332,7 +338,7 @@ class TrainerService:
         return 0
 
 
-def _tensorboard(core: TrainerCore):
+def _tensorboard(core: TrainerCore) -> Any:
     """A TensorBoard writer in ``<data>/runs/<agent>-<time>`` (None without tensorboard)."""
     try:
         from torch.utils.tensorboard import SummaryWriter

@@ -9,8 +9,14 @@
 
 from __future__ import annotations
 
+from collections.abc import Mapping
+from typing import TYPE_CHECKING
+
 from .. import lazy_attributes, register_agent
 from ..base import AgentSpec, Learner, PolicyContext, TrainablePolicy, action_dim_of
+
+if TYPE_CHECKING:
+    from ...tasks import Task
 
 __all__ = ["DreamerConfig", "DreamerPolicy"]
 
@@ -27,8 +33,8 @@ def _policy(ctx: PolicyContext) -> TrainablePolicy:
                          deterministic=ctx.deterministic)
 
 
-def _learner(task=None, preset: str | None = None, seed: int = 0,
-             device: str | None = None, overrides=None) -> Learner:
+def _learner(task: Task | str | None = None, preset: str | None = None, seed: int = 0,
+             device: str | None = None, overrides: Mapping[str, str] | None = None) -> Learner:
     from .config import DreamerConfig
     from .learner import DreamerLearner
 

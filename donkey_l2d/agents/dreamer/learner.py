@@ -28,7 +28,7 @@ from __future__ import annotations
 import contextlib
 import copy
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from pathlib import Path
 from typing import Any
 
@@ -80,7 +80,7 @@ class DreamerLearner(TorchLearner[DreamerConfig]):
         #: EMA of the lambda-returns' 5-95 percentile range (``actor_entropy`` > 0 only)
         self.return_range = torch.zeros((), device=self.device)
 
-    def _adam(self, params, lr: float) -> torch.optim.Adam:
+    def _adam(self, params: Iterable[torch.Tensor], lr: float) -> torch.optim.Adam:
         return torch.optim.Adam(params, lr=lr, eps=self.config.adam_eps, fused=True)
 
     # --- Learner interface ---------------------------------------------------------------------
@@ -139,7 +139,7 @@ class DreamerLearner(TorchLearner[DreamerConfig]):
     def _randn(self, like: torch.Tensor) -> torch.Tensor:
         return torch.randn(like.shape, generator=self.gen, device=self.device)
 
-    def _imag_ctx(self):
+    def _imag_ctx(self) -> contextlib.AbstractContextManager[None]:
         return (torch.autocast("cpu", dtype=torch.bfloat16) if self.imag_bf16
                 else contextlib.nullcontext())
 
@@ -257,7 +257,8 @@ class DreamerLearner(TorchLearner[DreamerConfig]):
         if "return_range" in tensors:  # checkpoints from before it have none: start at 0
             self.return_range = tensors["return_range"].to(self.device).reshape(())
 
-    def _step(self, opt: torch.optim.Optimizer, loss: torch.Tensor, params) -> None:
+    def _step(self, opt: torch.optim.Optimizer, loss: torch.Tensor,
+              params: Iterable[torch.Tensor]) -> None:
         opt.zero_grad(set_to_none=True)
         loss.backward()
         nn.utils.clip_grad_norm_(params, self.config.grad_clip)

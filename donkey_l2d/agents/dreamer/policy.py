@@ -24,7 +24,7 @@ from typing import NamedTuple
 import numpy as np
 import torch
 
-from ...tasks import Preprocess
+from ...tasks import Preprocess, Task
 from ...tensor_spec import TensorSpec, spec_of
 from ..base import Action, action_dim_of
 from ..torch_utils import load_module_arrays, module_arrays
@@ -83,7 +83,7 @@ class DreamerPolicy:
     """``act(image, speed, state) -> ((steering, speed_action), state)``, both actions in
     [-1, 1]; the state is a :class:`DreamerState`."""
 
-    def __init__(self, task=None, seed: int = 0, deterministic: bool = False,
+    def __init__(self, task: Task | None = None, seed: int = 0, deterministic: bool = False,
                  name: str = "dreamer", sizes: Sizes | None = None) -> None:
         self.name = name
         self.version = 0

@@ -14,6 +14,7 @@ from __future__ import annotations
 import argparse
 import sys
 from pathlib import Path
+from typing import Any
 
 from ...tasks import TASKS
 from . import WEIGHTS_FILE
@@ -23,7 +24,8 @@ COMMAND = "train-imitation"
 DEFAULT_OUT = "models/imitation.l2dw"
 
 
-def add_parser(subparsers) -> argparse.ArgumentParser:
+def add_parser(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]
+               ) -> argparse.ArgumentParser:
     d = ImitationConfig()
     p = subparsers.add_parser(
         COMMAND, allow_abbrev=False,
@@ -45,7 +47,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     return p
 
 
-def main_car(cfg, car_dir: str, tubs: str | None, model: str | None) -> int:
+def main_car(cfg: Any, car_dir: str, tubs: str | None, model: str | None) -> int:
     """``manage.py train`` and the car's ``train.py``, donkeycar's train command for an l2d
     car: its tubs (default ``data/``), its task (``L2D_TASK``), into the file ``--model
     imitation`` loads (default ``models/imitation.l2dw``); other options default."""

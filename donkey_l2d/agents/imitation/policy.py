@@ -17,6 +17,8 @@ process (``vehicle.py`` does), as for the other agents.
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 import torch
 
@@ -35,6 +37,9 @@ from .network import (
     to_input,
 )
 
+if TYPE_CHECKING:
+    from ...tasks import Task
+
 
 def export_weights(net: CategoricalCNN) -> dict[str, np.ndarray]:
     """The wire tensors: ``net.*`` as float32 copies."""
@@ -47,7 +52,7 @@ class ImitationPolicy:
 
     name = AGENT
 
-    def __init__(self, task=None, seed: int = 0) -> None:
+    def __init__(self, task: Task | None = None, seed: int = 0) -> None:
         self.version = 0  #: untrained until load_weights
         self.controls_speed = task is not None and task.controls_speed
         self.net = new_network(seed).eval()

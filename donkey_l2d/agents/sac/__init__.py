@@ -14,10 +14,15 @@ share one weights spec.
 
 from __future__ import annotations
 
+from collections.abc import Callable, Mapping
 from dataclasses import replace
+from typing import TYPE_CHECKING
 
 from .. import lazy_attributes, register_agent
-from ..base import AgentSpec, Learner, PolicyContext, TrainablePolicy
+from ..base import AgentSpec, Learner, LearnerFactory, PolicyContext, TrainablePolicy
+
+if TYPE_CHECKING:
+    from ...tasks import Task
 
 __all__ = ["SACConfig", "SACPolicy"]
 
@@ -25,7 +30,7 @@ __all__ = ["SACConfig", "SACPolicy"]
 __getattr__ = lazy_attributes(__name__, {"SACConfig": "config", "SACPolicy": "policy"})
 
 
-def _policy(name: str):
+def _policy(name: str) -> Callable[[PolicyContext], TrainablePolicy]:
     def make(ctx: PolicyContext) -> TrainablePolicy:
         from .policy import SACPolicy
 
@@ -33,9 +38,9 @@ def _policy(name: str):
     return make
 
 
-def _learner(name: str, encoder_loss: str):
-    def make(task=None, preset: str | None = None, seed: int = 0,
-             device: str | None = None, overrides=None) -> Learner:
+def _learner(name: str, encoder_loss: str) -> LearnerFactory:
+    def make(task: Task | str | None = None, preset: str | None = None, seed: int = 0,
+             device: str | None = None, overrides: Mapping[str, str] | None = None) -> Learner:
         from .config import SACConfig
         from .learner import SACLearner
 

@@ -28,7 +28,7 @@ from __future__ import annotations
 
 import copy
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from pathlib import Path
 from typing import Any, TypeVar
 
@@ -50,7 +50,7 @@ _METRICS = ("losses/critic", "losses/actor", "losses/alpha", "losses/vae_recon",
             "losses/vae_kl", "train/q", "train/entropy")
 
 
-def _adam(params, lr: float) -> torch.optim.Adam:
+def _adam(params: Iterable[torch.Tensor], lr: float) -> torch.optim.Adam:
     # fused: one kernel for all parameters instead of a Python loop over them (~2x faster step)
     return torch.optim.Adam(params, lr=lr, fused=True)
 

@@ -28,7 +28,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from ...tasks import Preprocess
+from ...tasks import Preprocess, Task
 from ...tensor_spec import TensorSpec, spec_of
 from ..base import Action, action_dim_of
 from ..torch_utils import load_module_arrays, module_arrays
@@ -70,7 +70,7 @@ class SACPolicy:
     in [-1, 1]; the state is the control history (``initial_history()`` at an episode start).
     """
 
-    def __init__(self, task=None, seed: int = 0, deterministic: bool = False,
+    def __init__(self, task: Task | None = None, seed: int = 0, deterministic: bool = False,
                  name: str = "sac", sizes: Sizes | None = None) -> None:
         self.name = name
         self.version = 0
