@@ -145,6 +145,7 @@ def add_parser(subparsers: argparse._SubParsersAction[argparse.ArgumentParser],
                    help="the address to listen on (default: every interface, for the cars)")
     p.add_argument("--force", action="store_true",
                    help="replace existing files (new passwords for every user)")
+    p.set_defaults(func=run)
     return p
 
 

@@ -1,7 +1,11 @@
 """`donkey-l2d calibrate-detector` and `bench detector` as a user runs them."""
 
+import argparse
 import json
 
+import pytest
+
+from donkey_l2d import cli
 from donkey_l2d.cli import main
 from donkey_l2d.vehicle import drive
 
@@ -110,3 +114,43 @@ def test_uninstall_template_command_prints_one_line_per_file(tmp_path, monkeypat
     assert main(["uninstall-template"]) == 0
     lines = capsys.readouterr().out.splitlines()
     assert lines == [f"not installed: {tmp_path / n}" for n in carfolder.TEMPLATE_FILES]
+
+
+# --- the command table (issue 27): each command's parser names the function that runs it -------
+def _leaf_parsers(parser, path="donkey-l2d"):
+    """(command path, parser) for each parser without subcommands of its own."""
+    groups = [a for a in parser._actions if isinstance(a, argparse._SubParsersAction)]
+    if not groups:
+        yield path, parser
+    for group in groups:
+        assert group.required, f"{path}: a command group without a subcommand must be an error"
+        for name, child in group.choices.items():
+            yield from _leaf_parsers(child, f"{path} {name}")
+
+
+def test_every_subcommand_names_its_function():
+    leaves = dict(_leaf_parsers(cli._parser()))
+    assert {"donkey-l2d demo", "donkey-l2d bench sim", "donkey-l2d bench task3",
+            "donkey-l2d train-imitation", "donkey-l2d broker-config"} <= set(leaves)
+    assert len(leaves) >= 28
+    missing = [path for path, p in leaves.items() if not callable(p._defaults.get("func"))]
+    assert missing == []
+
+
+@pytest.mark.parametrize("argv", [["bench", "nosuch"], ["bench"]])
+def test_bench_without_a_known_subcommand_is_a_usage_error(argv, capsys):
+    with pytest.raises(SystemExit) as e:
+        main(argv)
+    assert e.value.code == 2
+    err = capsys.readouterr().err
+    assert err.startswith("usage: donkey-l2d bench")
+    if argv[1:]:
+        line = err.strip().splitlines()[-1]
+        assert line.startswith("donkey-l2d bench: error: argument bench: invalid choice: ")
+        assert "nosuch" in line and "(choose from " in line
+        named = line.partition("(choose from ")[2].rstrip(")").replace("'", "").split(", ")
+        assert named == ["sim", "transfer", "latency", "updates", "learn", "loop", "task1",
+                         "task2", "task3", "report", "gpu", "actor-probe", "startup",
+                         "detector", "fidelity", "fuzz", "soak", "compare"]
+    else:
+        assert "donkey-l2d bench: error: the following arguments are required: bench" in err

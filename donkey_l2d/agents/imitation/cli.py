@@ -1,9 +1,9 @@
-"""``donkey-l2d train-imitation``: the two functions ``donkey_l2d/cli.py`` wires in.
+"""``donkey-l2d train-imitation``, registered as each command in ``donkey_l2d/cli/`` is:
 
     sub = parser.add_subparsers(...)
-    imitation_cli.add_parser(sub)              # adds "train-imitation"
+    imitation_cli.add_parser(sub)              # adds "train-imitation", func=run
     ...
-    return imitation_cli.run(args)             # when args.command == "train-imitation"
+    return args.func(args)                     # run(args) for "train-imitation"
 
 Training imports torch, tqdm and matplotlib: ``run`` imports them, ``add_parser`` does not,
 so building the parser stays cheap for every other command.
@@ -44,6 +44,7 @@ def add_parser(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]
     p.add_argument("--lr", type=float, default=d.lr, help="Adam learning rate")
     p.add_argument("--seed", type=int, default=d.seed,
                    help=f"random seed: split and initial weights (default {d.seed})")
+    p.set_defaults(func=run)
     return p
 
 
