@@ -16,9 +16,13 @@ covers that; the README's real-car section says so.
 from __future__ import annotations
 
 import logging
+import signal
 import threading
 import time
-from collections.abc import Callable, Iterable
+import types
+from collections.abc import Callable, Iterable, Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass, field
 from typing import Any
 
 from ._donkeycar import bounded_profiler, import_donkeycar
@@ -77,6 +81,48 @@ def shutdown_all(parts: Iterable[object]) -> None:
     failed half-way passes the parts it started, newest first)."""
     for part in parts:
         _safely(_shutdown, part)
+
+
+@dataclass
+class Received:
+    """The SIGTERMs and SIGINTs a :func:`stop_on_signals` block got, in order."""
+
+    signals: list[int] = field(default_factory=list)
+
+    @property
+    def stopped_by(self) -> int | None:
+        """The latest signal acted on (the second one is not), None when none came: a
+        person's Ctrl-C after a timeout's SIGTERM is what stopped the car."""
+        acted = [sig for i, sig in enumerate(self.signals) if i != 1]
+        return acted[-1] if acted else None
+
+
+@contextmanager
+def stop_on_signals() -> Iterator[Received]:
+    """The one signal rule of every drive loop (``drive`` and ``drive --manual``): SIGTERM
+    stops the car as Ctrl-C does, by KeyboardInterrupt, which donkeycar's ``Vehicle.start``
+    catches before it stops the vehicle (motor neutral first). The second signal is ignored:
+    GNU timeout sends its signal twice (to the car, then to its process group), and a second
+    KeyboardInterrupt would break off the very shutdown that sends neutral, closes the tub and
+    flushes the link. The third and later go through: a part hung in its shutdown must not
+    make the car unstoppable but by SIGKILL, which cannot send neutral. Signals reach the
+    main thread only, so elsewhere (a car run as a thread of a benchmark) nothing is
+    installed; the previous handlers come back on exit."""
+    received = Received()
+
+    def on_signal(signum: int, frame: types.FrameType | None) -> None:
+        received.signals.append(signum)
+        if len(received.signals) != 2:
+            raise KeyboardInterrupt
+
+    previous: dict[signal.Signals, Any] = {}
+    if threading.current_thread() is threading.main_thread():
+        previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGTERM, signal.SIGINT)}
+    try:
+        yield received
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
 
 
 class StopOnEvent:

@@ -16,7 +16,6 @@ import signal
 import sys
 import threading
 import time
-import types
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -33,7 +32,7 @@ from .parts.episode import EpisodeManager
 from .parts.pilot import PilotPart
 from .parts.recorder import RECORDER_INPUTS, EpisodeRecorder
 from .protocol.framing import message_limits
-from .safe_stop import StopOnEvent, new_safe_vehicle, shutdown_all
+from .safe_stop import StopOnEvent, new_safe_vehicle, shutdown_all, stop_on_signals
 from .tasks import Task, get_task
 
 if TYPE_CHECKING:
@@ -302,8 +301,8 @@ class _IdleWhileWaiting:
 class _LinkGate:
     """When may the next episode start? Only with weights from the trainer, and then
     (alternating) only with weights other than the last episode drove with, by (run id,
-    version): the link passes on only newer weights of a run, or another run's at any version
-    (a trainer restarted on a new data dir counts from v0 again). With TRAIN_WHILE_DRIVING:
+    version): an identity test (:meth:`_not_last_driven`), the link having ordered them
+    already (``agents.trust.is_newer``). With TRAIN_WHILE_DRIVING:
     with the weights at hand (the newest, swapped in at the episode start) while at most
     ``drive_ahead`` of this car's episodes await training (unacked: the trainer acks an
     episode once its updates are trained). A car that outran its trainer further would
@@ -342,10 +341,17 @@ class _LinkGate:
             # trainer publishes them every few seconds, its updates owed or not
             go = self.link.pending <= self.drive_ahead
         else:
-            go = self.pilot.newest_weights_id != self.driven
+            go = self._not_last_driven()
         ok = self._has_weights() and (go or self._last_rejected())
         self._tell_while_waiting(ok)
         return ok
+
+    def _not_last_driven(self) -> bool:
+        """The next episode would drive weights other than the last one drove with. Identity,
+        not ``is_newer``: the link passes on only newer weights already, and the trusted
+        weights the pilot goes back to after dropping the ones an episode began with are
+        older, yet must drive the next episode without waiting on the trainer."""
+        return self.pilot.newest_weights_id != self.driven
 
     def _has_weights(self) -> bool:
         """Weights from the trainer fit to drive; or, when the only ones it has sent were
@@ -514,26 +520,9 @@ def _report_episodes(manager: EpisodeManager, recorder: EpisodeRecorder, veh: An
 
 # --- running -----------------------------------------------------------------------------
 def _run(built: _Built, rate_hz: float) -> DriveResult:
-    interrupted: dict[str, Any] = {"signal": None, "count": 0}
-
-    def on_signal(signum: int, frame: types.FrameType | None
-                  ) -> None:  # SIGTERM must stop the car like Ctrl-C does
-        interrupted["count"] += 1
-        if interrupted["count"] == 2:
-            return  # already stopping: a second signal (GNU timeout sends two) must not
-            # break off the shutdown that closes the tub; a third one does (a hung part)
-        interrupted["signal"] = signum
-        raise KeyboardInterrupt
-
-    previous = {}
-    if threading.current_thread() is threading.main_thread():  # signals reach the main thread
-        previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGTERM, signal.SIGINT)}
     t0 = time.perf_counter()
-    try:
+    with stop_on_signals() as received:
         result = built.vehicle.start(rate_hz=rate_hz)
-    finally:
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
     if built.gate is not None and built.gate.gave_up:
         raise VehicleError(f"{built.gate.gave_up} (the car stopped, throttle 0)")
     stopper = built.pilot.on_unusable
@@ -544,7 +533,7 @@ def _run(built: _Built, rate_hz: float) -> DriveResult:
                       wall_s=time.perf_counter() - t0)
     if result is None:
         # Vehicle.start() returns None after swallowing an exception or a Ctrl-C
-        sig = interrupted["signal"]
+        sig = received.stopped_by
         if sig is not None:
             name = signal.Signals(sig).name
             raise Interrupted(f"stopped by {name} after {len(out.episodes)} episode(s); "

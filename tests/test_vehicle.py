@@ -15,6 +15,7 @@ from donkey_l2d._donkeycar import import_donkeycar
 from donkey_l2d.agents import register_policy
 from donkey_l2d.carfolder import create_car
 from donkey_l2d.parts.recorder import PARTIAL_PREFIX
+from donkey_l2d.safe_stop import stop_on_signals
 from donkey_l2d.tubs import read_tub
 from donkey_l2d.vehicle import VehicleError, drive
 
@@ -184,6 +185,20 @@ def test_sigterm_stops_the_car_and_leaves_only_whole_episodes(car):
     assert "stopped by SIGTERM" in err and "Traceback" not in err
     assert not list((car / "data").glob(PARTIAL_PREFIX + "*"))
     assert not _tubs(car)  # the episode in progress was not published half-done
+
+
+def test_the_one_signal_rule_acts_on_the_first_ignores_the_second_takes_the_third():
+    """drive and drive --manual: GNU timeout signals twice, and a hung shutdown needs a third."""
+    before = signal.getsignal(signal.SIGTERM), signal.getsignal(signal.SIGINT)
+    with stop_on_signals() as received:
+        with pytest.raises(KeyboardInterrupt):
+            signal.raise_signal(signal.SIGTERM)
+        signal.raise_signal(signal.SIGTERM)  # the second: the shutdown goes on
+        with pytest.raises(KeyboardInterrupt):
+            signal.raise_signal(signal.SIGINT)
+    assert received.signals == [signal.SIGTERM, signal.SIGTERM, signal.SIGINT]
+    assert received.stopped_by == signal.SIGINT
+    assert (signal.getsignal(signal.SIGTERM), signal.getsignal(signal.SIGINT)) == before
 
 
 class _Cfg:

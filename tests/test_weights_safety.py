@@ -18,6 +18,7 @@ import pytest
 
 from donkey_l2d.agents import PolicyContext, make_learner, make_policy
 from donkey_l2d.agents.canary import WeightsCanaryError, check_weights
+from donkey_l2d.agents.trust import WeightsId, is_newer
 from donkey_l2d.parts.link import ACKED, REJECTED, CarLink
 from donkey_l2d.parts.pilot import PilotPart
 from donkey_l2d.protocol.episode_archive import read_episode_header
@@ -133,6 +134,14 @@ def test_weights_from_before_run_ids_read_as_run_empty():
     assert unpack_weights(old)[0].run_id == ""
     with pytest.raises(ProtocolError, match="run_id"):
         _example(1, "no spaces")
+
+
+def test_weights_are_newer_by_version_within_a_run_and_of_another_run_at_any_version():
+    held = WeightsId("A", 5, "aa")
+    assert is_newer(WeightsId("A", 0), None)  # the car holds none yet
+    assert is_newer(WeightsId("A", 6), held) and is_newer(WeightsId("B", 0), held)
+    assert not is_newer(WeightsId("A", 4), held)
+    assert not is_newer(WeightsId("A", 5, "bb"), held)  # the same run and version: no news
 
 
 def test_the_car_takes_a_new_run_at_any_version_and_orders_versions_within_a_run(

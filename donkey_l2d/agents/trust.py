@@ -38,6 +38,26 @@ class WeightsId:
     def __str__(self) -> str:
         return f"v{self.version}" + (f" of run {self.run_id}" if self.run_id else "")
 
+    @property
+    def key(self) -> tuple[str, int]:
+        """(run id, version): which weights these are whichever message brought them, so
+        weights known by their message (sha256 set) and the same ones known only by the
+        policy driving them compare equal."""
+        return self.run_id, self.version
+
+
+def is_newer(candidate: WeightsId, held: WeightsId | None) -> bool:
+    """Whether ``candidate`` supersedes ``held`` (None: the car holds none yet): the car's
+    one ordering of weights, so the link and whatever else asks cannot drift apart.
+
+    Versions count within a trainer run only: a trainer restarted on a new data dir counts
+    from v0 again, so another run's weights are newer whatever their version, and one message
+    with a huge version pins the car only until weights of another run come. The sha256 has
+    no part in it: the same run and version sent again (a retained message at every connect)
+    is no news.
+    """
+    return held is None or candidate.run_id != held.run_id or candidate.version > held.version
+
 
 @dataclass(frozen=True)
 class Dropped:

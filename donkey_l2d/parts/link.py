@@ -21,7 +21,7 @@ from typing import Any
 import paho.mqtt.client as mqtt
 
 from ..agents.canary import WeightsCanaryError
-from ..agents.trust import DroppedWeights, WeightsId, dropped_line, sha256_of
+from ..agents.trust import DroppedWeights, WeightsId, dropped_line, is_newer, sha256_of
 from ..episode_state import BUSY_STATES
 from ..mqtt_client import login_refusal, make_client, parse_broker_url
 from ..protocol.episode_archive import pack_episode
@@ -55,8 +55,8 @@ class CarLink:
     ``on_weights(tensors, version, run_id, message)`` is called (from the network thread)
     with every valid new weights message: newer within the trainer run the car holds, or of
     another run (a trainer restarted on a new data dir counts from v0 again) whatever its
-    version, not among the car's ``dropped`` weights (``agents/trust.py``), and
-    passing ``canary(tensors, version)`` (``agents.canary``: raises WeightsCanaryError).
+    version (``is_newer``), not among the car's ``dropped`` weights (``agents/trust.py``),
+    and passing ``canary(tensors, version)`` (``agents.canary``: raises WeightsCanaryError).
     Invalid ones are logged and counted in ``rejected_weights`` (``dropped_refused`` counts
     the dropped ones: weights the car stopped trusting, which a retained message brings back
     at every connect). :meth:`keep` writes weights the pilot came to trust to ``models/``.
@@ -282,10 +282,12 @@ class CarLink:
         logger.error("refused weights: %s (the current policy keeps driving)", reason)
 
     def _is_news(self, header: WeightsHeader) -> bool:
-        """Newer within the run held, or of another run whatever its version: a trainer
-        restarted on a new data dir is taken at its v0, and one message with a huge version
-        pins the car only until weights of another run come."""
-        if header.run_id != self.weights_run or header.policy_version > self.weights_version:
+        """Newer than the weights held, as :func:`~donkey_l2d.agents.trust.is_newer` orders
+        them (a trainer restarted on a new data dir is taken at its v0); an older version of
+        the run held is worth a line, the same one again (retained, at every connect) not."""
+        held = None if self.weights_run is None else WeightsId(self.weights_run,
+                                                               self.weights_version)
+        if is_newer(WeightsId(header.run_id, header.policy_version), held):
             return True
         if header.policy_version < self.weights_version:
             logger.warning("ignored weights v%d of run %s: the car holds v%d of that run",

@@ -107,16 +107,18 @@ class PilotPart:
 
     @property
     def weights_id(self) -> tuple[str, int]:
-        """(run id, version) of the weights driving now: a version alone says nothing once a
-        trainer restarted on a new data dir counts from v0 again."""
+        """(run id, version) of the weights driving now (``WeightsId.key``): a version alone
+        says nothing once a trainer restarted on a new data dir counts from v0 again."""
         return self.run_id, self.policy.version
 
     @property
     def newest_weights_id(self) -> tuple[str, int]:
-        """(run id, version) of the weights the next episode will drive with."""
+        """(run id, version) of the weights the next episode will drive with: whatever was
+        queued last, newer or not (the link orders what it offers; going back to the trusted
+        weights is going back)."""
         with self._lock:
             if self._next_weights is not None:
-                return self._next_weights.wid.run_id, self._next_weights.wid.version
+                return self._next_weights.wid.key
             return self.weights_id
 
     def recent_frames(self) -> list[tuple[np.ndarray, float]]:
