@@ -16,10 +16,12 @@ from __future__ import annotations
 
 import math
 import shutil
+import signal
 import socket
 import sys
 import threading
 import time
+import types
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -30,7 +32,7 @@ from . import channels as ch
 from ._donkeycar import import_donkeycar
 from .config import ConfigError, L2DSettings
 from .hardware import HardwareError, check_web_port
-from .safe_stop import StopOnEvent, new_safe_vehicle, shutdown_all, stop_on_signals
+from .safe_stop import StopOnEvent, new_safe_vehicle, shutdown_all
 
 if TYPE_CHECKING:
     from .parts.safety import SafetyGate
@@ -272,13 +274,26 @@ def drive_manual(cfg: Any, sim: bool | None = None, track: str | None = None,
 
 
 def _run(veh: Any, rate_hz: float, max_loops: int | None) -> int:
-    """The loop, until Ctrl-C / SIGTERM stops it by the rule ``drive`` stops by
-    (:func:`~donkey_l2d.safe_stop.stop_on_signals`): a timeout's two signals must not break
-    off the shutdown of a car a person drives either. The vehicle's stop sends the ESC
-    neutral first."""
-    with stop_on_signals() as received:
+    """The loop, until the first Ctrl-C / SIGTERM ends it after the current loop (so no
+    record is cut in half); a second one interrupts at once. Either way the vehicle's stop
+    sends the ESC neutral first."""
+    signals: list[int] = []
+
+    def on_signal(signum: int, frame: types.FrameType | None) -> None:
+        signals.append(signum)
+        if len(signals) > 1:
+            raise KeyboardInterrupt
+        veh.on = False
+
+    previous = {}
+    if threading.current_thread() is threading.main_thread():  # signals reach the main thread
+        previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGTERM, signal.SIGINT)}
+    try:
         result = veh.start(rate_hz=rate_hz, max_loop_count=max_loops)
-    if result is None and not received.signals:  # Vehicle.start() returns None after an exception
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+    if result is None and not signals:  # Vehicle.start() returns None after an exception
         raise ManualDriveError("the vehicle loop stopped on an error (traceback above); all "
                                "parts were shut down and the throttle set to 0")
     return result[0] if result else 0
