@@ -19,8 +19,8 @@ import pwd
 import secrets
 from pathlib import Path
 
-from .protocol.framing import ProtocolError
-from .protocol.topics import CAR_READS, CAR_WRITES, TOPIC_ROOT, check_car_id
+from .broker_users import check_user_name
+from .protocol.topics import CAR_READS, CAR_WRITES, TOPIC_ROOT
 
 #: mosquitto_passwd's own default; the passwords written here are random (192 bits), so the
 #: iteration count is not what keeps them from being guessed
@@ -79,15 +79,10 @@ def parse_cars(text: str) -> list[str]:
 
 
 def _check_users(cars: list[str], trainer_user: str) -> None:
-    """Car ids, as the topics need them; the trainer's name from the same characters, which
-    also keeps ``:`` and spaces out of the password and ACL files."""
+    """Each error names the option to fix; the name rule itself is ``broker_users``'s."""
     for car in cars:
-        check_car_id(car)
-    try:
-        check_car_id(trainer_user)
-    except ProtocolError:
-        raise ValueError(f"--trainer-user {trainer_user!r}: use 1-64 of A-Z a-z 0-9 _ . - "
-                         "starting with a letter or digit") from None
+        check_user_name(car, "--cars: invalid car id")
+    check_user_name(trainer_user, "--trainer-user")
     if len(set(cars)) != len(cars) or trainer_user in cars:
         raise ValueError(f"--cars {','.join(cars)} and --trainer-user {trainer_user}: "
                          "name each user once")

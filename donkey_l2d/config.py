@@ -2,7 +2,9 @@
 
 Parts never read ``cfg``; the vehicle builder turns it into this checked, typed object and
 hands plain values to each part. Every field is documented in ``templates/cfg_l2d.py``; the
-defaults here are the same, so an older config.py that lacks a new setting keeps working.
+defaults here are the same (tests/test_config_defaults.py), so an older config.py that lacks
+a new setting keeps working. The defaults a part also has (its keyword defaults) are the
+part's constants, taken here, so a part built by hand behaves as on a car.
 """
 
 from __future__ import annotations
@@ -12,7 +14,15 @@ import os
 from dataclasses import dataclass, fields
 from typing import TYPE_CHECKING, Any
 
-from .protocol.topics import CAR_ID
+from .parts.disengagement import (
+    DEFAULT_DARK_LEVEL,
+    DEFAULT_DEBOUNCE,
+    DEFAULT_MIN_DARK_FRACTION,
+    DEFAULT_ROI,
+)
+from .parts.episode import NOT_MOVING_STEPS, ODOMETRY_LOST_STEPS, RESET_S, WARMUP_STEPS
+from .parts.pilot import PROBATION_STEPS
+from .protocol.topics import CAR_ID, CAR_ID_RULE
 from .tasks import MAX_EPISODE_STEPS, TASKS
 
 if TYPE_CHECKING:
@@ -33,13 +43,13 @@ class L2DSettings:
     SIM_SEED: int = 0
     SIM_REALTIME: bool = False
     SIM_LOOK: str = "room"
-    SIM_RESET_S: float = 0.0
+    SIM_RESET_S: float = RESET_S
     # episodes and task
     L2D_TASK: str = "steer"
     L2D_MAX_EPISODE_STEPS: int = MAX_EPISODE_STEPS
-    L2D_WARMUP_STEPS: int = 20
-    L2D_ODOMETRY_LOST_STEPS: int = 3
-    L2D_NOT_MOVING_STEPS: int = 60
+    L2D_WARMUP_STEPS: int = WARMUP_STEPS
+    L2D_ODOMETRY_LOST_STEPS: int = ODOMETRY_LOST_STEPS
+    L2D_NOT_MOVING_STEPS: int = NOT_MOVING_STEPS
     L2D_MODEL: str = "random"
     L2D_MODEL_PRESET: str | None = None
     L2D_CAR_ID: str = "car1"
@@ -53,11 +63,11 @@ class L2DSettings:
     PD_MIN_THROTTLE: float = 0.0
     PD_MAX_THROTTLE: float = 0.35
     # disengagement detector
-    DETECTOR_ROWS: int = 20
-    DETECTOR_SIDE_MARGIN: int = 20
-    DETECTOR_DARK_LEVEL: int = 70
-    DETECTOR_MIN_DARK_FRACTION: float = 0.10
-    DETECTOR_DEBOUNCE: int = 2
+    DETECTOR_ROWS: int = DEFAULT_ROI[0]
+    DETECTOR_SIDE_MARGIN: int = DEFAULT_ROI[1]
+    DETECTOR_DARK_LEVEL: int = DEFAULT_DARK_LEVEL
+    DETECTOR_MIN_DARK_FRACTION: float = DEFAULT_MIN_DARK_FRACTION
+    DETECTOR_DEBOUNCE: int = DEFAULT_DEBOUNCE
     # odometry on the real car: "t265" or "wheel"
     L2D_ODOMETRY: str = "t265"
     WHEELBASE_M: float = 0.175
@@ -80,7 +90,7 @@ class L2DSettings:
     L2D_RESEND_AFTER_S: float = 30.0
     L2D_MAX_MESSAGE_MB: int = 64
     L2D_WEIGHTS_WAIT_S: float = 600.0
-    L2D_PROBATION_STEPS: int = 20
+    L2D_PROBATION_STEPS: int = PROBATION_STEPS
 
     @classmethod
     def from_cfg(cls, cfg: Any, **overrides: Any) -> L2DSettings:
@@ -132,8 +142,7 @@ class L2DSettings:
         need(self.T265_DISCOVER_S >= 0, "T265_DISCOVER_S", "must be >= 0")
         need(self.ENCODER_STALL_S > 0, "ENCODER_STALL_S", "must be > 0")
         need(isinstance(self.L2D_CAR_ID, str) and CAR_ID.fullmatch(self.L2D_CAR_ID) is not None,
-             "L2D_CAR_ID", "must be 1-64 of A-Z a-z 0-9 _ . - starting with a letter or digit "
-             "(it names the car's MQTT topics and folders)")
+             "L2D_CAR_ID", f"must be {CAR_ID_RULE} (it names the car's MQTT topics and folders)")
 
     def control_parts(self) -> tuple[PDSpeedController, SafetyGate, DisengagementDetector]:
         """(PD controller, safety gate, disengagement detector) from these settings: the one

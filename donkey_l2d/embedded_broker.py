@@ -26,7 +26,7 @@ from amqtt.contexts import Action
 from amqtt.plugins.base import BaseAuthPlugin, BaseTopicPlugin
 
 from .broker_config import allowed
-from .protocol.topics import check_car_id
+from .broker_users import check_users
 
 #: loggers amqtt (and its state machine library) write to; INFO/DEBUG is one line per packet
 _AMQTT_LOGGERS = ("amqtt", "transitions")
@@ -92,18 +92,6 @@ def _write_password_file(path: Path, users: dict[str, str]) -> None:
     path.write_text("".join(f"{name}:{hasher.hash(pw)}\n" for name, pw in users.items()))
 
 
-def _check_users(users: dict[str, str], trainer_user: str) -> None:
-    if not users:
-        raise ValueError("users must be None (open broker) or a non-empty {name: password}")
-    for name, pw in users.items():
-        if not isinstance(name, str) or not name or ":" in name or any(c.isspace() for c in name):
-            raise ValueError(f"user name {name!r} must be a non-empty string without ':' or spaces")
-        if not isinstance(pw, str) or not pw or "\n" in pw:
-            raise ValueError(f"user {name!r} needs a non-empty one-line password string")
-        if name != trainer_user:  # a car: its name is the topic level its ACL allows
-            check_car_id(name)
-
-
 class EmbeddedBroker:
     """An amqtt 0.12 MQTT 3.1.1 broker on its own asyncio loop in a daemon thread.
 
@@ -120,6 +108,8 @@ class EmbeddedBroker:
             subscribe anywhere under l2d/. A publish that is not allowed is acknowledged and
             dropped; a subscription that is not allowed gets SUBACK 0x80.
         trainer_user: the user name that reads and writes all of l2d/# (with `users`).
+            Every name, this one too, is held to the car-id characters
+            (`broker_users.check_users`), as `donkey-l2d broker-config` holds mosquitto's.
         log_level: level for amqtt's loggers (they log every packet at INFO/DEBUG).
 
     Checked against amqtt 0.12.1 (tests/test_brokers.py):
@@ -158,7 +148,7 @@ class EmbeddedBroker:
         if not isinstance(port, int) or not 0 <= port <= 65535:
             raise ValueError(f"port must be 0 (pick a free one) or 1..65535, got {port!r}")
         if users is not None:
-            _check_users(users, trainer_user)
+            check_users(users, trainer_user)
         self.trainer_user = trainer_user
         self.host = host
         self._requested_port = port

@@ -1,13 +1,16 @@
-"""Bad credentials are one clear line, at once: a password file that is missing or empty, a
-login the broker refuses (the trainer exits 2, the car stops), never a traceback, a secret
-echoed, or a wait for a broker that has already said no."""
+"""Bad credentials are one clear line, at once: a password or users file that is missing,
+empty or has a bad line, a login the broker refuses (the trainer exits 2, the car stops),
+never a traceback, a secret echoed, or a wait for a broker that has already said no."""
 
 import threading
 import time
 
 import pytest
 
+from donkey_l2d.broker_config import write_broker_config
+from donkey_l2d.broker_users import read_users_file
 from donkey_l2d.config import ConfigError
+from donkey_l2d.embedded_broker import EmbeddedBroker
 from donkey_l2d.trainer import service
 from donkey_l2d.trainer.core import TrainerCore
 from donkey_l2d.vehicle import VehicleError, drive
@@ -55,6 +58,53 @@ def test_trainer_password_file_missing_or_empty_is_one_line(tmp_path, capsys, co
     err = capsys.readouterr().err
     assert code == 2 and err.startswith(f"donkey-l2d-trainer: error: --password-file {pw}: ")
     assert len(err.splitlines()) == 1
+
+
+@pytest.mark.parametrize("content, line, why", [
+    (None, None, "cannot read it"),
+    ("# nobody yet\n\n", None, "no name:password line"),
+    ("car1:s3cret\ntrainer\n", 2, "expected name:password"),
+    ("car1:s3cret\n:s3cret\n", 2, "expected name:password"),
+    ("car1:\n", 1, "expected name:password"),
+    ("  # a note\ncar/2:s3cret\n", 2, "user name 'car/2': use 1-64 of"),
+    ("the trainer:s3cret\n", 1, "user name 'the trainer': use 1-64 of"),
+    ("car1:s3cret\ntrainer:t\ncar1:s3cret2\n", 3, "user car1 is also on line 1"),
+], ids=["missing", "nobody", "no-colon", "no-name", "no-password", "car-id", "space",
+        "twice"])
+def test_trainer_users_file_bad_line_is_one_line(tmp_path, capsys, content, line, why):
+    users = tmp_path / "users"
+    if content is not None:
+        users.write_text(content)
+    code = service.main(["--agent", "example", "--embedded-broker", "--port", "0",
+                         "--broker-users", str(users), "--data-dir", str(tmp_path)])
+    err = capsys.readouterr().err
+    where = f"--broker-users {users}" + (f":{line}:" if line else ":")
+    assert code == 2 and err.startswith(f"donkey-l2d-trainer: error: {where} {why}"), err
+    assert len(err.splitlines()) == 1 and "s3cret" not in err
+
+
+def test_users_file_reads_names_and_passwords(tmp_path):
+    (tmp_path / "users").write_text("# logins\n car1 : pw:with:colons \n\ntrainer:pw-t\n")
+    assert read_users_file(tmp_path / "users", "--broker-users") == {
+        "car1": "pw:with:colons", "trainer": "pw-t"}
+
+
+@pytest.mark.parametrize("name", ["car/2", "the trainer", "car:1", "", "-car", "c" * 65])
+def test_every_tool_refuses_the_same_user_names(tmp_path, name):
+    """broker-config, the embedded broker and the users file: one rule, one kind of error."""
+    with pytest.raises(ValueError, match="use 1-64 of"):
+        write_broker_config(tmp_path / "b", ["car1"], trainer_user=name)
+    with pytest.raises(ValueError, match="use 1-64 of"):
+        write_broker_config(tmp_path / "b", [name])
+    with pytest.raises(ValueError, match="use 1-64 of"):
+        EmbeddedBroker(users={name: "pw", "trainer": "pw-t"})
+    with pytest.raises(ValueError, match="use 1-64 of"):
+        EmbeddedBroker(users={"car1": "pw"}, trainer_user=name)
+    if name.strip() and ":" not in name:  # else the line is no name:password
+        (tmp_path / "users").write_text(f"{name}:pw\n")
+        with pytest.raises(ValueError, match="use 1-64 of"):
+            read_users_file(tmp_path / "users", "--broker-users")
+    assert not (tmp_path / "b").exists()
 
 
 @pytest.mark.parametrize("content", [None, "", "\n"], ids=["missing", "empty", "blank"])

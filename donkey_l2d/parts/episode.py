@@ -40,6 +40,17 @@ NOT_MOVING_SPEED = 0.05
 #: detector at the start pose, so this many failures in a row mean its settings are wrong
 START_DRAWS = 5
 
+# The car's defaults: ``L2DSettings`` takes its L2D_* and SIM_RESET_S defaults from here, so
+# a part built without them behaves as a car whose config.py leaves them out.
+#: standing still before an episode: 1 s at 20 Hz for the odometry and detector to settle
+WARMUP_STEPS = 20
+#: odometry lost this many steps in a row ends an episode (the grace: ``MotionGuard``)
+ODOMETRY_LOST_STEPS = 3
+#: standing this many steps in a row ends an episode (3 s, the launch included: ``MotionGuard``)
+NOT_MOVING_STEPS = 60
+#: the pause after a terminal end: none in the sim unless asked for (benchmarks: 10 s)
+RESET_S = 0.0
+
 
 class EndReason(enum.StrEnum):
     DISENGAGED = "disengaged"  #: the detector saw the car leave the track (terminal)
@@ -108,7 +119,8 @@ class MotionGuard:
       steps neither count nor break this streak.
     """
 
-    def __init__(self, lost_steps: int = 3, still_steps: int = 60) -> None:
+    def __init__(self, lost_steps: int = ODOMETRY_LOST_STEPS,
+                 still_steps: int = NOT_MOVING_STEPS) -> None:
         if lost_steps < 1 or still_steps < 1:
             raise ValueError(f"MotionGuard: need lost_steps >= 1 and still_steps >= 1, got "
                              f"{lost_steps}, {still_steps}")
@@ -174,13 +186,16 @@ class EpisodeManager:
     """
 
     def __init__(self, task: Task | str = "steer", max_steps: int = MAX_EPISODE_STEPS,
-                 warmup_steps: int = 20, auto_start: bool = False, max_episodes: int | None = None,
+                 warmup_steps: int = WARMUP_STEPS, auto_start: bool = False,
+                 max_episodes: int | None = None,
                  ready_check: Callable[[], bool] | None = None,
                  on_reset: Callable[[], None] | None = None,
                  on_end: Callable[[dict], None] | None = None,
                  min_dark_fraction: float = DEFAULT_MIN_DARK_FRACTION,
-                 odometry_lost_steps: int = 3, not_moving_steps: int = 60,
-                 on_refuse: Callable[[str], None] | None = None, reset_s: float = 0.0) -> None:
+                 odometry_lost_steps: int = ODOMETRY_LOST_STEPS,
+                 not_moving_steps: int = NOT_MOVING_STEPS,
+                 on_refuse: Callable[[str], None] | None = None, reset_s: float = RESET_S
+                 ) -> None:
         if max_steps < 1 or warmup_steps < 0:
             raise ValueError(f"EpisodeManager: need max_steps >= 1 and warmup_steps >= 0, got "
                              f"{max_steps}, {warmup_steps}")

@@ -25,6 +25,8 @@ QOS = 1
 
 #: car ids and agent names also name folders and topic levels: no ".", "..", "/", "+", "#"
 CAR_ID = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]{0,63}")
+#: ``CAR_ID`` in words, for the errors that refuse a name
+CAR_ID_RULE = "1-64 of A-Z a-z 0-9 _ . - starting with a letter or digit"
 AGENT = CAR_ID
 
 TOPIC_ROOT = "l2d"
@@ -42,8 +44,7 @@ def check_car_id(car_id: Any) -> str:
     """Return ``car_id`` if it is 1-64 of ``[A-Za-z0-9_.-]`` starting with a letter or digit
     (so no ``/``, ``+``, ``#``, ``..``)."""
     if not isinstance(car_id, str) or not CAR_ID.fullmatch(car_id):
-        raise ProtocolError(f"invalid car id {show(car_id)}: use 1-64 of A-Z a-z 0-9 _ . - "
-                            "starting with a letter or digit")
+        raise ProtocolError(f"invalid car id {show(car_id)}: use {CAR_ID_RULE}")
     return car_id
 
 

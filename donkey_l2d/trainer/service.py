@@ -25,6 +25,7 @@ from typing import Any
 import paho.mqtt.client as mqtt
 
 from ..agents.base import DEVICES, SET_HELP, AgentConfig, parse_set
+from ..broker_users import read_users_file
 from ..embedded_broker import EmbeddedBroker
 from ..episode_state import EPISODE_STATES, IDLE_STATES
 from ..mqtt_client import login_refusal, make_client, parse_broker_url, read_password_file
@@ -435,19 +436,6 @@ def _parse(argv: list[str] | None) -> argparse.Namespace:
     return args
 
 
-def _read_users(path: str | None) -> dict[str, str] | None:
-    if not path:
-        return None
-    users = {}
-    for n, line in enumerate(Path(path).read_text().splitlines(), 1):
-        if line.strip() and not line.startswith("#"):
-            name, sep, password = line.partition(":")
-            if not sep or not name or not password:
-                raise ValueError(f"{path}:{n}: expected name:password")
-            users[name.strip()] = password.strip()
-    return users
-
-
 def _check_agent(name: str) -> None:
     """Any agent but one that learns, named or not, gets the list of those that do."""
     from ..agents import get_agent, policy_names
@@ -490,8 +478,9 @@ def main(argv: list[str] | None = None) -> int:
         if args.password_file:
             password = read_password_file(args.password_file, "--password-file")
         if args.embedded_broker:
-            broker = EmbeddedBroker(host=args.bind, port=args.port,
-                                    users=_read_users(args.broker_users),
+            users = (read_users_file(args.broker_users, "--broker-users")
+                     if args.broker_users else None)
+            broker = EmbeddedBroker(host=args.bind, port=args.port, users=users,
                                     trainer_user=args.username or "trainer")
             broker.start()
         limits = message_limits(args.max_message_mb)
