@@ -26,15 +26,14 @@ import numpy as np
 
 from . import channels as ch
 from .agents import get_agent
-from .bench.loop import LoopConfig, ProcessCar, serve, stop_reason, trainer_core
-from .bench.task1 import CONTROL_HZ, first_full, plot_learning_curves
 from .carfolder import create_car
 from .cpu import cpu_info
 from .embedded_broker import EmbeddedBroker
-from .sim.report import plot_trajectories, pyplot, write_clip
+from .sim.report import CONTROL_HZ, plot_learning_curves, plot_trajectories, pyplot, write_clip
 from .sim.tracks import Track, load_track
 from .tasks import FULL_RETURN
 from .trainer.core import TrainerCore
+from .trainer.loop import LoopConfig, ProcessCar, first_full, serve, stop_reason, trainer_core
 from .tubs import read_tub
 
 
@@ -42,7 +41,7 @@ def run_demo(agent: str = "dreamer", track: str = "1", out: str | Path = "runs",
              preset: str | None = None, seed: int = 0, budget_min: float = 30.0,
              max_steps: int = 20_000, echo: Callable[[str], object] = print,
              threads: int | None = None) -> dict:
-    """Run the loop (``bench.loop``, with the car as its own process) until the first full
+    """Run the loop (``trainer.loop``, with the car as its own process) until the first full
     episode or a budget; returns the summary."""
     load_track(track)  # a bad track or agent fails here, before anything starts
     if get_agent(agent).make_learner is None:

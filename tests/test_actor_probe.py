@@ -7,7 +7,7 @@ import pytest
 
 from donkey_l2d import cli
 from donkey_l2d.bench.actor_probe import FIRST_STEERING, probe_run, trainer_dir
-from donkey_l2d.bench.loop import LoopConfig, run_loop
+from donkey_l2d.trainer.loop import LoopConfig, run_loop
 
 
 @pytest.fixture(scope="module")

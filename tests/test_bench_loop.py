@@ -1,10 +1,10 @@
-"""bench/loop.py: broker + trainer + several sim cars, one replay, timed episodes."""
+"""trainer/loop.py: broker + trainer + several sim cars, one replay, timed episodes."""
 
 import json
 
 import pytest
 
-from donkey_l2d.bench.loop import LoopConfig, run_loop
+from donkey_l2d.trainer.loop import LoopConfig, run_loop
 
 
 def test_two_cars_one_trainer(tmp_path):
@@ -100,7 +100,7 @@ def test_the_cars_control_period_is_measured_from_their_tubs(tmp_path):
 
 
 def test_control_period_figures():
-    from donkey_l2d.bench.loop import control_period
+    from donkey_l2d.trainer.loop import control_period
 
     assert control_period([]) is None
     p = control_period([50.0] * 98 + [80.0, 200.0])

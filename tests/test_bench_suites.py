@@ -14,9 +14,9 @@ import torch
 from donkey_l2d.agents import make_learner
 from donkey_l2d.bench import report, task1, task2, task3
 from donkey_l2d.bench.evaluate import expert, lap_times
-from donkey_l2d.bench.loop import converged
 from donkey_l2d.bench.suite import Claim, RunKey
 from donkey_l2d.tasks import get_task
+from donkey_l2d.trainer.loop import converged
 
 ROOT = Path(__file__).resolve().parents[1]
 

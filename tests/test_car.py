@@ -7,16 +7,16 @@ from importlib import resources
 import numpy as np
 import pytest
 
-from donkey_l2d.bench.fidelity import (
+from donkey_l2d.parts.speed_controller import PDSpeedController
+from donkey_l2d.sim.car import CarParams, ControlTiming
+from donkey_l2d.sim.car_response import (
     ORIGIN,
     held_curvature,
     speed_step_response,
     steering_lag_xcorr,
 )
-from donkey_l2d.bench.fidelity import calibrated_car as _car
-from donkey_l2d.bench.fidelity import drive_car as _drive
-from donkey_l2d.parts.speed_controller import PDSpeedController
-from donkey_l2d.sim.car import CarParams, ControlTiming
+from donkey_l2d.sim.car_response import calibrated_car as _car
+from donkey_l2d.sim.car_response import drive_car as _drive
 from donkey_l2d.sim.tracks import Pose
 
 CAL = json.loads(resources.files("donkey_l2d.sim").joinpath("data", "car_calibration.json")

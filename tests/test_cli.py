@@ -49,7 +49,7 @@ def test_bench_transfer_without_a_broker_is_one_clear_error(capsys):
 
 
 def test_bench_learn_counts_before_the_first_full_episode(tmp_path, capsys):
-    from donkey_l2d.bench.task1 import first_full
+    from donkey_l2d.trainer.loop import first_full
 
     eps = [{"steps": 50, "return": 39.0, "terminal": True},
            {"steps": 300, "return": 289.0, "terminal": True},

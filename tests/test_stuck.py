@@ -69,8 +69,8 @@ def test_the_stored_real_ends_are_what_the_logs_give(tmp_path):
 
 
 def test_the_loop_and_a_run_report_them(tmp_path):
-    from donkey_l2d.bench.loop import LoopConfig, run_loop
     from donkey_l2d.bench.task1 import seed_summary, stuck_text
+    from donkey_l2d.trainer.loop import LoopConfig, run_loop
 
     result = run_loop(LoopConfig(episodes=3, episode_steps=150, warmup_steps=2,
                                  stop_at_full=False), tmp_path)
@@ -103,7 +103,7 @@ def test_compare_shows_them_beside_the_real_cars_runs(tmp_path):
 def test_a_run_stops_once_it_is_stuck_for_stop_stuck_episodes(tmp_path):
     """--stop-stuck: a policy that cannot change (step size 0, no exploration left) ends at
     the same spot every time; the run stops at the episode that makes the streak."""
-    from donkey_l2d.bench.loop import LoopConfig, run_loop
+    from donkey_l2d.trainer.loop import LoopConfig, run_loop
 
     frozen = {"step_size": "0", "min_std": "0.001", "std_decay": "0.01", "updates": "1"}
     result = run_loop(LoopConfig(agent="example", episodes=12, episode_steps=300, warmup_steps=2,

@@ -65,7 +65,7 @@ def _threads_per_update(core: TrainerCore) -> list[tuple[int, bool]]:
 
 
 def _loop_threads(monkeypatch, tmp_path, **kw) -> tuple[TrainerCore, list]:
-    from donkey_l2d.bench import loop
+    from donkey_l2d.trainer import loop
 
     made: list[tuple[TrainerCore, list]] = []
     real = loop.trainer_core

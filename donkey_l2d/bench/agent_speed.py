@@ -175,7 +175,7 @@ def _die_with_parent() -> None:
 def sim_car_beside(agent: str, start_timeout_s: float = 120.0) -> Iterator[_CarBeside]:
     """A sim car driving in its own process until the block ends; yields once it drives."""
     from ..carfolder import create_car
-    from .loop import stop_process
+    from ..trainer.loop import stop_process
 
     with tempfile.TemporaryDirectory(prefix="l2d-car-beside-") as tmp:
         car = create_car(Path(tmp) / "car", quiet=True)

@@ -18,9 +18,10 @@ from pathlib import Path
 
 import numpy as np
 
+from ..sim.report import plot_learning_curves
 from .meta import run_meta
 from .suite import RunKey
-from .task1 import plot_learning_curves, run_cell, stuck_streak
+from .task1 import run_cell, stuck_streak
 
 
 def bench_learn(agent: str, track: str = "1", seeds: int = 3, max_steps: int = 10_000,

@@ -14,9 +14,8 @@ from collections.abc import Callable
 from dataclasses import replace
 from pathlib import Path
 
-from .loop import LoopConfig, run_loop
+from ..trainer.loop import LoopConfig, first_full, run_loop
 from .meta import run_meta, write_json
-from .task1 import first_full
 
 MODES = ("alternating", "train-while-driving")
 

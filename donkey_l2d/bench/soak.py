@@ -25,8 +25,8 @@ from pathlib import Path
 from ..carfolder import create_car
 from ..parts.link import ACKED, REJECTED
 from ..protocol.framing import ProtocolError
+from ..trainer.loop import stop_process
 from ..tubs import episode_id_of
-from .loop import stop_process
 
 #: the goal: each process grows less than this from the warm sample to the end, percent
 MAX_GROWTH_PCT = 10.0

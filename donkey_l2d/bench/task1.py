@@ -1,6 +1,6 @@
 """``donkey-l2d bench task1``: L2D Task 1 (learn to steer) for agents x tracks x seeds.
 
-Each run is the real loop (``bench.loop.run_loop``: embedded broker, trainer, a sim car
+Each run is the real loop (``trainer.loop.run_loop``: embedded broker, trainer, a sim car
 through the donkeycar Vehicle, tubs over MQTT) until the first full episode or the budget;
 :func:`run_cell` runs one (``bench learn`` is one cell, seed by seed). Per run it
 writes ``<out>/task1/runs/<agent>-track<T>-seed<S>.json`` (config, seed, versions, commit, the
@@ -19,17 +19,16 @@ from __future__ import annotations
 import functools
 import json
 import shutil
-import warnings
 from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
 
-from ..config import L2DSettings
+from ..sim.report import CONTROL_HZ, mean_curve, plot_learning_curves
 from ..sim.world import LOOKS
 from ..tasks import FULL_RETURN
-from .loop import POLICY_FILE, LoopConfig, LoopResult, run_loop
+from ..trainer.loop import POLICY_FILE, LoopConfig, LoopResult, first_full, run_loop
 from .meta import run_meta, write_json
 from .stuck import run_stuck
 from .suite import RunKey, check_tracks, grid, pending
@@ -38,19 +37,6 @@ if TYPE_CHECKING:
     from tqdm import tqdm
 
 TASK = "task1"
-#: driving minutes = driving steps / the car's 20 Hz (L2D_FACTS), whatever the sim's clock
-CONTROL_HZ = L2DSettings.DRIVE_LOOP_HZ
-
-
-def first_full(episodes: list[dict]) -> dict:
-    """The L2D counts before the first episode whose return reaches 1000 (None if none)."""
-    steps = disengagements = 0
-    for i, e in enumerate(episodes):
-        if e["return"] >= FULL_RETURN:
-            return {"steps": steps, "episodes": i, "disengagements": disengagements}
-        steps += e["steps"]
-        disengagements += bool(e["terminal"])
-    return {"steps": None, "episodes": None, "disengagements": None}
 
 
 def seed_summary(seed: int, result: LoopResult) -> dict:
@@ -80,55 +66,6 @@ def stuck_text(summary: dict) -> str:
     sat = st["median_saturated_steering"]
     return (f"; longest stuck streak {st['longest_streak']} episodes, steering at its bound "
             f"on {100 * (sat or 0):.0f}% of steps (median episode)")
-
-
-def seed_curve(summary: dict, at_steps: np.ndarray) -> np.ndarray:
-    """The latest finished episode's return at each driving step of ``at_steps`` (NaN before
-    the first episode ends; the last return after the run stopped)."""
-    idx = np.searchsorted(np.array(summary["cumulative_steps"]), at_steps, side="right")
-    return np.array([np.nan] + summary["returns"], float)[idx]
-
-
-def mean_curve(per_seed: list[dict], points: int = 200
-               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(driving minutes, mean, std) over seeds of the latest finished episode's return. A seed
-    that stopped (at its first full episode) holds its last return from then on: the run ends
-    because it succeeded, and its policy drives on as well as it last did."""
-    end = max(max(s["cumulative_steps"] or [1]) for s in per_seed)
-    at = np.linspace(0, end, points)
-    curves = np.array([seed_curve(s, at) for s in per_seed])
-    with warnings.catch_warnings():  # points before every seed's first episode
-        warnings.simplefilter("ignore", RuntimeWarning)
-        mean, std = np.nanmean(curves, axis=0), np.nanstd(curves, axis=0)
-    return at / CONTROL_HZ / 60.0, mean, std
-
-
-def plot_learning_curves(per_seed: list[dict], path: Path, title: str) -> Path:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(7, 4.5), dpi=110)
-    for s in per_seed:
-        if not s["returns"]:
-            continue
-        x = np.array(s["cumulative_steps"]) / CONTROL_HZ / 60.0
-        ax.plot(x, s["returns"], lw=0.8, alpha=0.45, marker=".", ms=3, drawstyle="steps-post",
-                label=f"seed {s['seed']}")
-    if any(s["returns"] for s in per_seed):
-        minutes, m, sd = mean_curve(per_seed)
-        ax.plot(minutes, m, color="k", lw=2, label="mean over seeds")
-        ax.fill_between(minutes, m - sd, m + sd, color="k", alpha=0.12, label="±1 std")
-    ax.axhline(FULL_RETURN, color="green", ls="--", lw=1, label="full episode (3 laps)")
-    ax.set_xlabel(f"driving minutes (steps / {CONTROL_HZ:g} Hz)")
-    ax.set_ylabel("episode return")
-    ax.set_title(title)
-    ax.legend(fontsize=7, loc="lower right")
-    fig.tight_layout()
-    fig.savefig(path)
-    plt.close(fig)
-    return path
 
 
 def run_path(out: Path, key: RunKey) -> Path:

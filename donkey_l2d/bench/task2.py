@@ -21,9 +21,9 @@ from pathlib import Path
 
 import numpy as np
 
+from ..trainer.loop import POLICY_FILE, LoopConfig, run_loop
 from . import task1
 from .evaluate import evaluate_returns, load_policy_file
-from .loop import POLICY_FILE, LoopConfig, run_loop
 from .meta import run_meta, write_json
 from .suite import L2D_TRACKS, RunKey, check_tracks, grid, pending
 

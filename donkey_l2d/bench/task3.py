@@ -25,10 +25,11 @@ from pathlib import Path
 
 import numpy as np
 
+from ..sim.report import CONTROL_HZ
 from ..tasks import MAX_EPISODE_STEPS
+from ..trainer.loop import POLICY_FILE, LoopConfig, car_config, converged, run_loop
 from . import paper, task1
 from .evaluate import expert, lap_times, load_policy_file
-from .loop import POLICY_FILE, LoopConfig, car_config, converged, run_loop
 from .meta import run_meta, write_json
 from .suite import RunKey, pending
 
@@ -193,9 +194,9 @@ def _figure(out: Path, runs: list[dict], rows: list[dict]) -> Path:
     for r in runs:
         t = r.get("training") if r["driver"] not in ("expert", "imitation") else None
         if t and t.get("returns"):
-            minutes = np.array(t["cumulative_steps"]) / task1.CONTROL_HZ / 60
+            minutes = np.array(t["cumulative_steps"]) / CONTROL_HZ / 60
             ax.plot(minutes, t["returns"], marker=".", drawstyle="steps-post", label=r["name"])
-    ax.set_xlabel(f"driving minutes (steps / {task1.CONTROL_HZ:g} Hz)")
+    ax.set_xlabel(f"driving minutes (steps / {CONTROL_HZ:g} Hz)")
     ax.set_ylabel("Task 3 episode return")
     ax.set_title("Task 3 training on Track 1 (from Task 1 weights)")
     if ax.lines:

@@ -97,8 +97,8 @@ def run_loop(args: argparse.Namespace) -> int:
     from dataclasses import replace
 
     from ..agents.base import parse_set
-    from ..bench.loop import LoopConfig, control_period_text
-    from ..bench.loop import run_loop as run_the_loop
+    from ..trainer.loop import LoopConfig, control_period_text
+    from ..trainer.loop import run_loop as run_the_loop
 
     tracks = tuple(comma_list(args.tracks))
     out = Path(args.out or f"runs/loop-{args.agent}-{time.strftime('%Y%m%d-%H%M%S')}")

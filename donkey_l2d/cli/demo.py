@@ -56,8 +56,8 @@ def run_demo(args: argparse.Namespace) -> int:
 
 
 def _learning_demo(args: argparse.Namespace) -> int:
-    from ..bench.loop import LoopError
     from ..demo import run_demo as run_learning_demo
+    from ..trainer.loop import LoopError
 
     if args.budget_min <= 0 or args.max_steps < 1:
         raise SystemExit("donkey-l2d demo: --budget-min and --max-steps must be positive")

@@ -1,16 +1,21 @@
-"""Pictures of a run: top-down trajectories on the track (like the paper's Fig. 3) and camera clips.
+"""Pictures of a run: top-down trajectories on the track (like the paper's Fig. 3), camera
+clips and learning curves (return vs driving minutes, as the paper's Figs. 4/5).
 
-People judge a driving run by looking at it; these are the plots every run report reuses.
+People judge a driving run by looking at it; these are the plots every run report reuses
+(``make demo``, ``bench learn``, the Task 1-3 suites).
 """
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Sequence
 from pathlib import Path
 from types import ModuleType
 
 import numpy as np
 
+from ..config import L2DSettings
+from ..tasks import FULL_RETURN
 from .tracks import Track
 
 
@@ -92,4 +97,59 @@ def write_clip(frames: Sequence[np.ndarray], path: str | Path, fps: float = 10.0
     path = Path(path)
     images[0].save(path, save_all=True, append_images=images[1:],
                    duration=int(round(1000 / fps)), loop=0, optimize=False)
+    return path
+
+
+# --- learning curves ---------------------------------------------------------------------------
+#: driving minutes = driving steps / the car's 20 Hz (L2D_FACTS), whatever the sim's clock
+CONTROL_HZ = L2DSettings.DRIVE_LOOP_HZ
+
+
+
+def seed_curve(summary: dict, at_steps: np.ndarray) -> np.ndarray:
+    """The latest finished episode's return at each driving step of ``at_steps`` (NaN before
+    the first episode ends; the last return after the run stopped)."""
+    idx = np.searchsorted(np.array(summary["cumulative_steps"]), at_steps, side="right")
+    return np.array([np.nan] + summary["returns"], float)[idx]
+
+
+def mean_curve(per_seed: list[dict], points: int = 200
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(driving minutes, mean, std) over seeds of the latest finished episode's return. A seed
+    that stopped (at its first full episode) holds its last return from then on: the run ends
+    because it succeeded, and its policy drives on as well as it last did."""
+    end = max(max(s["cumulative_steps"] or [1]) for s in per_seed)
+    at = np.linspace(0, end, points)
+    curves = np.array([seed_curve(s, at) for s in per_seed])
+    with warnings.catch_warnings():  # points before every seed's first episode
+        warnings.simplefilter("ignore", RuntimeWarning)
+        mean, std = np.nanmean(curves, axis=0), np.nanstd(curves, axis=0)
+    return at / CONTROL_HZ / 60.0, mean, std
+
+
+def plot_learning_curves(per_seed: list[dict], path: Path, title: str) -> Path:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7, 4.5), dpi=110)
+    for s in per_seed:
+        if not s["returns"]:
+            continue
+        x = np.array(s["cumulative_steps"]) / CONTROL_HZ / 60.0
+        ax.plot(x, s["returns"], lw=0.8, alpha=0.45, marker=".", ms=3, drawstyle="steps-post",
+                label=f"seed {s['seed']}")
+    if any(s["returns"] for s in per_seed):
+        minutes, m, sd = mean_curve(per_seed)
+        ax.plot(minutes, m, color="k", lw=2, label="mean over seeds")
+        ax.fill_between(minutes, m - sd, m + sd, color="k", alpha=0.12, label="±1 std")
+    ax.axhline(FULL_RETURN, color="green", ls="--", lw=1, label="full episode (3 laps)")
+    ax.set_xlabel(f"driving minutes (steps / {CONTROL_HZ:g} Hz)")
+    ax.set_ylabel("episode return")
+    ax.set_title(title)
+    ax.legend(fontsize=7, loc="lower right")
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
     return path

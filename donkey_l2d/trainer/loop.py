@@ -6,6 +6,10 @@ The benchmarks run their cars as threads of this process (:class:`ThreadCar`, no
 management); the demo runs its car as the user would, ``manage.py drive`` in a car folder
 (:class:`ProcessCar`). Both stop on the same rules (:func:`stop_reason`), and the benchmark
 summary says, per episode, what the car and the trainer spent their time on.
+
+It lives beside the trainer, not among the benchmarks: ``make demo`` (the main job) runs on
+it as much as the benchmarks do, and the trainer's side is where a reader looks for what
+joins a trainer and its cars.
 """
 
 from __future__ import annotations
@@ -25,17 +29,17 @@ from typing import Any, cast
 import numpy as np
 
 from .. import channels as ch
+from ..bench.stuck import longest_streak, tub_end
 from ..carfolder import template_config
 from ..config import L2DSettings
 from ..cpu import cpu_info
 from ..embedded_broker import EmbeddedBroker
 from ..episode_checks import BadEpisode
 from ..tasks import FULL_RETURN, MAX_EPISODE_STEPS, Task
-from ..trainer.core import TrainerCore
-from ..trainer.service import TrainerService
 from ..tubs import read_tub
 from ..vehicle import DriveResult, drive
-from .stuck import longest_streak, tub_end
+from .core import TrainerCore
+from .service import TrainerService
 
 #: the run's final policy, in the weights wire format (``manage.py drive --model <file>``)
 POLICY_FILE = "policy.l2dw"
@@ -102,6 +106,17 @@ class LoopResult:
 
     def to_json(self) -> str:
         return json.dumps(asdict(self), indent=2)
+
+
+def first_full(episodes: list[dict]) -> dict:
+    """The L2D counts before the first episode whose return reaches 1000 (None if none)."""
+    steps = disengagements = 0
+    for i, e in enumerate(episodes):
+        if e["return"] >= FULL_RETURN:
+            return {"steps": steps, "episodes": i, "disengagements": disengagements}
+        steps += e["steps"]
+        disengagements += bool(e["terminal"])
+    return {"steps": None, "episodes": None, "disengagements": None}
 
 
 def car_config(cfg: LoopConfig, index: int, track: str, url: str, car: str | Path) -> Any:
