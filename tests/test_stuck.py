@@ -1,5 +1,6 @@
-"""The stuck-run detector (``bench/stuck.py``): streaks of episodes ending at the same spot and
-actions at their bound, for the sim's runs and the real car's logs alike."""
+"""The stuck-run detector (``trainer/stuck.py``; the real car's ends in ``bench/stuck.py``):
+streaks of episodes ending at the same spot and actions at their bound, for the sim's runs
+and the real car's logs alike."""
 
 import json
 from pathlib import Path
@@ -8,9 +9,10 @@ import numpy as np
 import pytest
 from example_episodes import drive_tubs
 
-from donkey_l2d.bench import stuck
+from donkey_l2d.bench import stuck as real_car
 from donkey_l2d.bench.compare import compare, render_compare
 from donkey_l2d.tasks import get_task
+from donkey_l2d.trainer import stuck
 from donkey_l2d.tubs import read_tub
 
 REAL_LOGS = Path(__file__).resolve().parents[2] / "shared" / "data" / "real_logs" / "dreamer"
@@ -54,7 +56,7 @@ def test_a_tubs_end_is_its_last_pose_and_its_pilots_actions(tmp_path):
 
 def test_the_real_cars_track1_run1_was_stuck_11_episodes_before_it_learnt():
     """What the module's docstring and tolerances rest on."""
-    real = stuck.real_stuck()
+    real = real_car.real_stuck()
     assert sorted(real) == ["1", "2", "3"] and all(len(runs) == 5 for runs in real.values())
     assert real["1"][0]["longest_streak"] == 11
     assert max(r["longest_streak"] for runs in real.values() for r in runs) == 11
@@ -64,8 +66,8 @@ def test_the_real_cars_track1_run1_was_stuck_11_episodes_before_it_learnt():
 
 @pytest.mark.skipif(not REAL_LOGS.is_dir(), reason="the real logs are not beside this clone")
 def test_the_stored_real_ends_are_what_the_logs_give(tmp_path):
-    path = stuck.write_real_ends(REAL_LOGS, tmp_path / "ends.json")
-    assert json.loads(path.read_text()) == json.loads(stuck.REAL_ENDS.read_text())
+    path = real_car.write_real_ends(REAL_LOGS, tmp_path / "ends.json")
+    assert json.loads(path.read_text()) == json.loads(real_car.REAL_ENDS.read_text())
 
 
 def test_the_loop_and_a_run_report_them(tmp_path):

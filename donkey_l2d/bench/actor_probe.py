@@ -24,7 +24,7 @@ import torch
 from ..agents.dreamer.learner import DreamerLearner, lambda_returns
 from ..agents.dreamer.networks import VIEW
 from ..agents.dreamer.replay import SequenceReplay
-from .stuck import SATURATED
+from ..trainer.stuck import SATURATED
 
 #: the first steering of the imagined rollouts at the probe points
 FIRST_STEERING = (-1.0, -0.5, 0.0, 0.5, 1.0)

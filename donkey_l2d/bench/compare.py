@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 
 from ..tasks import FULL_RETURN
+from ..trainer import stuck as ends
 from . import paper, stuck, task1, task2, task3
 from .meta import run_origins
 from .suite import L2D_TRACKS
@@ -581,9 +582,9 @@ def _task1_md(result: dict, labels: list[str]) -> list[str]:
                 for r in result["stuck"]]
     lines += ["### stuck runs: episodes in a row ending at the same spot", "",
               "Per run, the longest streak of consecutive disengagements ending within "
-              f"{stuck.STEPS_APART} steps and {stuck.METRES_APART} m of each other "
-              "(`bench/stuck.py`); max over the runs, then each run; and the median episode's "
-              f"share of steps with the steering at its bound (|a| > {stuck.SATURATED}). "
+              f"{ends.STEPS_APART} steps and {ends.METRES_APART} m of each other "
+              "(`trainer/stuck.py`); max over the runs, then each run; and the median episode's "
+              f"share of steps with the steering at its bound (|a| > {ends.SATURATED}). "
               "The real car: its Dreamer runs (the authors' logs), which steered at full lock "
               "on about half the steps of every episode, full ones too.", "",
               *_table(["agent", "track", "real car", *labels], stuck_md)]

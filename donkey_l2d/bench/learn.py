@@ -6,7 +6,7 @@ the donkeycar Vehicle, tubs over MQTT) until the first 1000-return episode or th
 with the L2D metrics as L2D_FACTS defines them: the driving steps, episodes and
 disengagements of all episodes BEFORE the first full one (warm-up steps not counted; random
 seed episodes counted), the return curve, where the wall-clock time went, and whether the run
-got stuck (``bench/stuck.py``: the longest streak of episodes ending at the same spot, the
+got stuck (``trainer/stuck.py``: the longest streak of episodes ending at the same spot, the
 share of actions at their bound per episode).
 """
 

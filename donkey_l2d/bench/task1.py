@@ -29,8 +29,8 @@ from ..sim.report import CONTROL_HZ, mean_curve, plot_learning_curves
 from ..sim.world import LOOKS
 from ..tasks import FULL_RETURN
 from ..trainer.loop import POLICY_FILE, LoopConfig, LoopResult, first_full, run_loop
+from ..trainer.stuck import run_stuck
 from .meta import run_meta, write_json
-from .stuck import run_stuck
 from .suite import RunKey, check_tracks, grid, pending
 
 if TYPE_CHECKING:

@@ -21,7 +21,7 @@ def comma_list(text: str) -> list[str]:
 def stop_stuck_arg(p: argparse.ArgumentParser) -> None:
     p.add_argument("--stop-stuck", type=int, default=None, metavar="N",
                    help="stop a run once N of its episodes in a row ended at one spot (within "
-                   "10 steps and 0.25 m: bench/stuck.py); it counts as reaching no full "
+                   "10 steps and 0.25 m: trainer/stuck.py); it counts as reaching no full "
                    "episode (default: drive on to the budget)")
 
 

@@ -29,7 +29,6 @@ from typing import Any, cast
 import numpy as np
 
 from .. import channels as ch
-from ..bench.stuck import longest_streak, tub_end
 from ..carfolder import template_config
 from ..config import L2DSettings
 from ..cpu import cpu_info
@@ -40,6 +39,7 @@ from ..tubs import read_tub
 from ..vehicle import DriveResult, drive
 from .core import TrainerCore
 from .service import TrainerService
+from .stuck import longest_streak, tub_end
 
 #: the run's final policy, in the weights wire format (``manage.py drive --model <file>``)
 POLICY_FILE = "policy.l2dw"
@@ -79,7 +79,7 @@ class LoopConfig:
     drive_ahead: int = 1  #: train-while-driving: episodes a car may have awaiting training
     #: ``--set FIELD=VALUE`` texts on the learner's preset (``AgentConfig.parse_overrides``)
     overrides: dict[str, str] | None = None
-    #: also stop once this many episodes of one car in a row ended at one spot (bench.stuck):
+    #: also stop once this many episodes of one car in a row ended at one spot (trainer.stuck):
     #: a sweep's stuck run would otherwise drive its whole budget 40 steps at a time
     stop_stuck: int | None = None
 
@@ -227,7 +227,7 @@ def _watch(service: TrainerService, cars: list, stop_rule: Callable[[], str | No
 
 
 class StuckWatch:
-    """The longest stuck streak (:mod:`bench.stuck`) of each car's episodes the trainer has
+    """The longest stuck streak (:mod:`.stuck`) of each car's episodes the trainer has
     stored so far, each episode's end read once from its stored tub (the stop rule runs on
     the watcher thread a few times a second)."""
 
@@ -384,7 +384,7 @@ def control_period_text(period: dict, realtime: bool) -> str:
 
 
 def _ends(res: DriveResult, task: Task, periods: list[float]) -> dict[str, dict]:
-    """episode id -> its end (``bench.stuck``) from the car's tubs; each tub's step periods
+    """episode id -> its end (``trainer.stuck``) from the car's tubs; each tub's step periods
     go into ``periods``."""
     ends = {}
     for tub in res.tubs:
