@@ -1,5 +1,5 @@
-"""L2D task definitions and image preprocessing, shared by the car, the sim, the env and the
-trainer, so that every one of them computes the same reward from the same view.
+"""L2D task definitions, shared by the car, the sim, the env and the trainer, so that every
+one of them computes the same reward (the view they compute it from: ``preprocess.py``).
 
 Numbers from L2D_FACTS ("MDP"): Task 1 holds 0.5 m/s, +1 per step and -10 for driving off;
 Task 3 lets the agent pick the speed, pays speed (1 at full speed) and charges -10 x speed for
@@ -11,9 +11,6 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-
-import cv2
-import numpy as np
 
 MAX_EPISODE_STEPS = 1000
 #: a Task 1 return of 1000 (every step +1, no disengagement) is a full episode
@@ -69,38 +66,3 @@ def get_task(name: str) -> Task:
         return TASKS[name]
     except KeyError:
         raise ValueError(f"unknown task {name!r}; choose one of: {', '.join(TASKS)}") from None
-
-
-# --- preprocessing --------------------------------------------------------------------------
-@dataclass(frozen=True)
-class Preprocess:
-    """RGB 120x160 -> grayscale -> drop the top ``crop_top`` rows -> ``size`` x ``size``.
-
-    Defaults are SAC+VAE's (L2D_FACTS): crop 40 rows of irrelevant surroundings, 40x40.
-    The original Dreamer used the full frame (``crop_top=0``).
-    """
-
-    crop_top: int = 40
-    size: int = 40
-
-    def __call__(self, image: np.ndarray) -> np.ndarray:
-        """(size, size) uint8. Raises ValueError for anything but an HxWx3 uint8 image."""
-        if not (isinstance(image, np.ndarray) and image.ndim == 3 and image.shape[2] == 3
-                and image.dtype == np.uint8):
-            shape = getattr(image, "shape", None)
-            raise ValueError(f"expected an HxWx3 uint8 RGB image, got {type(image).__name__} "
-                             f"{shape} {getattr(image, 'dtype', '')}")
-        if image.shape[0] <= self.crop_top:
-            raise ValueError(f"image of {image.shape[0]} rows cannot lose {self.crop_top}")
-        gray = cv2.cvtColor(image[self.crop_top:], cv2.COLOR_RGB2GRAY)
-        return cv2.resize(gray, (self.size, self.size), interpolation=cv2.INTER_AREA)
-
-
-def to_unit(view: np.ndarray) -> np.ndarray:
-    """uint8 view -> float32 in [0, 1] (SAC+VAE)."""
-    return view.astype(np.float32) * (1.0 / 255.0)
-
-
-def to_centered(view: np.ndarray) -> np.ndarray:
-    """uint8 view -> float32 in [-0.5, 0.5] (Dreamer's convention)."""
-    return view.astype(np.float32) * (1.0 / 255.0) - 0.5

@@ -17,8 +17,9 @@ from gymnasium.utils.env_checker import check_env
 import donkey_l2d.envs as l2d_envs
 from donkey_l2d.bench.detector import CATCH_STEPS, LEAD_WINDOW
 from donkey_l2d.envs import L2DEnv
+from donkey_l2d.preprocess import Preprocess
 from donkey_l2d.sim.expert import ExpertDriver
-from donkey_l2d.tasks import Preprocess, get_task
+from donkey_l2d.tasks import get_task
 
 RIGHT_LOCK = np.array([1.0, 0.0], dtype=np.float32)
 

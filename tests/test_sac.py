@@ -13,8 +13,9 @@ from donkey_l2d.agents.sac.learner import SACLearner
 from donkey_l2d.agents.sac.networks import Actor, Decoder, Encoder, TwinCritic
 from donkey_l2d.agents.sac.policy import RANDOM_FLAG
 from donkey_l2d.agents.sac.replay import Replay, control_history
+from donkey_l2d.preprocess import to_unit
 from donkey_l2d.protocol.weights import pack_weights, unpack_weights
-from donkey_l2d.tasks import get_task, to_unit
+from donkey_l2d.tasks import get_task
 
 STEER, SPEED = get_task("steer"), get_task("speed")
 SMALL = {"batch_size": 8, "replay_capacity": 2000}

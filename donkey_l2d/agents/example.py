@@ -1,7 +1,7 @@
 """The ``example`` agent: the template for adding an agent, small enough to read in one go.
 
 Policy (car side): a linear-Gaussian policy on the preprocessed view. Features are the 40x40
-grayscale view (tasks.Preprocess) pooled to 10x10, the measured speed and a bias; the mean
+grayscale view (preprocess.Preprocess) pooled to 10x10, the measured speed and a bias; the mean
 action is ``tanh(W @ features)``; exploration adds Gaussian noise of std ``exp(log_std)``.
 
 Learner (trainer side): reward-weighted regression (Peters & Schaal, 2007): refit ``W`` by
@@ -26,7 +26,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ..tasks import Preprocess, Task
+from ..preprocess import Preprocess
+from ..tasks import Task
 from ..tensor_spec import TensorSpec, spec_of
 from . import register_agent
 from .base import (

@@ -32,11 +32,12 @@ from ..agents.base import Action
 from ..config import L2DSettings
 from ..parts.disengagement import DisengagementDetector, dark_fraction
 from ..parts.pilot import PilotPart
+from ..preprocess import Preprocess
 from ..safe_stop import new_safe_vehicle
 from ..sim.car_response import held_curvature, speed_step_response, steering_lag_xcorr
 from ..sim.tracks import Pose
 from ..sim.world import LOOKS, SimConfig, SimWorld
-from ..tasks import Preprocess, get_task
+from ..tasks import get_task
 from ..vehicle import add_car_step, sim_world
 
 if TYPE_CHECKING:

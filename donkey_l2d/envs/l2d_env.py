@@ -52,7 +52,7 @@ max_episode_steps=N)`` (it hands N to the env) or construct :class:`L2DEnv` dire
 Observation (``Dict``): ``image`` (120, 160, 3) uint8 RGB camera frame (``cam/image_array``);
 ``speed`` (1,) float32 measured speed in m/s (noisy, in [0, 10]); with
 ``include_view=True`` also ``view`` (1, 40, 40) uint8, the SAC+VAE preprocessing
-(:class:`~donkey_l2d.tasks.Preprocess`) with a leading channel axis: an image space, channel
+(:class:`~donkey_l2d.preprocess.Preprocess`) with a leading channel axis: an image space, channel
 first, as Stable-Baselines3's ``CnnPolicy``/``MultiInputPolicy`` expect (``is_image_space``).
 
 ``info`` keys are the car's channel names (``donkey_l2d.channels``), so a transition's info
@@ -81,10 +81,11 @@ from gymnasium import spaces
 from .. import channels as ch
 from ..config import L2DSettings
 from ..parts.pilot import PilotPart
+from ..preprocess import Preprocess
 from ..safe_stop import new_safe_vehicle
 from ..sim.camera import CameraModel
 from ..sim.world import SimConfig, SimWorld, Truth
-from ..tasks import MAX_EPISODE_STEPS, Preprocess, Task, get_task
+from ..tasks import MAX_EPISODE_STEPS, Task, get_task
 from ..vehicle import CarStep, add_car_step
 
 if TYPE_CHECKING:

@@ -24,7 +24,8 @@ from typing import NamedTuple
 import numpy as np
 import torch
 
-from ...tasks import Preprocess, Task
+from ...preprocess import Preprocess
+from ...tasks import Task
 from ...tensor_spec import TensorSpec, spec_of
 from ..base import Action, action_dim_of
 from ..torch_utils import load_module_arrays, module_arrays

@@ -9,7 +9,7 @@ return logits: the softmax is in the cross-entropy when training and, being mono
 not needed for the car's argmax.
 
 Input: the 120x160 RGB camera frame without its top ``CROP_TOP`` = 40 rows (the crop of
-``tasks.Preprocess``, L2D_FACTS: rows of surroundings above the track, which the policy must
+``preprocess.Preprocess``, L2D_FACTS: rows of surroundings above the track, which the policy must
 not learn from), scaled to [0, 1] as donkeycar does. The crop costs nothing in what the car
 sees of the track and makes the network 40 % cheaper, 28 M instead of 48 M multiply-adds a
 frame: the flattened features shrink from 64x8x13 to 64x3x13 (the first dense layer from 666k
@@ -30,7 +30,7 @@ from torch import nn
 from ...channels import FRAME_SHAPE
 
 IMAGE_SHAPE = FRAME_SHAPE  #: the camera frame (donkeycar's IMAGE_H, IMAGE_W, IMAGE_DEPTH)
-CROP_TOP = 40  #: rows dropped at the top (tasks.Preprocess)
+CROP_TOP = 40  #: rows dropped at the top (preprocess.Preprocess)
 STEERING_BINS = 15  #: donkeycar's KerasCategorical
 THROTTLE_BINS = 20  #: donkeycar's KerasCategorical
 DROPOUT = 0.1  #: after each dense layer

@@ -36,7 +36,8 @@ import numpy as np
 import torch
 from torch import nn
 
-from ...tasks import Preprocess, Task
+from ...preprocess import Preprocess
+from ...tasks import Task
 from ..base import Episode, Progress, no_progress
 from ..torch_learner import TorchLearner
 from ..torch_utils import linear_at, pick_device, run_convs, use_bf16

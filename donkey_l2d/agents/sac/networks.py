@@ -20,7 +20,7 @@ from torch import nn
 
 from ..torch_utils import mlp as shared_mlp
 
-VIEW = 40  #: side of the preprocessed grayscale view (tasks.Preprocess)
+VIEW = 40  #: side of the preprocessed grayscale view (preprocess.Preprocess)
 HISTORY = 5  #: past control steps in the SAC input (original code)
 CONTROL = 3  #: values per past step: steering, speed command, measured speed (original code)
 LOG_STD_MIN, LOG_STD_MAX = -5.0, 2.0  #: actor log-std bounds (CleanRL / SB3 convention)

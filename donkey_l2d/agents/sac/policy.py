@@ -1,6 +1,6 @@
 """The car side of SAC+VAE: preprocess -> VAE encoder mean -> tanh-Gaussian actor.
 
-Imports torch, numpy, this agent's networks and the shared preprocessing (``tasks.Preprocess``,
+Imports torch, numpy, this agent's networks and the shared preprocessing (``preprocess.Preprocess``,
 so the car and the learner see the very same 40x40 view); no optimiser, replay or loss code.
 
 State fed to the actor (L2D_FACTS, original code): encoder mean (20) + measured speed (m/s)
@@ -28,7 +28,8 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from ...tasks import Preprocess, Task
+from ...preprocess import Preprocess
+from ...tasks import Task
 from ...tensor_spec import TensorSpec, spec_of
 from ..base import Action, action_dim_of
 from ..torch_utils import load_module_arrays, module_arrays
