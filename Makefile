@@ -16,7 +16,7 @@ $(STAMP): setup.cfg setup.py pyproject.toml
 	@touch $@
 
 lint: typecheck
-	$(BIN)/ruff check donkey_l2d tests templates
+	$(BIN)/ruff check donkey_l2d tests templates examples
 
 # the whole package; [tool.mypy]
 typecheck: $(STAMP)

@@ -29,9 +29,9 @@ import numpy as np
 
 from donkey_l2d.bench.evaluate import WARMUP_STEPS, evaluate_returns
 from donkey_l2d.bench.meta import run_meta, write_json
-from donkey_l2d.bench.task1 import first_full
 from donkey_l2d.envs import L2DEnv
-from donkey_l2d.tasks import Preprocess
+from donkey_l2d.preprocess import Preprocess
+from donkey_l2d.trainer.loop import first_full
 
 
 class SteerOnly(gym.Wrapper):
