@@ -342,7 +342,9 @@ class TrainerCore:
         episode = load_episode(tub, self.task, self.agent)
         self.learner.add_episode(episode)
         picks = np.linspace(0, len(episode) - 1, min(CANARY_FRAMES, len(episode))).astype(int)
-        self.canary_frames = [(episode.images[i], float(episode.speeds[i])) for i in picks]
+        # copies: a view would keep the whole episode's frames (57 MB at 1000 steps) alive
+        self.canary_frames = [(episode.images[i].copy(), float(episode.speeds[i]))
+                              for i in picks]
         self.index.append(episode_id)
         self.tubs[episode_id] = tub.name
         self.total_steps += len(episode)
