@@ -16,12 +16,10 @@ from __future__ import annotations
 
 import math
 import shutil
-import signal
 import socket
 import sys
 import threading
 import time
-import types
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -32,7 +30,7 @@ from . import channels as ch
 from ._donkeycar import import_donkeycar
 from .config import ConfigError, L2DSettings
 from .hardware import HardwareError, check_web_port
-from .safe_stop import StopOnEvent, new_safe_vehicle, shutdown_all
+from .safe_stop import StopOnEvent, new_safe_vehicle, shutdown_all, stop_on_signals
 
 if TYPE_CHECKING:
     from .parts.safety import SafetyGate
@@ -274,26 +272,12 @@ def drive_manual(cfg: Any, sim: bool | None = None, track: str | None = None,
 
 
 def _run(veh: Any, rate_hz: float, max_loops: int | None) -> int:
-    """The loop, until the first Ctrl-C / SIGTERM ends it after the current loop (so no
-    record is cut in half); a second one interrupts at once. Either way the vehicle's stop
-    sends the ESC neutral first."""
-    signals: list[int] = []
-
-    def on_signal(signum: int, frame: types.FrameType | None) -> None:
-        signals.append(signum)
-        if len(signals) > 1:
-            raise KeyboardInterrupt
-        veh.on = False
-
-    previous = {}
-    if threading.current_thread() is threading.main_thread():  # signals reach the main thread
-        previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGTERM, signal.SIGINT)}
-    try:
+    """The loop, until Ctrl-C / SIGTERM (the one rule of every drive loop,
+    :func:`~donkey_l2d.safe_stop.stop_on_signals`) or ``max_loops``; either way the
+    vehicle's stop sends the ESC neutral first."""
+    with stop_on_signals() as received:
         result = veh.start(rate_hz=rate_hz, max_loop_count=max_loops)
-    finally:
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
-    if result is None and not signals:  # Vehicle.start() returns None after an exception
+    if result is None and not received.signals:  # None after swallowing an exception
         raise ManualDriveError("the vehicle loop stopped on an error (traceback above); all "
                                "parts were shut down and the throttle set to 0")
     return result[0] if result else 0

@@ -3,6 +3,7 @@ records, and `donkey-l2d calibrate-detector --car` on that tub with the car's st
 
 import json
 import math
+import signal
 import subprocess
 import sys
 import threading
@@ -218,3 +219,28 @@ def test_the_esc_follows_the_web_throttle_capped(fake_hw, tmp_path):
     assert {r["user/throttle"] for r in records} <= {0.2, CAP} and records[-1]["user/throttle"] \
         == CAP
     assert records[-1][ch.SPEED] > 0  # the fake T265 moves with the ESC pulse
+
+
+def test_sigterm_twice_as_gnu_timeout_sends_it_ends_manual_drive_with_a_whole_tub(tmp_path):
+    """The one signal rule of every drive loop (safe_stop.stop_on_signals) in manual drive:
+    the first SIGTERM stops the car, the second (timeout's, to the process group) does not
+    break off the shutdown that closes the tub."""
+    port = free_port()
+    car, _cfg = _car(tmp_path, SIM=True, WEB_CONTROL_PORT=port, DRIVE_LOOP_HZ=100)
+    proc = subprocess.Popen([sys.executable, "manage.py", "drive", "--manual"], cwd=car,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        ws = connect(port, "/wsDrive", timeout=90, proc=proc)
+        with ws:
+            send(ws, angle=0.1, throttle=0.2, recording=True)
+            _Browser._records_reach(ws, 20)
+        proc.send_signal(signal.SIGTERM)
+        proc.send_signal(signal.SIGTERM)
+        out, err = proc.communicate(timeout=60)
+    finally:
+        proc.kill()
+    assert proc.returncode == 0 and "Traceback" not in err, err
+    (tub,) = (car / "data").glob("manual-*")
+    records = _records(tub)
+    assert len(records) >= 20 and f"manual drive: {len(records)} records in" in out
+    assert all((tub / "images" / r[ch.CAM_IMAGE]).is_file() for r in records)

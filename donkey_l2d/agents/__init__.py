@@ -97,7 +97,7 @@ def load_car_policy(model: str, context: PolicyContext, models_dir: str | os.Pat
     from ..protocol.framing import ProtocolError
     from ..protocol.weights import read_weights_header, unpack_weights
     from .canary import WeightsCanaryError, check_weights
-    from .trust import dropped_line, sha256_of
+    from .trust import dropped_line
 
     path = Path(model).expanduser()
     try:
@@ -111,7 +111,7 @@ def load_car_policy(model: str, context: PolicyContext, models_dir: str | os.Pat
             raise ValueError(f"weights file {path}: agent {agent!r} takes no weights")
         header, tensors = unpack_weights(message, expected_agent=agent,
                                          expected_spec=policy.spec())
-        wid = WeightsId(header.run_id, header.policy_version, sha256_of(message))
+        wid = WeightsId.of(header, message)
         was = dropped.why(wid) if dropped is not None else None
         if was is not None:
             raise ValueError(f"weights file {path}: {dropped_line(was)}; the car does not "

@@ -16,6 +16,10 @@ import os
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from ..protocol.weights import WeightsHeader
 
 logger = logging.getLogger(__name__)
 
@@ -34,6 +38,12 @@ class WeightsId:
     run_id: str
     version: int
     sha256: str = ""
+
+    @classmethod
+    def of(cls, header: WeightsHeader, message: bytes | None = None) -> WeightsId:
+        """The weights a message brought (``message`` None: known by run and version only)."""
+        return cls(header.run_id, header.policy_version,
+                   sha256_of(message) if message is not None else "")
 
     def __str__(self) -> str:
         return f"v{self.version}" + (f" of run {self.run_id}" if self.run_id else "")

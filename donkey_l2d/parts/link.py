@@ -21,7 +21,7 @@ from typing import Any
 import paho.mqtt.client as mqtt
 
 from ..agents.canary import WeightsCanaryError
-from ..agents.trust import DroppedWeights, WeightsId, dropped_line, is_newer, sha256_of
+from ..agents.trust import DroppedWeights, WeightsId, dropped_line, is_newer
 from ..episode_state import BUSY_STATES
 from ..mqtt_client import login_refusal, make_client, parse_broker_url
 from ..protocol.episode_archive import pack_episode
@@ -259,8 +259,7 @@ class CarLink:
             return
         if not self._is_news(header):
             return
-        was = self.dropped.why(WeightsId(header.run_id, header.policy_version,
-                                         sha256_of(payload)))
+        was = self.dropped.why(WeightsId.of(header, payload))
         if was is not None:
             self.dropped_refused += 1
             self._reject_weights(f"{dropped_line(was)}; the car does not load them again")
@@ -287,7 +286,7 @@ class CarLink:
         the run held is worth a line, the same one again (retained, at every connect) not."""
         held = None if self.weights_run is None else WeightsId(self.weights_run,
                                                                self.weights_version)
-        if is_newer(WeightsId(header.run_id, header.policy_version), held):
+        if is_newer(WeightsId.of(header), held):
             return True
         if header.policy_version < self.weights_version:
             logger.warning("ignored weights v%d of run %s: the car holds v%d of that run",
