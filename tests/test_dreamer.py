@@ -307,9 +307,9 @@ def test_the_entropy_estimate_is_minus_the_tanh_gaussians_log_prob():
 
 
 def test_the_cpu_preset_has_the_bonus_and_the_paper_preset_has_none(episode):
-    """actor_entropy: 3e-4 in the cpu preset (issue 25), 0 in the paper's, and 0 tracks no
+    """actor_entropy: 3e-3 in the cpu preset (issue 25), 0 in the paper's, and 0 tracks no
     return range; the bonus changes the actor's update, nothing before it."""
-    assert DreamerConfig.preset("cpu").actor_entropy == 3e-4
+    assert DreamerConfig.preset("cpu").actor_entropy == 3e-3
     assert DreamerConfig.preset("paper").actor_entropy == 0.0
     on, off = tiny(), tiny(actor_entropy=0.0)
     for lr in (on, off):

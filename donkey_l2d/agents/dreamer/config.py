@@ -33,7 +33,7 @@ _PRESETS: dict[str, dict] = {
     # ~37 s, under its 50 s of driving.
     "cpu": {"depth": 16, "embed": 256, "batch_size": 16, "seq_len": 32, "hidden": 200,
             "imag_starts": 256, "train_ratio": 0.08, "min_updates": 50, "max_updates": 80,
-            "random_episodes": 3, "actor_init_std": 1.0, "actor_entropy": 3e-4},
+            "random_episodes": 3, "actor_init_std": 1.0, "actor_entropy": 3e-3},
 }
 
 
@@ -99,10 +99,13 @@ class DreamerConfig(AgentConfig):
     the tanh-squashed Gaussian's, estimated by each imagined sample's -log pi (its Jacobian
     term grows without bound as the mean sinks into tanh's flat tails, so the bonus pulls a
     saturating actor back), and the returns it is weighed against are divided by
-    max(1, their 5-95 percentile range), tracked with ``return_range_decay`` (DreamerV3:
-    3e-4 on such returns). Ours for ``cpu``: 3e-4, issue 25's fix: without it the actor's
-    steering mean sinks into tanh's flat tails and a run can end 20-38 episodes in a row off
-    one bend (README, "When Dreamer's actor saturates")."""
+    max(1, their 5-95 percentile range), tracked with ``return_range_decay`` (DreamerV3's
+    normalisation). Ours for ``cpu``: 3e-3, issue 25's fix. Without a bonus the steering
+    mean sinks into tanh's flat tails (slope 2e-4) and a run can end 20-38 episodes in a row
+    off one bend; DreamerV3's 3e-4 (its entropy is an action-space Gaussian's) still let
+    two of nine Track 1 runs end 11 and 14 episodes in a row at one spot with the mean at
+    -4.9 of its +-5 bound, where the bound's own tanh passes 1/25 of the pull on; 3e-3 pulls
+    it out (README, "When Dreamer's actor saturates")."""
     return_range_decay: float = 0.99
     """EMA decay of the lambda-returns' 5-95 percentile range (DreamerV3: 0.99)."""
     expl_noise: float = 0.3
