@@ -82,3 +82,58 @@ def test_each_public_name_imports(package):
     module = importlib.import_module(package)
     assert module.__all__ and all(getattr(module, name) is not None for name in module.__all__)
     assert (Path(importlib.import_module("donkey_l2d").__file__).parent / "py.typed").is_file()
+
+
+#: what runs on the car: its parts and loops, the sim that stands in for its hardware, the
+#: wire, and each agent's inference half (its registry's lazy learner imports are covered by
+#: the fresh-process test above, which builds the car as manage.py does)
+CAR_MODULES = re.compile(
+    r"donkey_l2d\.(parts|sim|protocol|vehicle|manual_drive|safe_stop|hardware|config"
+    r"|channels|episode_state|tubs|preprocess|tasks|mqtt_client|carfolder|_donkeycar"
+    r"|agents\.(base|trust|canary|simple|example)|agents\.\w+\.(policy|networks|network))"
+    r"(\.|$)")
+#: pictures of finished runs (the workstation's reports and the demo's)
+NOT_CAR = ("donkey_l2d.sim.report", "donkey_l2d.sim.expert_laps")
+#: the trainer, the benchmarks, the commands, the demo and the learners
+OFF_CAR = re.compile(r"donkey_l2d\.(trainer|bench|cli|demo|agents\.torch_learner"
+                     r"|agents\.\w+\.(learner|replay|train|data|cli))(\.|$)")
+
+
+def _module_name(path, root):
+    parts = list(path.relative_to(root.parent).with_suffix("").parts)
+    return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+
+
+def _imports(path, name):
+    """Every module ``path`` imports, at the top or inside a function (the lazy imports a
+    fresh car process never runs are still on the car's path the day something calls them)."""
+    import ast
+
+    package = name if path.name == "__init__.py" else name.rsplit(".", 1)[0]
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.Import):
+            yield from (alias.name for alias in node.names)
+        elif isinstance(node, ast.ImportFrom):
+            base = package.split(".")[: len(package.split(".")) - node.level + 1]
+            module = ".".join(base + [node.module or ""]).strip(".") if node.level else node.module
+            yield module
+            yield from (f"{module}.{alias.name}" for alias in node.names)
+
+
+def test_no_car_module_imports_the_trainer_benchmarks_or_tools_even_lazily():
+    from pathlib import Path
+
+    import donkey_l2d
+
+    root = Path(donkey_l2d.__file__).parent
+    car = {}
+    for path in sorted(root.rglob("*.py")):
+        name = _module_name(path, root)
+        if CAR_MODULES.match(name) and not name.startswith(NOT_CAR):
+            car[name] = path
+    assert {"donkey_l2d.parts.link", "donkey_l2d.vehicle", "donkey_l2d.sim.world",
+            "donkey_l2d.agents.dreamer.policy"} <= set(car)
+    offending = {name: sorted({m for m in _imports(path, name) if OFF_CAR.match(m)
+                               or m.split(".")[0] in THIRD_PARTY})
+                 for name, path in car.items()}
+    assert {name: found for name, found in offending.items() if found} == {}
