@@ -28,13 +28,13 @@ import numpy as np
 
 from . import channels as ch
 from ._donkeycar import import_donkeycar
+from .car_io import add_actuators, add_sources, sim_world
 from .config import ConfigError, L2DSettings
 from .hardware import HardwareError, check_web_port
 from .safe_stop import StopOnEvent, new_safe_vehicle, shutdown_all, stop_on_signals
 
 if TYPE_CHECKING:
     from .parts.safety import SafetyGate
-    from .sim.world import SimWorld
 
 WEB_ANGLE, WEB_THROTTLE, WEB_MODE, WEB_BUTTONS = "web/angle", "web/throttle", "web/mode", \
     "web/buttons"
@@ -159,28 +159,6 @@ def _new_tub_path(data_dir: str) -> Path:
     return path
 
 
-def _sensors(s: L2DSettings, cfg: Any, started: list
-             ) -> tuple[SimWorld | None, list[tuple[Any, list, list, bool]],
-                        list[tuple[Any, list[str], bool]]]:
-    if s.SIM:
-        from .sim.devices import SimActuator, SimCamera, SimOdometry
-        from .sim.world import SimConfig, SimWorld
-
-        world = SimWorld(SimConfig(track=s.SIM_TRACK, seed=s.SIM_SEED, look=s.SIM_LOOK))
-        return world, [(SimCamera(world), [], [ch.CAM_IMAGE], False),
-                       (SimOdometry(world), [], ch.ODOMETRY, False)], \
-            [(SimActuator(world), [ch.ANGLE, ch.THROTTLE], False)]
-    from .hardware import make_actuators, make_camera, make_real_odometry
-
-    sensors = make_real_odometry(cfg, s)  # first: an L2D car most often lacks a T265
-    started.extend(p for p, *_ in sensors)
-    camera = make_camera(cfg)
-    started.extend(p for p, *_ in camera)
-    actuators = make_actuators(cfg)
-    started.extend(p for p, *_ in actuators)
-    return None, [*camera, *sensors], actuators
-
-
 def _add_controllers(veh: Any, s: L2DSettings, cfg: Any, started: list) -> Any:
     import_donkeycar()
     from donkeycar.parts.web_controller.web import LocalWebController
@@ -204,16 +182,14 @@ def _add_controllers(veh: Any, s: L2DSettings, cfg: Any, started: list) -> Any:
 def _assemble(s: L2DSettings, cfg: Any, car_path: Path, started: list,
               stop_event: threading.Event | None) -> _Built:
     veh = new_safe_vehicle()
-    world, sensors, actuators = _sensors(s, cfg, started)
-    for part, inputs, outputs, threaded in sensors:
-        veh.add(part, inputs=inputs, outputs=outputs, threaded=threaded)
+    world = sim_world(s) if s.SIM else None
+    add_sources(veh, s, cfg, world, started, buttons=False)
     js = _add_controllers(veh, s, cfg, started)
     _pd, gate, detector = s.control_parts()
     veh.add(detector, inputs=[ch.CAM_IMAGE], outputs=[ch.DISENGAGED, ch.DARK_FRACTION])
     veh.add(ThrottleCap(gate), inputs=[MANUAL_ANGLE, MANUAL_THROTTLE],
             outputs=[ch.ANGLE, ch.THROTTLE, ch.USER_ANGLE, ch.USER_THROTTLE])
-    for part, inputs, _threaded in actuators:  # in the loop: see vehicle.py
-        veh.add_motor(part, inputs=inputs)
+    add_actuators(veh, cfg, world, started)
     tub = _new_tub_path(s.data_path(car_path))
     where = f"sim {world.track.name}" if world else "real"
     writer = _tub_writer(tub, [f"car_id:{s.L2D_CAR_ID}", "model:manual", f"world:{where}"])

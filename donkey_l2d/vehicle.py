@@ -25,6 +25,7 @@ from . import channels as ch
 from .agents import PolicyContext, load_car_policy
 from .agents.base import Policy, TrainablePolicy
 from .agents.trust import DROPPED_FILE, DroppedWeights
+from .car_io import add_actuators, add_sources, sim_world
 from .config import ConfigError, L2DSettings
 from .episode_state import State
 from .hardware import HardwareError
@@ -162,13 +163,6 @@ class _Stopper:
         self.line = line
 
 
-def sim_world(s: L2DSettings) -> SimWorld:
-    """The sim car's world, as ``SIM_TRACK``, ``SIM_SEED`` and ``SIM_LOOK`` set it."""
-    from .sim.world import SimConfig, SimWorld
-
-    return SimWorld(SimConfig(track=s.SIM_TRACK, seed=s.SIM_SEED, look=s.SIM_LOOK))
-
-
 @dataclass
 class CarStep:
     """The parts of one car step in a vehicle. The drive loop reports from them and the
@@ -201,7 +195,7 @@ def add_car_step(veh: Any, s: L2DSettings, cfg: Any, driver: object, task: Task,
     down should a later one fail to start.
     """
     started = [] if started is None else started
-    odometry = _add_sources(veh, s, cfg, world, started)
+    odometry = add_sources(veh, s, cfg, world, started)
     pd, gate, detector = s.control_parts()
     manager = EpisodeManager(task, max_steps=s.L2D_MAX_EPISODE_STEPS,
                              warmup_steps=s.L2D_WARMUP_STEPS, auto_start=world is not None,
@@ -223,37 +217,11 @@ def add_car_step(veh: Any, s: L2DSettings, cfg: Any, driver: object, task: Task,
     veh.add(pd, inputs=[ch.PILOT_SPEED, ch.SPEED], outputs=[ch.PILOT_THROTTLE])
     veh.add(gate, inputs=[ch.PILOT_ANGLE, ch.PILOT_THROTTLE, ch.EPISODE_DRIVING, ch.SPEED],
             outputs=[ch.ANGLE, ch.THROTTLE])
-    _add_actuators(veh, cfg, world, started)
+    add_actuators(veh, cfg, world, started)
     if recorder is not None:
         manager.on_end = recorder.episode_ended  # the tub says why its episode ended
         veh.add(recorder, inputs=RECORDER_INPUTS)
     return CarStep(veh, manager, detector, driver, pd, gate, world, recorder)
-
-
-def _add_sources(veh: Any, s: L2DSettings, cfg: Any, world: SimWorld | None,
-                 started: list) -> object:
-    """Camera and odometry (and the real car's buttons); returns the odometry part."""
-    sensors: list[tuple[Any, list, list, bool]]  # (part, inputs, outputs, threaded)
-    if world is not None:
-        from .sim.devices import SimCamera, SimOdometry
-
-        sensors = [(SimCamera(world), [], [ch.CAM_IMAGE], False),
-                   (SimOdometry(world), [], ch.ODOMETRY, False)]
-    else:
-        from .hardware import make_camera, make_real_odometry
-
-        odometry_parts = make_real_odometry(cfg, s)  # first: an L2D car most often lacks a T265
-        started.extend(p for p, *_ in odometry_parts)
-        camera_parts = make_camera(cfg)
-        started.extend(p for p, *_ in camera_parts)
-        sensors = [*camera_parts, *odometry_parts]
-    for part, inputs, outputs, threaded in sensors:
-        veh.add(part, inputs=inputs, outputs=outputs, threaded=threaded)
-    if world is None:
-        from .hardware import add_buttons
-
-        add_buttons(veh, cfg, s, started)
-    return sensors[-1][0]
 
 
 def _on_reset(world: SimWorld | None, odometry: object, detector: DisengagementDetector,
@@ -269,22 +237,6 @@ def _on_reset(world: SimWorld | None, odometry: object, detector: DisengagementD
         pd.reset()
 
     return on_reset
-
-
-def _add_actuators(veh: Any, cfg: Any, world: SimWorld | None, started: list) -> None:
-    if world is not None:
-        from .sim.devices import SimActuator
-
-        actuators = [(SimActuator(world), [ch.ANGLE, ch.THROTTLE], False)]
-    else:
-        from .hardware import make_actuators
-
-        actuators = make_actuators(cfg)
-    for part, inputs, _threaded in actuators:
-        # run in the loop, not threaded: donkeycar's PWM threads spin without sleeping, and a
-        # pulse written by the loop cannot race the neutral pulse of a stop
-        started.append(part)
-        veh.add_motor(part, inputs=inputs)
 
 
 class _IdleWhileWaiting:

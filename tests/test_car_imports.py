@@ -88,7 +88,7 @@ def test_each_public_name_imports(package):
 #: wire, and each agent's inference half (its registry's lazy learner imports are covered by
 #: the fresh-process test above, which builds the car as manage.py does)
 CAR_MODULES = re.compile(
-    r"donkey_l2d\.(parts|sim|protocol|vehicle|manual_drive|safe_stop|hardware|config"
+    r"donkey_l2d\.(parts|sim|protocol|vehicle|car_io|manual_drive|safe_stop|hardware|config"
     r"|channels|episode_state|tubs|preprocess|tasks|mqtt_client|carfolder|_donkeycar"
     r"|agents\.(base|trust|canary|simple|example)|agents\.\w+\.(policy|networks|network))"
     r"(\.|$)")

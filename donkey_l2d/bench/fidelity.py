@@ -29,6 +29,7 @@ import cv2
 import numpy as np
 
 from ..agents.base import Action
+from ..car_io import sim_world
 from ..config import L2DSettings
 from ..parts.disengagement import DisengagementDetector, dark_fraction
 from ..parts.pilot import PilotPart
@@ -38,7 +39,7 @@ from ..sim.car_response import held_curvature, speed_step_response, steering_lag
 from ..sim.tracks import Pose
 from ..sim.world import LOOKS, SimConfig, SimWorld
 from ..tasks import get_task
-from ..vehicle import add_car_step, sim_world
+from ..vehicle import add_car_step
 
 if TYPE_CHECKING:
     from importlib.resources.abc import Traversable

@@ -17,13 +17,14 @@ import numpy as np
 
 from .. import channels as ch
 from ..agents.simple import ExpertPolicy
+from ..car_io import sim_world
 from ..config import L2DSettings
 from ..episode_state import State
 from ..parts.episode import EndReason, EpisodeManager
 from ..parts.pilot import PilotPart
 from ..safe_stop import new_safe_vehicle
 from ..tasks import get_task
-from ..vehicle import add_car_step, sim_world
+from ..vehicle import add_car_step
 from .devices import SimTruth
 from .report import plot_trajectories, write_clip
 from .world import SimWorld
