@@ -18,7 +18,7 @@ Data dir layout::
 
     <data>/episodes/<tub>/        every accepted episode, as the car recorded it
     <data>/quarantine/<tub>/      kept out of training, with quarantine-reason.txt: its training
-                                  made NaN/inf, or an older trainer stored it unchecked
+                                  made NaN/inf, or it fails the content checks on resume
     <data>/checkpoint/            the learner's checkpoint + state.json (replay index, counters)
     <data>/runs/<agent>-<time>/   TensorBoard logs
 """
@@ -218,10 +218,10 @@ class TrainerCore:
 
     def _resume(self) -> None:
         """Load the checkpoint and re-add its episodes (into a fresh :meth:`_new_learner`).
-        A data dir an older trainer left unusable still starts: a checkpoint whose policy
-        holds NaN or inf gives way to an untrained learner (the episodes kept), and a stored
-        episode that fails the content checks is quarantined; either is checkpointed at once,
-        so the warning comes once."""
+        A data dir left unusable (a crash mid-write, a hand-copied folder, checks that grew
+        stricter) still starts: a checkpoint whose policy holds NaN or inf gives way to an
+        untrained learner (the episodes kept), and a stored episode that fails the content
+        checks is quarantined; either is checkpointed at once, so the warning comes once."""
         state = self._read_state()
         if state is None:
             return
@@ -263,7 +263,8 @@ class TrainerCore:
 
     def _readd(self, episode_id: str, tub_name: str) -> bool:
         """Put a stored episode back in the replay; False when it fails the content checks
-        (stored by an older trainer) and went to quarantine instead."""
+        (a tub changed on disk, or checks stricter than when it was stored) and went to
+        quarantine instead."""
         tub = self.episodes_dir / tub_name
         try:
             self._add(episode_id, tub)

@@ -25,14 +25,14 @@ from .networks import Sizes
 
 _PRESETS: dict[str, dict] = {
     "paper": {},
-    # fast: 3e-4 is the SAC paper's (Haarnoja et al. 2018) and SB3's lr; tau 0.01 is SAC-AE's
-    # critic rate; the first episode is random anyway (no weights yet), a second random one
-    # costs ~60 driving steps. Measured in the sim, Track 1, Task 1: driving steps before the
-    # first 1000-return episode (runner = the MQTT loop, env = the same MDP through L2DEnv):
+    # fast: fewer driving steps in the sim. 3e-4 is the SAC paper's (Haarnoja et al. 2018)
+    # and SB3's lr; tau 0.01 and the starting temperature 0.1 are SAC-AE's; the first
+    # episode is random anyway (no weights yet), a second random one costs ~60 driving steps.
+    # Driving steps before the first 1000-return episode (sim, Track 1, Task 1; runner = the
+    # MQTT loop, env = the same MDP through L2DEnv):
     #   paper: runner seed 0: 387; env seeds 1-4: 2239, 363, 488, 298       (median 387)
     #   fast:  runner seed 0: 1379; env seeds 0-4: 342, 58, 765, 172, 208    (median 275)
     # a small sample with a wide spread: a hint, not a proven win.
-    # (measured with init_alpha 0.1, which this preset keeps)
     "fast": {"lr": 3e-4, "alpha_lr": 3e-4, "tau": 0.01, "encoder_tau": 0.01,
              "random_episodes": 1, "init_alpha": 0.1},
 }
