@@ -435,7 +435,7 @@ def _trust_from_disk(pilot: PilotPart, path: Path, agent: str,
     the trainer's fail: after a restart, the retained ones it dropped come again."""
     if not path.is_file():
         return
-    from .agents.trust import WeightsId, sha256_of
+    from .agents.trust import WeightsId
     from .parts.pilot import Held
     from .protocol.framing import ProtocolError
     from .protocol.weights import unpack_weights
@@ -448,7 +448,7 @@ def _trust_from_disk(pilot: PilotPart, path: Path, agent: str,
     except ProtocolError as e:  # another preset's, or damaged: nothing to go back to
         logger.warning("not going back to %s should new weights fail: %s", path, e.reason)
         return
-    wid = WeightsId(header.run_id, header.policy_version, sha256_of(message))
+    wid = WeightsId.of(header, message)
     if pilot.dropped.why(wid) is None:
         pilot.trust(Held(tensors, wid, message))
 
