@@ -69,3 +69,4 @@ USER_STOP = "l2d/user_stop"
 LINK_CONNECTED = "link/connected"
 LINK_WEIGHTS_VERSION = "link/weights_version"
 LINK_PENDING = "link/pending_episodes"
+LINK_STATUS = "link/status"  #: a parts.link.LinkStatus, for the parts that wait on the trainer

@@ -39,6 +39,7 @@ from .tasks import Task, get_task
 if TYPE_CHECKING:
     from .parts.disengagement import DisengagementDetector
     from .parts.link import CarLink
+    from .parts.link_gate import LinkGate
     from .parts.speed_controller import PDSpeedController
     from .sim.world import SimWorld
 
@@ -76,8 +77,8 @@ class _Built:
     pilot: PilotPart
     parts: list = field(default_factory=list)
     world: Any = None
-    link: Any = None
-    gate: Any = None  #: the _LinkGate, whose ``gave_up`` says why it stopped the car
+    link: CarLink | None = None
+    gate: LinkGate | None = None  #: whose ``gave_up`` says why it stopped the car
 
 
 def drive(cfg: Any, model: str | None = None, sim: bool | None = None, track: str | None = None,
@@ -133,23 +134,24 @@ def _assemble(s: L2DSettings, cfg: Any, episodes: int | None, car_path: Path, qu
                       initial=initial)
     veh = new_safe_vehicle()
     # first: a link the settings rule out fails before any hardware has started
-    link = _add_link(veh, s, agent, policy, pilot, car_path, started, quiet)
+    linked = _add_link(veh, s, agent, policy, pilot, car_path, started, quiet)
     recorder = EpisodeRecorder(
         s.data_path(car_path),
         metadata={"car_id": s.L2D_CAR_ID, "task": task.name, "model": agent,
                   "world": f"sim {world.track.name}" if world else "real"})
     step = add_car_step(veh, s, cfg, pilot, task, world=world, recorder=recorder,
-                        episodes=episodes, ready_check=link.ready if link else None,
+                        episodes=episodes, ready_check=linked[1].ready if linked else None,
                         quiet=quiet, started=started)
-    _report_episodes(step.manager, recorder, veh, quiet, link, pilot)
+    _report_episodes(step.manager, recorder, veh, quiet, linked, pilot)
     if s.SIM and not s.SIM_REALTIME:
         veh.add(_IdleWhileWaiting(), inputs=[ch.EPISODE_STATE])
-    if stop_event is not None:
-        veh.add(StopOnEvent(stop_event, veh))
-    if link is None:  # offline: nothing else to drive, so the car stops with the line
+    for stop in (stop_event, linked[1].stop if linked else None):
+        if stop is not None:  # last: the loop under way ends whole
+            veh.add(StopOnEvent(stop, veh))
+    if linked is None:  # offline: nothing else to drive, so the car stops with the line
         pilot.on_unusable = _Stopper()
-    return _Built(veh, step.manager, recorder, pilot, started, world,
-                  link.link if link else None, link)
+    link, gate = linked or (None, None)
+    return _Built(veh, step.manager, recorder, pilot, started, world, link, gate)
 
 
 class _Stopper:
@@ -250,143 +252,8 @@ class _IdleWhileWaiting:
             time.sleep(0.02)
 
 
-class _LinkGate:
-    """When may the next episode start? Only with weights from the trainer, and then
-    (alternating) only with weights other than the last episode drove with, by (run id,
-    version): an identity test (:meth:`_not_last_driven`), the link having ordered them
-    already (``agents.trust.is_newer``). With TRAIN_WHILE_DRIVING:
-    with the weights at hand (the newest, swapped in at the episode start) while at most
-    ``drive_ahead`` of this car's episodes await training (unacked: the trainer acks an
-    episode once its updates are trained). A car that outran its trainer further would
-    collect data with an ever staler policy, fewer updates per driving step than either
-    loop's schedule.
-
-    A car never waits without a word: a line after 3 s and then every 10 s saying what it
-    waits for, whether the broker answers at all (paho keeps reconnecting, with backoff) and
-    how long until it gives up; after ``wait_s`` (at once when the broker refused the car's
-    login: the same credentials cannot get an answer) it stops the loop (``vehicle.on``) with
-    ``gave_up``, the one line ``_run`` raises."""
-
-    FIRST_WORD_S, EVERY_S = 3.0, 10.0
-
-    def __init__(self, link: CarLink, pilot: PilotPart, train_while_driving: bool, quiet: bool,
-                 vehicle: Any, wait_s: float, drive_ahead: int = 1) -> None:
-        self.link = link
-        self.pilot = pilot
-        self.train_while_driving = train_while_driving
-        self.drive_ahead = drive_ahead
-        self.quiet = quiet
-        self.vehicle = vehicle
-        self.wait_s = wait_s
-        self.driven: tuple[str, int] | None = None  #: (run id, version) of the last episode
-        self.gave_up: str | None = None
-        self.last_episode: str | None = None  #: id of the episode last handed to the link
-        self._told_rejected = False
-        self._waiting_since: float | None = None
-        self._told = 0.0
-
-    def ready(self) -> bool:
-        if self.link.refused:
-            self.gave_up, self.vehicle.on = self.link.refused, False
-            return False
-        if self.train_while_driving:  # new weights alone say nothing: a --continuous
-            # trainer publishes them every few seconds, its updates owed or not
-            go = self.link.pending <= self.drive_ahead
-        else:
-            go = self._not_last_driven()
-        ok = self._has_weights() and (go or self._last_rejected())
-        self._tell_while_waiting(ok)
-        return ok
-
-    def _not_last_driven(self) -> bool:
-        """The next episode would drive weights other than the last one drove with. Identity,
-        not ``is_newer``: the link passes on only newer weights already, and the trusted
-        weights the pilot goes back to after dropping the ones an episode began with are
-        older, yet must drive the next episode without waiting on the trainer."""
-        return self.pilot.newest_weights_id != self.driven
-
-    def _has_weights(self) -> bool:
-        """Weights from the trainer fit to drive; or, when the only ones it has sent were
-        dropped ones (its retained message after a restart), the car's trusted ones."""
-        if not self.pilot.can_drive:
-            return False
-        if self.link.weights_version >= 0:
-            return True
-        return bool(self.link.dropped_refused) and self.driven is None and \
-            self.pilot.back_to_trusted()
-
-    def _last_rejected(self) -> bool:
-        """The trainer refused the last episode (a check failed, or training on it diverged
-        and was rolled back): no new weights will come for it, so drive on with these."""
-        reason = self.link.rejected_episodes.get(self.last_episode) if self.last_episode \
-            else None
-        if reason is not None and not self._told_rejected:
-            self._told_rejected = True
-            if not self.quiet:
-                print(f"the trainer rejected the last episode ({reason}): the next one drives "
-                      "with the weights at hand", flush=True)
-        return reason is not None
-
-    def _tell_while_waiting(self, ok: bool) -> None:
-        now = time.monotonic()
-        if ok:
-            self._waiting_since = None
-            return
-        if self._waiting_since is None:
-            self._waiting_since = now
-            self._told = now - self.EVERY_S + self.FIRST_WORD_S
-        waited = now - self._waiting_since
-        if waited > self.wait_s:
-            self._give_up()
-        elif not self.quiet and now - self._told > self.EVERY_S:
-            self._told = now
-            print(self._waiting_line(waited), flush=True)
-
-    def _waiting_line(self, waited: float) -> str:
-        left = f"the car stops in {self.wait_s - waited:.0f} s (L2D_WEIGHTS_WAIT_S)"
-        if self.link.connected.is_set():
-            return f"waiting {waited:.0f} s for {self._awaited()}; {left}"
-        where = f"{self.link.url.host}:{self.link.url.port}"
-        return (f"broker {where} unreachable ({self.link.probe()}), {waited:.0f} s so far: "
-                f"retrying; {left} unless it answers")
-
-    def _awaited(self) -> str:
-        """What the car waits for, and whether it can hear the trainer at all."""
-        what = "the first weights"
-        if not self.pilot.can_drive:
-            what = f"new weights ({self.pilot.last_drop}: dropped, and none trusted to go back to)"
-        elif self.train_while_driving and self.driven is not None:
-            what = (f"the trainer to catch up ({self.link.pending} episodes await training, "
-                    f"L2D_DRIVE_AHEAD = {self.drive_ahead})")
-        elif self.driven is not None:
-            run, version = self.driven
-            what = f"weights newer than v{version}" + (f" of run {run}" if run else "")
-        where = f"{self.link.url.host}:{self.link.url.port}"
-        state = "connected" if self.link.connected.is_set() else "NOT connected"
-        says = self.link.trainer_says
-        return f"{what} from the trainer ({state} to {where})" + (
-            f"; it is {says}" if says else "")
-
-    def _give_up(self) -> None:
-        if self.link.connected.is_set():
-            check = (f"is donkey-l2d-trainer running on that broker for car "
-                     f"{self.link.car_id!r} and agent {self.link.agent!r}?")
-        else:
-            check = "is the broker up, and L2D_BROKER_URL right?"
-        refused = self.link.rejected_weights
-        self.gave_up = (f"waited {self.wait_s:g} s for {self._awaited()}: {check}"
-                        + (f" ({refused} weights message(s) refused: see the log above)"
-                           if refused else "")
-                        + "; L2D_WEIGHTS_WAIT_S sets how long to wait")
-        self.vehicle.on = False
-
-    def episode_done(self, path: Path) -> None:
-        self.driven = self.pilot.episode_weights_id
-        self.last_episode, self._told_rejected = self.link.submit(path, self.driven[1]), False
-
-
 def _add_link(veh: Any, s: L2DSettings, agent: str, policy: Policy, pilot: PilotPart,
-              car_path: Path, started: list, quiet: bool) -> _LinkGate | None:
+              car_path: Path, started: list, quiet: bool) -> tuple[CarLink, LinkGate] | None:
     if not s.L2D_BROKER_URL:
         return None
     from .agents import get_agent
@@ -395,6 +262,7 @@ def _add_link(veh: Any, s: L2DSettings, agent: str, policy: Policy, pilot: Pilot
         raise ConfigError(f"model {agent!r} does not learn, so it needs no trainer: "
                           "drop --broker / L2D_BROKER_URL, or drive a trainable model")
     from .parts.link import CarLink, latest_weights_path
+    from .parts.link_gate import LinkGate, LinkInfo
 
     password = None
     if s.L2D_BROKER_PASSWORD_FILE:
@@ -423,10 +291,14 @@ def _add_link(veh: Any, s: L2DSettings, agent: str, policy: Policy, pilot: Pilot
     _trust_from_disk(pilot, latest_weights_path(models, agent), agent, context)
     started.append(link)
     veh.add_last(link, inputs=[ch.EPISODE_STATE],
-                 outputs=[ch.LINK_CONNECTED, ch.LINK_WEIGHTS_VERSION, ch.LINK_PENDING],
+                 outputs=[ch.LINK_CONNECTED, ch.LINK_WEIGHTS_VERSION, ch.LINK_PENDING,
+                          ch.LINK_STATUS],
                  threaded=True)  # shut down last: its flush may take seconds
-    return _LinkGate(link, pilot, s.TRAIN_WHILE_DRIVING, quiet, veh, s.L2D_WEIGHTS_WAIT_S,
-                     s.L2D_DRIVE_AHEAD)
+    info = LinkInfo(link.url.host, link.url.port, s.L2D_CAR_ID, agent, link.probe)
+    gate = LinkGate(info, pilot, s.TRAIN_WHILE_DRIVING, quiet, threading.Event(),
+                    s.L2D_WEIGHTS_WAIT_S, s.L2D_DRIVE_AHEAD)
+    veh.add(gate, inputs=[ch.LINK_STATUS])  # after the link, before the episode manager
+    return link, gate
 
 
 def _trust_from_disk(pilot: PilotPart, path: Path, agent: str,
@@ -454,11 +326,12 @@ def _trust_from_disk(pilot: PilotPart, path: Path, agent: str,
 
 
 def _report_episodes(manager: EpisodeManager, recorder: EpisodeRecorder, veh: Any, quiet: bool,
-                     link: _LinkGate | None, pilot: PilotPart) -> None:
+                     linked: tuple[CarLink, LinkGate] | None, pilot: PilotPart) -> None:
     """Print one line per episode, hand it to the link, and stop after the last one."""
     def on_episode(path: Path) -> None:
-        if link is not None:
-            link.episode_done(path)
+        if linked is not None:
+            link, gate = linked
+            gate.episode_done(link.submit(path, pilot.episode_weights_id[1]))
         summary = manager.history[-1]
         if not quiet:
             how = summary["end_reason"].replace("_", " ")

@@ -19,7 +19,8 @@ import pytest
 from donkey_l2d.agents import PolicyContext, make_learner, make_policy
 from donkey_l2d.agents.canary import WeightsCanaryError, check_weights
 from donkey_l2d.agents.trust import WeightsId, is_newer
-from donkey_l2d.parts.link import ACKED, REJECTED, CarLink
+from donkey_l2d.parts.link import ACKED, REJECTED, CarLink, LinkStatus
+from donkey_l2d.parts.link_gate import LinkGate, LinkInfo
 from donkey_l2d.parts.pilot import PilotPart
 from donkey_l2d.protocol.episode_archive import read_episode_header
 from donkey_l2d.protocol.framing import ProtocolError
@@ -28,7 +29,7 @@ from donkey_l2d.protocol.weights import pack_weights, read_weights_header, unpac
 from donkey_l2d.tasks import get_task
 from donkey_l2d.trainer.core import TrainerCore
 from donkey_l2d.tubs import episode_id_of, model_of
-from donkey_l2d.vehicle import VehicleError, _LinkGate, drive, main_drive
+from donkey_l2d.vehicle import VehicleError, drive, main_drive
 
 STEER = get_task("steer")
 CONTEXT = PolicyContext(task=STEER)
@@ -167,22 +168,14 @@ def test_the_car_takes_a_new_run_at_any_version_and_orders_versions_within_a_run
     assert (link.weights_run, link.weights_version) == ("C", 0)
 
 
-class _Link:
-    """What _LinkGate reads of a CarLink."""
-
-    def __init__(self) -> None:
-        self.weights_version, self.rejected_weights, self.dropped_refused = -1, 0, 0
-        self.connected = threading.Event()
-        self.url = SimpleNamespace(host="trainer.local", port=1883)
-        self.car_id, self.agent = "car1", "example"
-        self.submitted: list[int] = []
-        self.rejected_episodes: dict[str, str] = {}
-        self.refused: str | None = None
-        self.trainer_says: str | None = None
-
-    def submit(self, tub, version) -> str:
-        self.submitted.append(version)
-        return episode_id_of(tub)
+def _gate(train_while_driving=False, drive_ahead=1):
+    """A link gate and its pilot, told about the link only through ``gate.run(status)``, as
+    the car's loop tells it."""
+    pilot = PilotPart(make_policy("example", CONTEXT), STEER)
+    info = LinkInfo("trainer.local", 1883, "car1", "example", lambda: "Connection refused")
+    gate = LinkGate(info, pilot, train_while_driving, True, threading.Event(), wait_s=600,
+                    drive_ahead=drive_ahead)
+    return gate, pilot
 
 
 def _tub(path: Path, episode_id: str) -> Path:
@@ -196,19 +189,18 @@ def _tub(path: Path, episode_id: str) -> Path:
 def _driven(tmp_path, version=5, run="A"):
     """A gate whose car just drove an episode with (run, version) and handed it over."""
     weights = {"W": np.zeros((2, 102), np.float32), "log_std": np.zeros(2, np.float32)}
-    link, pilot = _Link(), PilotPart(make_policy("example", CONTEXT), STEER)
-    gate = _LinkGate(link, pilot, False, True, SimpleNamespace(on=True), wait_s=600)
+    gate, pilot = _gate()
     pilot.offer_weights(weights, version, run)
-    link.weights_version = version
+    gate.run(LinkStatus(connected=True, weights_version=version))
     assert gate.ready()
     pilot.run(FRAME, 0.5, True)
-    gate.episode_done(_tub(tmp_path / "tub", "ab" * 16))
-    return gate, link, pilot, weights
+    gate.episode_done(episode_id_of(_tub(tmp_path / "tub", "ab" * 16)))
+    return gate, pilot, weights
 
 
 def test_the_gate_takes_a_new_run_after_a_higher_version_of_the_old_one(tmp_path):
-    gate, link, pilot, weights = _driven(tmp_path)
-    assert link.submitted == [5] and not gate.ready()  # A v5 driven: wait for newer
+    gate, pilot, weights = _driven(tmp_path)
+    assert gate.driven == ("A", 5) and not gate.ready()  # A v5 driven: wait for newer
     pilot.offer_weights(weights, 1, "B")  # a trainer restarted on a new data dir
     assert gate.ready()
 
@@ -216,12 +208,21 @@ def test_the_gate_takes_a_new_run_after_a_higher_version_of_the_old_one(tmp_path
 def test_a_rejected_episode_does_not_leave_the_car_waiting(tmp_path):
     """A trainer that refuses an episode (a content check, a rolled-back update) sends no
     weights for it: the car drives the next one with what it has."""
-    gate, link, _, _ = _driven(tmp_path)
+    gate, _, _ = _driven(tmp_path)
     assert not gate.ready()
-    link.rejected_episodes["cd" * 16] = "another car's episode"
+    rejected = {"cd" * 16: "another car's episode"}
+    gate.run(LinkStatus(connected=True, weights_version=5, rejected=rejected))
     assert not gate.ready()
-    link.rejected_episodes["ab" * 16] = "training diverged: loss is nan"
+    rejected["ab" * 16] = "training diverged: loss is nan"
+    gate.run(LinkStatus(connected=True, weights_version=5, rejected=rejected))
     assert gate.ready()
+
+
+def test_a_refused_login_stops_the_loop_with_the_links_line():
+    gate, _ = _gate()
+    gate.run(LinkStatus(refused="the broker at trainer.local:1883 refused the login"))
+    assert not gate.ready() and gate.stop.is_set()
+    assert gate.gave_up == "the broker at trainer.local:1883 refused the login"
 
 
 # --- the car never waits forever --------------------------------------------------------------
@@ -296,24 +297,21 @@ def test_train_while_driving_drives_at_most_drive_ahead_episodes_before_the_trai
     """With TRAIN_WHILE_DRIVING the car drives on with the weights at hand, but only while
     at most L2D_DRIVE_AHEAD of its episodes await training (unacked)."""
     weights = {"W": np.zeros((2, 102), np.float32), "log_std": np.zeros(2, np.float32)}
-    link, pilot = _Link(), PilotPart(make_policy("example", CONTEXT), STEER)
-    link.pending = 0
-    gate = _LinkGate(link, pilot, True, True, SimpleNamespace(on=True), wait_s=600,
-                     drive_ahead=1)
+    gate, pilot = _gate(train_while_driving=True, drive_ahead=1)
     assert not gate.ready()  # no weights at all yet
     pilot.offer_weights(weights, 5, "A")
-    link.weights_version = 5
+    gate.run(LinkStatus(connected=True, weights_version=5))
     assert gate.ready()
     pilot.run(FRAME, 0.5, True)  # the episode drives v5
-    gate.episode_done(_tub(tmp_path / "tub", "ab" * 16))
-    link.pending = 1  # the episode just driven awaits training: drive the next one
-    assert gate.ready()
-    link.pending = 2  # two untrained: wait for the trainer
-    assert not gate.ready()
+    gate.episode_done(episode_id_of(_tub(tmp_path / "tub", "ab" * 16)))
+    gate.run(LinkStatus(connected=True, weights_version=5, pending=1))
+    assert gate.ready()  # the episode just driven awaits training: drive the next one
+    gate.run(LinkStatus(connected=True, weights_version=5, pending=2))
+    assert not gate.ready()  # two untrained: wait for the trainer
     # a --continuous trainer publishes weights every few seconds: new ones are no reason
     pilot.offer_weights(weights, 6, "A")
-    link.weights_version = 6
+    gate.run(LinkStatus(connected=True, weights_version=6, pending=2))
     assert not gate.ready()
     assert "the trainer to catch up (2 episodes await training" in gate._awaited()
-    link.pending = 1
+    gate.run(LinkStatus(connected=True, weights_version=6, pending=1))
     assert gate.ready()

@@ -14,8 +14,10 @@ import logging
 import socket
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
 from pathlib import Path
+from types import MappingProxyType
 from typing import Any
 
 import paho.mqtt.client as mqtt
@@ -47,6 +49,25 @@ REJECTED = ".l2d_rejected"
 def latest_weights_path(models_dir: Path, agent: str) -> Path:
     """The car's last trusted weights of ``agent``."""
     return Path(models_dir) / f"{agent}-latest.l2dw"
+
+
+@dataclass(frozen=True)
+class LinkStatus:
+    """What the link says on ``link/status`` each loop, for the parts that wait on the
+    trainer (:class:`~donkey_l2d.parts.link_gate.LinkGate`): whether the broker is
+    connected, the version of the weights held (-1: none yet), episodes awaiting the
+    trainer's ack, the broker's refusal of the car's login (one line, None otherwise), the
+    trainer's reasons for episodes it rejected (by episode id), weights messages refused
+    for being dropped ones or invalid, and what the trainer last said it does."""
+
+    connected: bool = False
+    weights_version: int = -1
+    pending: int = 0
+    refused: str | None = None
+    rejected: Mapping[str, str] = field(default_factory=dict)
+    dropped_refused: int = 0
+    rejected_weights: int = 0
+    trainer_says: str | None = None
 
 
 class CarLink:
@@ -95,6 +116,7 @@ class CarLink:
         self.rejected_weights = 0
         self._trainer_said: tuple[str, float] | None = None  #: (detail, when), paho's thread
         self.rejected_episodes: dict[str, str] = {}  #: episode id -> the trainer's reason
+        self._rejected = MappingProxyType(self.rejected_episodes)  #: read-only, for the gate
         self._lock = threading.Lock()
         self._pending: dict[str, tuple[Path, int]] = {}  #: episode id -> (tub, policy version)
         self._sent_at: dict[str, float] = {}
@@ -320,11 +342,15 @@ class CarLink:
         """donkeycar's thread hook: the work happens in paho's and the sender's threads."""
         self._stop.wait()
 
-    def run_threaded(self, episode_state: str | None = None) -> tuple[bool, int, int]:
+    def run_threaded(self, episode_state: str | None = None
+                     ) -> tuple[bool, int, int, LinkStatus]:
         self._tell_state(episode_state)
-        return self.connected.is_set(), self.weights_version, self.pending
+        status = LinkStatus(self.connected.is_set(), self.weights_version, self.pending,
+                            self.refused, self._rejected, self.dropped_refused,
+                            self.rejected_weights, self.trainer_says)
+        return status.connected, status.weights_version, status.pending, status
 
-    def run(self, episode_state: str | None = None) -> tuple[bool, int, int]:
+    def run(self, episode_state: str | None = None) -> tuple[bool, int, int, LinkStatus]:
         return self.run_threaded(episode_state)
 
     def _tell_state(self, state: str | None) -> None:
