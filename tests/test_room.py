@@ -128,10 +128,12 @@ def test_unknown_look_is_one_clear_error():
         SimConfig(look="marble")
 
 
-def test_a_pinhole_camera_for_the_room_look_is_one_clear_error():
+def test_a_camera_of_the_other_look_is_one_clear_error():
     from donkey_l2d.sim.camera import CameraModel
 
     with pytest.raises(ValueError, match="room look's camera is a FisheyeLens"):
         SimWorld(SimConfig(look="room"), camera=CameraModel())
+    with pytest.raises(ValueError, match="clean look's camera is a CameraModel"):
+        SimWorld(SimConfig(look="clean"), camera=FisheyeLens())
     lens = FisheyeLens(tilt_deg=20.0)
     assert SimWorld(SimConfig(look="room"), camera=lens).renderer.model is lens

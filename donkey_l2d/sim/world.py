@@ -244,7 +244,9 @@ def _renderer(config: SimConfig, track: Track,
         return RoomRenderer(track, camera, seed=config.seed,
                             lighting_variation=config.lighting_variation,
                             noise=config.sensor_noise, effects=config.room_effects)
-    # the ignore: the clean look does not reject a FisheyeLens (it is passed on as it comes)
-    return CameraRenderer(track, camera or CameraModel(), seed=config.seed,  # type: ignore[arg-type]
+    if isinstance(camera, FisheyeLens):
+        raise ValueError("the clean look's camera is a CameraModel (a pinhole; a FisheyeLens "
+                         "is the room look's)")
+    return CameraRenderer(track, camera or CameraModel(), seed=config.seed,
                           lighting_variation=config.lighting_variation,
                           noise=config.sensor_noise)
