@@ -106,3 +106,16 @@ def test_control_period_figures():
     p = control_period([50.0] * 98 + [80.0, 200.0])
     assert (p["steps"], p["p50_ms"], p["max_ms"], p["late_share"]) == (100, 50.0, 200.0, 0.02)
     assert 80 <= p["p99_ms"] <= 200
+
+
+def test_a_run_that_missed_counts_as_the_slowest_in_the_modes_median():
+    from donkey_l2d.bench.modes import _medians
+
+    def row(steps):
+        return {"car_idle_share": 0.1, "steps_to_first_full": steps,
+                "wall_to_first_full_s": None if steps is None else steps / 20}
+
+    got = _medians([row(300), row(None), row(500)])
+    assert got["steps_to_first_full"] == 500 and got["wall_to_first_full_s"] == 25.0
+    assert got["reached_full"] == 2 and got["car_idle_share"] == 0.1
+    assert _medians([row(300), row(None), row(None)])["steps_to_first_full"] is None

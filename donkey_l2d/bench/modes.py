@@ -9,6 +9,7 @@ weights, over the wall clock); per mode, their medians over the seeds.
 
 from __future__ import annotations
 
+import math
 import statistics
 from collections.abc import Callable
 from dataclasses import replace
@@ -52,7 +53,13 @@ def compare_modes(cfg: LoopConfig, modes: list[str], seeds: int, out: Path,
 
 
 def _medians(rows: list[dict]) -> dict:
+    """A run that never reached a full episode counts as slower than every run that did
+    (its steps and wall clock are censored, not unknown): the median stays defined while
+    fewer than half the seeds miss, and is None once the middle run is one that missed."""
     def med(key: str) -> float | None:
-        values = [r[key] for r in rows if r[key] is not None]
-        return round(statistics.median(values), 3) if len(values) == len(rows) else None
-    return {k: med(k) for k in ("car_idle_share", "wall_to_first_full_s", "steps_to_first_full")}
+        m = statistics.median([math.inf if r[key] is None else r[key] for r in rows])
+        return None if math.isinf(m) else round(m, 3)
+    out: dict = {k: med(k) for k in ("car_idle_share", "wall_to_first_full_s",
+                                     "steps_to_first_full")}
+    out["reached_full"] = sum(r["steps_to_first_full"] is not None for r in rows)
+    return out
