@@ -12,6 +12,7 @@ parser imports nothing heavy: each ``run_...`` imports what its command needs.
 - ``detector.py``: ``calibrate-detector``
 - ``hardware.py``: ``check-hardware``, ``step-test``
 - ``movie.py``: ``movie``
+- ``twin.py``: ``twin import-l2d``, ``twin fit``
 - ``common.py``: the options and the printing several commands share
 
 ``train-imitation`` and ``broker-config`` register themselves the same way, from
@@ -29,7 +30,7 @@ from typing import TYPE_CHECKING
 from .. import broker_config
 from ..agents.imitation import cli as imitation_cli
 from ..sim.tracks import TrackError
-from . import bench, car, demo, detector, hardware, movie
+from . import bench, car, demo, detector, hardware, movie, twin
 
 if TYPE_CHECKING:
     from .common import Subparsers
@@ -43,7 +44,7 @@ DESCRIPTION = ("donkey-l2d: learning to drive (L2D) on donkeycar cars: the demo,
 # in the order ``donkey-l2d --help`` lists the commands
 _COMMANDS: tuple[Callable[[Subparsers], object], ...] = (
     demo.add_parser, bench.add_parser, car.add_parser, detector.add_parser, hardware.add_parser,
-    movie.add_parser, imitation_cli.add_parser, broker_config.add_parser)
+    movie.add_parser, twin.add_parser, imitation_cli.add_parser, broker_config.add_parser)
 
 
 def _parser() -> argparse.ArgumentParser:
