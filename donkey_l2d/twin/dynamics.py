@@ -166,10 +166,19 @@ def fit_steering(drives: list[Drive]) -> dict[str, Any]:
 
 
 # --- speed ------------------------------------------------------------------------------------
-def _speed_windows(drives: list[Drive]) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """(throttle, dt, measured speed, valid) of each drive that starts at rest, (E, T)."""
-    rows = [d for d in drives if len(d) > 20 and np.isfinite(d.speed[0])
+def _speed_drives(drives: list[Drive]) -> tuple[list[Drive], bool]:
+    """The drives that start at rest with throttle logged, open-loop ones (no set-point: the
+    step test, driving by hand) only where there are any, and whether they are open-loop.
+    Why: under the PD the throttle answers the speed's own noise and holds one value, so
+    gain and deadband trade off along a ridge and the fit is biased; throttle steps are not."""
+    rest = [d for d in drives if len(d) > 20 and np.isfinite(d.speed[0])
             and d.speed[0] < AT_REST_MPS and np.isfinite(d.throttle[:20]).all()]
+    open_loop = [d for d in rest if np.isnan(d.setpoint).all()]
+    return (open_loop, True) if open_loop else (rest, False)
+
+
+def _speed_windows(rows: list[Drive]) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(throttle, dt, measured speed, valid) of each drive's first records, (E, T)."""
     shape = (len(rows), SPEED_WINDOW)
     th, dt, v = np.zeros(shape), np.full(shape, 0.05), np.zeros(shape)
     valid = np.zeros(shape, bool)
@@ -183,26 +192,28 @@ def _speed_windows(drives: list[Drive]) -> tuple[np.ndarray, np.ndarray, np.ndar
 
 def _simulate(params: np.ndarray, data: tuple[np.ndarray, ...]) -> np.ndarray:
     """Squared speed error summed over the valid steps, per parameter row, of the
-    first-order model for P rows (gain, deadband, lag), each drive started from its first
-    measured speed: the exact step of the linear ODE, floored at 0."""
+    first-order model for P rows (steady gain = gain x lag, deadband, lag), each drive
+    started from its first measured speed: the exact step of the linear ODE, floored at 0."""
     th, dt, meas, valid = data
-    gain, dead, lag = (params[:, i, None] for i in range(3))
+    steady, dead, lag = (params[:, i, None] for i in range(3))
     v = np.broadcast_to(meas[:, 0], (len(params), len(meas))).copy()
     loss = np.zeros(len(params))
     for t in range(th.shape[1]):
         loss += (((v - meas[None, :, t]) ** 2) * valid[None, :, t]).sum(axis=1)
-        drive = gain * (th[None, :, t] - dead)
-        stuck = (v <= 1e-6) & (drive <= 0.0)
+        target = steady * (th[None, :, t] - dead)  # the speed this throttle holds
+        stuck = (v <= 1e-6) & (target <= 0.0)
         decay = np.exp(-dt[None, :, t] / lag)
-        v = np.where(stuck, 0.0, np.maximum(0.0, drive * lag + (v - drive * lag) * decay))
+        v = np.where(stuck, 0.0, np.maximum(0.0, target + (v - target) * decay))
     return loss
 
 
 def _speed_params(data: tuple[np.ndarray, ...], start: np.ndarray | None) -> np.ndarray:
-    """(gain, deadband, lag) by a coarse grid, then a 3x3x3 neighbourhood search whose step
-    halves when no neighbour is better (gain and lag on a log scale)."""
+    """(steady gain, deadband, lag) by a coarse grid, then a 3x3x3 neighbourhood search whose
+    step halves when no neighbour is better (gains and lag on a log scale). The steady gain
+    (m/s per unit throttle) rather than the gain is searched: the data pin it, and the two
+    trade off along a ridge the axis-aligned search could not follow."""
     if start is None:
-        grid = np.array([(g, d, lag) for g in np.geomspace(5, 500, 10)
+        grid = np.array([(g, d, lag) for g in np.geomspace(0.5, 100, 10)
                          for d in np.linspace(0.0, 0.4, 17) for lag in np.geomspace(0.05, 5, 8)])
         best, step = grid[np.argmin(_simulate(grid, data))], np.array([0.25, 0.0125, 0.33])
     else:
@@ -221,26 +232,34 @@ def _speed_params(data: tuple[np.ndarray, ...], start: np.ndarray | None) -> np.
 
 def fit_speed(drives: list[Drive]) -> dict[str, Any] | None:
     """The speed response, or None when no drive starts at rest with throttle logged."""
-    data = _speed_windows(drives)
-    if len(data[0]) == 0:
+    rows, open_loop = _speed_drives(drives)
+    if not rows:
         return None
+    data = _speed_windows(rows)
     best = _speed_params(data, None)
+    best[0] /= best[2]  # gain = steady gain / lag
     e = len(data[0])
     groups = np.array_split(np.arange(e), min(JACKKNIFE_GROUPS, e)) if e >= 2 else []
-    jack = [_speed_params(tuple(a[~np.isin(np.arange(e), g)] for a in data), best)
+    start = best * [best[2], 1.0, 1.0]
+    jack = [_speed_params(tuple(a[~np.isin(np.arange(e), g)] for a in data), start)
             for g in groups]
+    for j in jack:
+        j[0] /= j[2]
     names = ("gain", "deadband", "lag_s")
     se = {n: None if not jack else _round(_jackknife([dict(zip(names, j)) for j in jack], n))
           for n in names}
-    loss = _simulate(best[None], data)
+    loss = _simulate(start[None], data)
     rms = math.sqrt(float(loss[0]) / max(1, int(data[3].sum())))
     return {"formula": "dv/dt = gain*(throttle - deadband) - v/lag (v >= 0; a car at rest "
                        "stays there while throttle <= deadband)",
             **{n: {"value": _round(x), "se": se[n]} for n, x in zip(names, best)},
             "rms_speed_error_mps": _round(rms), "n_drives": e,
             "n_steps": int(data[3].sum()),
-            "data": f"the first {SPEED_WINDOW} records of each drive that starts at rest: "
-                    "logged throttle vs measured speed"}
+            "open_loop": open_loop,
+            "data": f"the first {SPEED_WINDOW} records of each "
+                    + ("open-loop drive (no set-point) " if open_loop else
+                       "PD drive (no open-loop one: gain and deadband trade off, see "
+                       "open_loop) ") + "that starts at rest: logged throttle vs measured speed"}
 
 
 def _round(x: float) -> float:

@@ -53,13 +53,13 @@ def _track_entry(name: str, line: Centerline, drives: list[Drive], laps_info: di
                  width: float) -> tuple[dict[str, Any], list[str]]:
     res = residuals(line)
     check, warning = width_check(width, res["lateral_spread_m"])
-    pose = start_pose(drives, line.points)
+    pose = start_pose(drives, line.points)  # the drives that gave laps (fit_twin)
     Track(name, line.points, Pose(0.0, 0.0, pose["heading_rad"]), width)  # drivable, or raise
     se = line.jackknife_m
     entry = {
         "description": f"twin of a user's track, fitted from {laps_info['n_laps_used']} laps",
-        "source": f"donkey-l2d twin fit of {len(drives)} tubs: laps split at the start line, "
-                  "each rigidly ICP-aligned (frame anchored so first laps need no correction), "
+        "source": f"donkey-l2d twin fit of {len(drives)} tubs with laps: laps split at the "
+                  "start line, each rigidly ICP-aligned (frame anchored so first laps need no correction), "
                   "median lateral offset per normalized arclength, closed Fourier series of "
                   f"order {FOURIER_ORDER}",
         "frame": "the car's odometry frame: x right at start, y forward at start, metres, "
@@ -94,7 +94,8 @@ def fit_twin(tubs: list[str | os.PathLike], width: float = DEFAULT_WIDTH_M,
     drives = read_drives(tubs)
     laps, laps_info = find_laps(drives)
     line = fit_centerline(laps)
-    entry, warnings = _track_entry(name, line, drives, laps_info, width)
+    lap_drives = [drives[i] for i in sorted({lap.episode for lap in laps})]
+    entry, warnings = _track_entry(name, line, lap_drives, laps_info, width)
     entry["car"] = {"steering": fit_steering(drives), "speed": fit_speed(drives)}
     if entry["car"]["speed"] is None:
         warnings.append("no drive starts at rest with its throttle logged: no speed response")
