@@ -59,9 +59,9 @@ def _track_entry(name: str, line: Centerline, drives: list[Drive], laps_info: di
     entry = {
         "description": f"twin of a user's track, fitted from {laps_info['n_laps_used']} laps",
         "source": f"donkey-l2d twin fit of {len(drives)} tubs with laps: laps split at the "
-                  "start line, each rigidly ICP-aligned (frame anchored so first laps need no correction), "
-                  "median lateral offset per normalized arclength, closed Fourier series of "
-                  f"order {FOURIER_ORDER}",
+                  "start line, each rigidly ICP-aligned (frame anchored so first laps need no "
+                  "correction), median lateral offset per normalized arclength, closed "
+                  f"Fourier series of order {FOURIER_ORDER}",
         "frame": "the car's odometry frame: x right at start, y forward at start, metres, "
                  "origin = the car's position at episode start",
         "n_points": len(line.points), "closed": True,
