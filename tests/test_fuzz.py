@@ -1,5 +1,5 @@
 """Every decoder of the wire fuzzed with the properties of ``donkey-l2d bench fuzz``
-(donkey_l2d/bench/fuzz.py), bounded and derandomized here so that a run repeats; then what the
+(donkey_l2d/bench/fuzz/), bounded and derandomized here so that a run repeats; then what the
 fuzzer found, each as a plain regression test, and the bench's own behaviour."""
 
 import base64
