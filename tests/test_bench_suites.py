@@ -182,3 +182,14 @@ def test_the_sb3_example_trains_and_evaluates_with_the_benchmark_protocol(tmp_pa
     assert sum(result["returns"]) != 0 and result["episodes"] >= 1
     assert sorted(result["task2_pct"]) == ["1", "2", "3"]
     assert json.loads((tmp_path / "r.json").read_text())["algorithm"].startswith("stable")
+
+
+def test_task3_trains_on_with_the_set_fields_task1_trained_with(tmp_path):
+    """An A/B of a config field (``bench task1 --set``) holds through Task 3: its learner
+    goes on with the same fields, as Task 2's extra episodes do."""
+    key = RunKey("dreamer", "1", 300)
+    for sets, want in (({"actor_entropy": "0"}, {"actor_entropy": "0"}), ({}, None)):
+        path = task1.run_path(tmp_path, key)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(json.dumps({"agent": "dreamer", "seed": 300, "set": sets}))
+        assert task3._task1_set(tmp_path, key) == want

@@ -53,7 +53,7 @@ def run_task2(agents: list[str], tracks: list[str], seeds: int = 3, first_seed: 
         run = json.loads(task1.run_path(out, key).read_text())
         look = run.get("look", "clean")  # Task 1 runs from before the room look: clean
         weights, extra = trained_policy(key, run.get("preset"), work, max_extra, log, threads,
-                                        look)
+                                        look, run.get("set") or None)
         policy = load_policy_file(weights)
         per_track = {}
         for test in tqdm(L2D_TRACKS, desc=label, unit="track", disable=not progress,
@@ -70,11 +70,13 @@ def run_task2(agents: list[str], tracks: list[str], seeds: int = 3, first_seed: 
 
 def trained_policy(key: RunKey, preset: str | None, work: Path, max_extra: int,
                    log: Callable[[str], object],
-                   threads: int | None = None, look: str = "clean") -> tuple[Path, int | None]:
+                   threads: int | None = None, look: str = "clean",
+                   overrides: dict[str, str] | None = None) -> tuple[Path, int | None]:
     """The run's policy once its fixed policy drives a full episode on its training track;
     extra episodes are trained in a copy (``<work>/task2/<run>``), so Task 1's folder stays as
-    Task 1 left it (Task 3 starts from it). Returns the weights and the extra episodes (None:
-    still not there after ``max_extra``)."""
+    Task 1 left it (Task 3 starts from it), with the preset and ``--set`` fields Task 1 trained
+    with. Returns the weights and the extra episodes (None: still not there after
+    ``max_extra``)."""
     src = task1.work_path(work, key)
     folder = src
     for extra in range(max_extra + 1):
@@ -92,7 +94,8 @@ def trained_policy(key: RunKey, preset: str | None, work: Path, max_extra: int,
             f"(extra episode {extra + 1} of at most {max_extra})")
         run_loop(LoopConfig(agent=key.agent, tracks=(key.track,), episodes=1,
                             stop_at_full=False, seed=key.seed + 1000 * (extra + 1),
-                            preset=preset, threads=threads, look=look), folder)
+                            preset=preset, threads=threads, look=look, overrides=overrides),
+                 folder)
     return folder / POLICY_FILE, None
 
 

@@ -56,7 +56,7 @@ def run_task3(agents: list[str], seeds: int = 1, first_seed: int = 0, max_steps:
     look = _task1_look(out, keys)
     rows: dict[str, Callable[[], dict]] = {
         k.name: functools.partial(_agent_row, k, work, max_steps, budget_min, converge, laps,
-                                  progress, threads, look) for k in keys}
+                                  progress, threads, look, _task1_set(out, k)) for k in keys}
     rows["expert"] = lambda: _expert_row(laps, look)
     rows["imitation"] = lambda: _imitation_row(work, laps, imitation_steps, progress, log, look)
     for label, path in pending([(name, _row_path(out, name)) for name in rows], log):
@@ -77,6 +77,12 @@ def _task1_look(out: Path, keys: list[RunKey]) -> str:
         raise ValueError(f"the Task 1 runs were trained on different looks ({sorted(looks)}): "
                          "Task 3 needs one")
     return looks.pop() if looks else "room"
+
+
+def _task1_set(out: Path, key: RunKey) -> dict[str, str] | None:
+    """The ``--set`` fields the Task 1 run trained with: Task 3 goes on training the same
+    learner, so an A/B of a config field holds through Task 3."""
+    return json.loads(task1.run_path(out, key).read_text()).get("set") or None
 
 
 def _expert_row(laps: int, look: str) -> dict:
@@ -116,8 +122,8 @@ def record_expert_tubs(car: Path, episodes: int, seed: int = 0, look: str = "roo
 
 
 def _agent_row(key: RunKey, work: Path, max_steps: int, budget_min: float | None,
-               converge: int, laps: int, progress: bool, threads: int | None, look: str
-               ) -> dict:
+               converge: int, laps: int, progress: bool, threads: int | None, look: str,
+               overrides: dict[str, str] | None = None) -> dict:
     from tqdm import tqdm
 
     start = task1.work_path(work, key) / "trainer" / "checkpoint" / "learner"
@@ -130,7 +136,7 @@ def _agent_row(key: RunKey, work: Path, max_steps: int, budget_min: float | None
                      max_steps=max_steps, stop_at_full=False, seed=key.seed,
                      init_from=str(start), converge_episodes=converge,
                      max_wall_s=None if budget_min is None else budget_min * 60,
-                     threads=threads, look=look)
+                     threads=threads, look=look, overrides=overrides)
     bar = tqdm(total=max_steps, desc=f"task3 {key.name}", unit="step", disable=not progress)
     result = run_loop(cfg, wd, on_progress=functools.partial(task1.progress_tick, bar))
     bar.close()
