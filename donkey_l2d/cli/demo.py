@@ -18,7 +18,8 @@ def add_parser(sub: Subparsers) -> None:
     p = sub.add_parser("demo", allow_abbrev=False,
                        help="the main job: Dreamer learns to drive the sim car "
                        "(embedded broker + trainer + a car from the l2d template); writes a report")
-    p.add_argument("--track", default="1", help=f"one of {', '.join(TRACK_NAMES)} or random:<seed>")
+    p.add_argument("--track", default="1", help=f"one of {', '.join(TRACK_NAMES)}, "
+                   "random:<seed> or file:<twin.json> (donkey-l2d twin fit)")
     p.add_argument("--agent", default="dreamer", help="the learning agent (dreamer, sac, ...)")
     p.add_argument("--preset", default=None, help="the agent's preset (default: its own)")
     p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")

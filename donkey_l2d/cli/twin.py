@@ -62,7 +62,7 @@ def _summary(entry: dict[str, Any]) -> list[str]:
              f"{pose['signed_offset_from_centerline_m']:+.3f} m off the centerline",
              f"width: {entry['width_m']} m (laps' band {entry['width_check']['laps_band_m']} m)",
              "steering: A {A[value]:.3f} u0 {u0[value]:+.3f} w {w[value]:.3f} delay "
-             "{delay_steps[value]:.2f} steps".format(**steer)]
+             "{delay_steps[value]:.2f} steps, lever arm {lever_arm_m[value]:.3f} m".format(**steer)]
     speed = entry["car"]["speed"]
     if speed is not None:
         lines.append("speed: gain {gain[value]:.3g} deadband {deadband[value]:.3f} lag "

@@ -84,6 +84,8 @@ from ..parts.pilot import PilotPart
 from ..preprocess import Preprocess
 from ..safe_stop import new_safe_vehicle
 from ..sim.camera import CameraModel
+from ..sim.tracks import TrackError, load_track
+from ..sim.twin_track import is_file_spec
 from ..sim.world import SimConfig, SimWorld, Truth
 from ..tasks import MAX_EPISODE_STEPS, Task, get_task
 from ..vehicle import CarStep, add_car_step
@@ -118,10 +120,19 @@ def _check_int(name: str, value: Any, low: int) -> int:
 
 
 def _check_track(track: Any, track_seed: Any) -> tuple[str, int | None]:
+    if is_file_spec(str(track)):
+        if track_seed is not None:
+            raise ValueError(f"L2DEnv: track_seed only applies to track='random', got "
+                             f"track={track!r}, track_seed={track_seed!r}")
+        try:
+            load_track(str(track))  # a twin file: a bad one fails here, with its reason
+        except TrackError as e:
+            raise ValueError(f"L2DEnv: {e}") from None
+        return str(track).strip(), None
     key = str(track).strip().lower()
     if key not in FIXED_TRACKS + (RANDOM_TRACK,):
         raise ValueError(f"L2DEnv: unknown track {track!r}; choose one of "
-                         f"{', '.join(FIXED_TRACKS + (RANDOM_TRACK,))}")
+                         f"{', '.join(FIXED_TRACKS + (RANDOM_TRACK,))} or file:PATH")
     if track_seed is not None:
         if key != RANDOM_TRACK:
             raise ValueError(f"L2DEnv: track_seed only applies to track='random', got "
@@ -170,7 +181,8 @@ class L2DEnv(gym.Env):
     Args:
         track: ``"1"``, ``"2"``, ``"3"`` (the paper's tracks) or ``"random"`` (a seeded
             random track like them: a new one at every ``reset``, drawn from the env's
-            ``np_random``, so ``reset(seed=s)`` always gives the same track for the same s).
+            ``np_random``, so ``reset(seed=s)`` always gives the same track for the same s),
+            or ``"file:PATH"``: a twin file's track with its car's fitted dynamics.
         task: ``"steer"`` (Task 1: +1 per step, -10 off track, 0.5 m/s held) or ``"speed"``
             (Task 3: reward speed / max_speed, -10 x that off track), or a
             :class:`~donkey_l2d.tasks.Task`.

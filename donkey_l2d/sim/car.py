@@ -165,8 +165,9 @@ class CarModel:
         self.trim = float(rng.normal(0.0, self.p.trim_std))
         lo, hi = self.p.friction_range
         self.friction = self.floor_friction * float(rng.uniform(lo, hi))
-        self.state = CarState(pose.x - off * c, pose.y - off * s, pose.heading)
-        self.state.history.extend([self._command_curvature(0.0)] * 4)
+        lags = len(self.p.steer_fir)  # a twin's fitted FIR may be longer than the shipped 4
+        self.state = CarState(pose.x - off * c, pose.y - off * s, pose.heading,
+                              history=deque([self._command_curvature(0.0)] * lags, maxlen=lags))
 
     def replace_battery(self) -> None:
         self.battery_used_s = 0.0

@@ -204,8 +204,13 @@ def _track_from_entry(key: str, entry: Any, width: float) -> Track:
 def load_track(name: str | int, width: float = DEFAULT_WIDTH_M, path: str | Path | None = None,
                seed: int | None = None) -> Track:
     """Track by name: ``1``/``2``/``3`` (or their log names), ``random`` (needs ``seed``,
-    or ``random:<seed>``), or any key of a custom track file given by ``path``."""
+    or ``random:<seed>``), ``file:PATH`` (a twin file's one track at its own width, see
+    ``twin_track.py``), or any key of a custom track file given by ``path``."""
     key = str(name).strip()
+    if key.startswith("file:"):
+        from .twin_track import load_twin_track
+
+        return load_twin_track(key)
     if key.lower().startswith("random"):
         from .trackgen import random_track
 

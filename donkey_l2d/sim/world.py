@@ -19,6 +19,7 @@ from .lens import FisheyeLens
 from .room import RoomEffects
 from .room_camera import RoomRenderer
 from .tracks import DEFAULT_WIDTH_M, Pose, Projection, Track, load_track
+from .twin_track import track_car_params
 
 #: Per-track floor friction: the paper's three tracks lie in different rooms (our choice of
 #: spread; the point is that one fixed throttle cannot serve every track).
@@ -113,7 +114,9 @@ class SimWorld:
         self.config = config or SimConfig()
         self.track = track or load_track(self.config.track, width=self.config.track_width,
                                          seed=self.config.seed)
-        self.car = CarModel(params, floor_friction=FLOOR_FRICTION.get(self.track.name, 1.0))
+        # a twin's track brings its car's fitted dynamics (twin_track.py)
+        self.car = CarModel(params or track_car_params(self.track),
+                            floor_friction=FLOOR_FRICTION.get(self.track.name, 1.0))
         self.timing = ControlTiming()
         self.renderer = _renderer(self.config, self.track, camera)
         self.episode = 0  #: resets so far (start redraws included): keys each one's draws

@@ -26,6 +26,12 @@ from ..tubs import find_tubs, read_tub
 POSE_SCHEMA: list[tuple[str, str]] = [kt for kt in TUB_SCHEMA if kt[0] != ch.CAM_IMAGE]
 #: the real car's control period (L2D_FACTS): what a tub without timestamps is read at
 NOMINAL_DT_S = 0.05
+#: the tub metadata key that says what a drive was for (``twin fit`` picks its data by it)
+KIND_KEY = "drive_kind"
+DRIVE_KINDS = ("laps", "step_test", "steering_sweep", "random")
+#: kinds whose steering commands do not answer the car's path: what the steering map is fitted
+#: from where there are any
+OPEN_LOOP_STEERING = ("steering_sweep", "random")
 
 
 @dataclass(frozen=True)
@@ -40,6 +46,7 @@ class Drive:
     steering: np.ndarray  #: actuated, [-1, 1], + = right
     throttle: np.ndarray  #: as sent to the ESC
     setpoint: np.ndarray  #: m/s (NaN: driven by hand, no set-point)
+    kind: str | None = None  #: one of DRIVE_KINDS, from the tub's metadata (None: untagged)
 
     def __len__(self) -> int:
         return len(self.t)
@@ -66,9 +73,13 @@ def _times(records: list[dict]) -> np.ndarray:
 def read_drive(tub_dir: str | os.PathLike) -> Drive:
     """A tub as a :class:`Drive`; a ValueError naming the tub when it has no poses."""
     try:
-        records, _ = read_tub(tub_dir)
+        records, meta = read_tub(tub_dir)
     except BadEpisode as e:
         raise ValueError(f"{tub_dir}: {e}") from None
+    kind = meta.get(KIND_KEY)
+    if kind is not None and kind not in DRIVE_KINDS:
+        raise ValueError(f"{tub_dir}: metadata {KIND_KEY}={kind!r}: expected one of "
+                         f"{', '.join(DRIVE_KINDS)}")
     xy = np.column_stack([_column(records, ch.POSE_X), _column(records, ch.POSE_Y)])
     if len(records) < 2 or not np.isfinite(xy).all(axis=1).any():
         raise ValueError(f"{tub_dir}: no poses ({ch.POSE_X}, {ch.POSE_Y}) in its records: "
@@ -77,7 +88,7 @@ def read_drive(tub_dir: str | os.PathLike) -> Drive:
                  speed=_column(records, ch.SPEED),
                  steering=np.clip(_column(records, ch.USER_ANGLE, ch.PILOT_ANGLE), -1.0, 1.0),
                  throttle=_column(records, ch.USER_THROTTLE, ch.PILOT_THROTTLE),
-                 setpoint=_column(records, ch.PILOT_SPEED))
+                 setpoint=_column(records, ch.PILOT_SPEED), kind=kind)
 
 
 def read_drives(paths: Sequence[str | os.PathLike]) -> list[Drive]:

@@ -17,8 +17,8 @@ from typing import Any
 import numpy as np
 
 from ..sim.tracks import DEFAULT_WIDTH_M, Pose, Track
-from .drives import Drive, read_drives
-from .dynamics import fit_speed, fit_steering
+from .drives import KIND_KEY, Drive, read_drives
+from .dynamics import MIN_OPEN_LOOP_STEPS, fit_speed, fit_steering
 from .laps import FOURIER_ORDER, Centerline, find_laps, fit_centerline, residuals, start_pose
 
 #: the laps' band (twice their p99 lateral offset) may differ from the width by this factor
@@ -92,13 +92,19 @@ def fit_twin(tubs: list[str | os.PathLike], width: float = DEFAULT_WIDTH_M,
         raise ValueError(f"--width {width!r} m: give the track's width measured with a tape, "
                          "0.05-5 m")
     drives = read_drives(tubs)
-    laps, laps_info = find_laps(drives)
+    # the tests on open floor and the random policy's episodes are no laps of the track
+    on_track = [d for d in drives if d.kind in (None, "laps")]
+    laps, laps_info = find_laps(on_track)
     line = fit_centerline(laps)
-    lap_drives = [drives[i] for i in sorted({lap.episode for lap in laps})]
+    lap_drives = [on_track[i] for i in sorted({lap.episode for lap in laps})]
     entry, warnings = _track_entry(name, line, lap_drives, laps_info, width)
     entry["car"] = {"steering": fit_steering(drives), "speed": fit_speed(drives)}
     if entry["car"]["speed"] is None:
         warnings.append("no drive starts at rest with its throttle logged: no speed response")
+    if not entry["car"]["steering"]["open_loop"]:
+        warnings.append(f"under {MIN_OPEN_LOOP_STEPS} moving steps of drives tagged "
+                        f"{KIND_KEY}:steering_sweep or random: the steering is fitted from "
+                        "every drive, whose closed-loop laps bias its delay")
     entry["warnings"] = warnings
     return {"about": "A calibrated twin of a user's own car and track (donkey-l2d twin fit), "
                      "in the schema of donkey_l2d/sim/data/l2d_tracks.json plus a 'car' block "

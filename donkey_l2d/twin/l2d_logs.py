@@ -15,6 +15,8 @@ What a tub gets, and why:
   writes such records as any other): they are for fitting, never for a learner.
 - Steering as commanded (``pilot/angle``, may exceed 1) and as actuated (``user/angle``,
   clipped), Throttle as the PD sent it, reward +1 a step and -10 where the detector ended it.
+- ``drive_kind`` in the metadata: ``random`` for a run's first ``RANDOM_EPISODES`` episodes
+  (the seed episodes, the open-loop steering the fit prefers), ``laps`` for the rest.
 """
 
 from __future__ import annotations
@@ -32,7 +34,7 @@ from pathlib import Path
 import numpy as np
 
 from .. import channels as ch
-from .drives import write_tub
+from .drives import KIND_KEY, write_tub
 
 COLUMNS = ("Episode", "Step", "Time", "Steering", "Throttle", "TargetSpeed", "SpeedX",
            "SpeedY", "SpeedZ", "PosX", "PosY", "PosZ")
@@ -42,6 +44,9 @@ FIRST_FRESH_STEP = 12
 FULL_EPISODE_STEPS = 1000
 #: m/s below which the direction of travel is noise
 MOVING_MPS = 0.1
+#: the L2D runs' first episodes are the random policy's seed episodes (Dreamer's 5); the
+#: rest are the learner's laps
+RANDOM_EPISODES = 5
 
 
 def _open_text(path: Path) -> io.TextIOBase:
@@ -124,7 +129,8 @@ def import_l2d(csv_files: Sequence[str | os.PathLike], out: str | os.PathLike
                 continue
             episode_id = hashlib.md5(f"{path.name}:{number}".encode()).hexdigest()
             meta = {"episode_id": episode_id, "source": f"L2D log {path.name} episode {number}",
-                    "images": "none (the L2D logs hold no camera frames)"}
+                    "images": "none (the L2D logs hold no camera frames)",
+                    KIND_KEY: "random" if number <= RANDOM_EPISODES else "laps"}
             tub = out / f"{_stem(path)}-ep{number:03d}"
             written.append((tub, write_tub(tub, _records(driving), meta)))
     if not written:
