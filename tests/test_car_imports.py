@@ -20,8 +20,8 @@ from donkey_l2d.tasks import get_task
 TRAINING = re.compile(r"donkey_l2d\.(trainer|bench|agents\.torch_learner"
                       r"|agents\.\w+\.(learner|replay)"
                       r"|agents\.imitation\.(train|data|config|cli))(\.|$)")
-#: a broker server, training logs and plots, progress bars
-THIRD_PARTY = ("amqtt", "tensorboard", "matplotlib", "tqdm")
+#: a broker server, training logs and plots, progress bars, the benchmarks' cluster engine
+THIRD_PARTY = ("amqtt", "tensorboard", "matplotlib", "tqdm", "ray")
 
 LEARNING = [name for name in policy_names() if get_agent(name).make_learner is not None]
 

@@ -1,6 +1,7 @@
 """What the benchmark suites (Tasks 1-3) share: one result file per run, so an interrupted
 suite resumes where it stopped and two processes can share a suite (each claims a run before
-starting it), and the grid of agents x tracks x seeds the user asked for."""
+starting it), the grid of agents x tracks x seeds the user asked for, and the runs as
+:class:`Run` jobs that this process or a Ray cluster (``--ray``, :mod:`.ray_suite`) executes."""
 
 from __future__ import annotations
 
@@ -9,7 +10,17 @@ from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
+from .meta import write_json
+
 L2D_TRACKS = ("1", "2", "3")
+
+Log = Callable[[str], object]
+#: one run's work: ``job(work root, label, progress bars, log)`` -> its result JSON. What it
+#: makes goes under the work root, so a Ray worker runs it in a temporary folder of its own
+Job = Callable[[Path, str, bool, Log], dict]
+#: without Ray, ``--ray`` says how to get it
+RAY_MISSING = ("--ray needs Ray, which is not installed here: pip install 'donkey-l2d[ray]' "
+               "(in a clone: pip install '.[ray]')")
 
 
 @dataclass(frozen=True)
@@ -90,21 +101,91 @@ class Claim:
         self.release()
 
 
-def pending(runs: list[tuple[str, Path]], log: Callable[[str], object]
-            ) -> Iterator[tuple[str, Path]]:
+def claim(label: str, path: Path, log: Log) -> Claim | None:
+    """The held claim on a run that is still to do; None, said in the log, when it is done or
+    another process holds it."""
+    if path.exists():
+        log(f"{label}: done earlier ({path})")
+        return None
+    held = Claim(path)
+    if not held.acquire():
+        log(f"{label}: another process is running it, skipped")
+        return None
+    return held
+
+
+def pending(runs: list[tuple[str, Path]], log: Log) -> Iterator[tuple[str, Path]]:
     """For each ``(name, result file)``: skip it when done, or when another process holds its
     claim; else yield ``("[i/n] name", result file)`` while holding the claim (released when
     the caller asks for the next one, or stops)."""
     for i, (name, path) in enumerate(runs, 1):
         label = f"[{i}/{len(runs)}] {name}"
-        if path.exists():
-            log(f"{label}: done earlier ({path})")
-            continue
-        with Claim(path) as claim:
-            if not claim.acquire():
-                log(f"{label}: another process is running it, skipped")
-                continue
-            yield label, path
+        held = claim(label, path, log)
+        if held is not None:
+            with held:
+                yield label, path
+
+
+@dataclass(frozen=True)
+class Run:
+    """One run of a suite as both engines execute it. ``needs``: the paths under the work root
+    it starts from (Task 1's outputs for Tasks 2 and 3), which a Ray worker gets from the
+    driver; ``keeps``: the paths it makes that the driver must hold afterwards (what later
+    tasks start from, the final weights); ``line``: its one-line report from its result."""
+
+    name: str
+    result: Path
+    job: Job
+    line: Callable[[dict], str]
+    needs: tuple[str, ...] = ()
+    keeps: tuple[str, ...] = ()
+
+
+@dataclass(frozen=True)
+class RayOptions:
+    """``--ray [ADDRESS]`` and its resources; ``keep_artifacts``: a folder every worker can
+    write (shared storage), laid out as ``--work``, for the run folders a worker would drop."""
+
+    address: str | None = None  #: None: a local Ray started for the suite
+    cpus_per_run: float = 2
+    gpus_per_run: float = 0
+    keep_artifacts: Path | None = None
+
+
+def run_suite(runs: list[Run], work: Path, progress: bool, log: Log,
+              ray: RayOptions | None = None) -> list[str]:
+    """Every run not done yet: here, one after another (a failure stops the suite), or as Ray
+    tasks (a failure after its retry is reported and the suite goes on). The names of the runs
+    that failed."""
+    if ray is not None:
+        return _ray_engine()(runs, work, log, ray)
+    by_path = {r.result: r for r in runs}
+    for label, path in pending([(r.name, r.result) for r in runs], log):
+        run = by_path[path]
+        result = run.job(work, label, progress, log)
+        write_json(path, result)
+        log(f"{label}: {run.line(result)}")
+    return []
+
+
+def _ray_engine() -> Callable[[list[Run], Path, Log, RayOptions], list[str]]:
+    """:mod:`.ray_suite`'s engine, imported only for ``--ray``: nothing else needs Ray."""
+    try:
+        from .ray_suite import run_on_ray
+    except ModuleNotFoundError as e:
+        if (e.name or "").split(".")[0] != "ray":
+            raise
+        raise RuntimeError(RAY_MISSING) from None
+    return run_on_ray
+
+
+def finished(summary: dict, failed: list[str]) -> dict:
+    """The suite's summary, or the error that names its failed runs (their JSONs are missing,
+    so the same command runs them again)."""
+    if failed:
+        raise RuntimeError(f"{len(failed)} run(s) failed after a retry: {', '.join(failed)}; "
+                           "the table has the others; run the same command again to retry them")
+    return summary
 
 
 def _alive(pid: int | None) -> bool:

@@ -7,7 +7,9 @@ writes ``<out>/task1/runs/<agent>-track<T>-seed<S>.json`` (config, seed, version
 L2D counts, the return curve) and keeps the bulky run folder with the final policy
 (``policy.l2dw``, Task 2 evaluates it) under ``<work>/task1/``. A run whose JSON exists is
 done: an interrupted suite resumes at the runs it has not finished, and a second process
-started on the same suite takes the runs the first has not claimed.
+started on the same suite takes the runs the first has not claimed. With ``--ray`` the runs
+are Ray tasks (:mod:`.ray_suite`), and of each run folder the driver gets back what Tasks 2
+and 3 start from (:func:`carried`).
 
 The aggregate (``<out>/task1/task1.json``) has, per agent and track, the steps, episodes and
 disengagements to the first full episode over seeds; the figure has return vs driving minutes
@@ -31,7 +33,7 @@ from ..tasks import FULL_RETURN
 from ..trainer.loop import POLICY_FILE, LoopConfig, LoopResult, first_full, run_loop
 from ..trainer.stuck import run_stuck
 from .meta import run_meta, write_json
-from .suite import RunKey, check_tracks, grid, pending
+from .suite import Log, RayOptions, Run, RunKey, check_tracks, finished, grid, run_suite
 
 if TYPE_CHECKING:
     from tqdm import tqdm
@@ -76,43 +78,65 @@ def work_path(work: Path, key: RunKey) -> Path:
     return Path(work) / TASK / key.name
 
 
+def carried(key: RunKey) -> tuple[str, ...]:
+    """What Tasks 2 and 3 start from in a run folder, relative to the work root: the final
+    policy, the trainer's checkpoint and the episodes its replay is rebuilt from (Task 2 trains
+    on from them). A Ray worker ships these back; the car's copy of the tubs and the
+    training logs stay with it."""
+    folder = work_path(Path(), key)
+    return tuple(str(folder / rel) for rel in (POLICY_FILE, "summary.json", "trainer/checkpoint",
+                                                 "trainer/episodes"))
+
+
 def run_task1(agents: list[str], tracks: list[str], seeds: int = 3, first_seed: int = 0,
               max_steps: int = 10_000, budget_min: float | None = None,
               out: str | Path = "results", work: str | Path = "runs/bench",
               preset: str | None = None, progress: bool = True,
               log: Callable[[str], object] = print,
               threads: int | None = None, look: str = "room",
-              overrides: dict[str, str] | None = None, stop_stuck: int | None = None) -> dict:
+              overrides: dict[str, str] | None = None, stop_stuck: int | None = None,
+              ray: RayOptions | None = None) -> dict:
     check_tracks(tracks)
     if look not in LOOKS:
         raise ValueError(f"--look must be one of {', '.join(LOOKS)}, got {look!r}")
     if max_steps < 1:
         raise ValueError("--max-steps must be >= 1")
     out, work = Path(out), Path(work)
-    keys = list(grid(agents, tracks, seeds, first_seed))
-    by_name = {k.name: k for k in keys}
-    for label, path in pending([(k.name, run_path(out, k)) for k in keys], log):
-        key = by_name[path.stem]
-        wd = work_path(work, key)
-        shutil.rmtree(wd, ignore_errors=True)  # an interrupted run starts over
-        result, summary = run_cell(key, wd, max_steps, budget_min=budget_min, preset=preset,
-                                   threads=threads, look=look, progress=progress, label=label,
-                                   overrides=overrides, stop_stuck=stop_stuck)
-        write_json(path, {"bench": TASK, "agent": key.agent, "track": key.track,
-                          "seed": key.seed, "max_steps": max_steps, "budget_min": budget_min,
-                          "stop_stuck": stop_stuck,
-                          "preset": preset, "set": overrides or {}, "look": look,
-                          "config": result.config,
-                          "meta": run_meta(),
-                          "result": summary, "policy": str(wd / POLICY_FILE)})
-        got = summary["steps_to_first_full"]
-        log(f"{label}: " + (
-            f"first full episode after {got} steps ({summary['episodes_to_first_full']} "
-            f"episodes, {summary['disengagements_to_first_full']} disengagements)"
-            if got is not None else f"no full episode in {summary['driving_steps']} steps "
-            f"(stopped: {summary['stopped']})")
-            + f"; {summary['wall_s']:.0f} s" + stuck_text(summary))
-    return aggregate(out)
+    job = functools.partial(_run_job, max_steps=max_steps, budget_min=budget_min, preset=preset,
+                            threads=threads, look=look, overrides=overrides,
+                            stop_stuck=stop_stuck)
+    runs = [Run(k.name, run_path(out, k), functools.partial(job, k), _run_line,
+                keeps=carried(k)) for k in grid(agents, tracks, seeds, first_seed)]
+    failed = run_suite(runs, work, progress, log, ray)
+    return finished(aggregate(out), failed)
+
+
+def _run_job(key: RunKey, work: Path, label: str, progress: bool, log: Log, *, max_steps: int,
+             budget_min: float | None, preset: str | None, threads: int | None, look: str,
+             overrides: dict[str, str] | None, stop_stuck: int | None) -> dict:
+    """One run of the suite, from scratch (an interrupted one starts over): its result JSON."""
+    wd = work_path(work, key)
+    shutil.rmtree(wd, ignore_errors=True)
+    result, summary = run_cell(key, wd, max_steps, budget_min=budget_min, preset=preset,
+                               threads=threads, look=look, progress=progress, label=label,
+                               overrides=overrides, stop_stuck=stop_stuck)
+    return {"bench": TASK, "agent": key.agent, "track": key.track,
+            "seed": key.seed, "max_steps": max_steps, "budget_min": budget_min,
+            "stop_stuck": stop_stuck,
+            "preset": preset, "set": overrides or {}, "look": look,
+            "config": result.config,
+            "meta": run_meta(),
+            "result": summary, "policy": str(wd / POLICY_FILE)}
+
+
+def _run_line(run: dict) -> str:
+    s = run["result"]
+    got = s["steps_to_first_full"]
+    head = (f"no full episode in {s['driving_steps']} steps (stopped: {s['stopped']})"
+            if got is None else f"first full episode after {got} steps "
+            f"({s['episodes_to_first_full']} episodes, {s['disengagements_to_first_full']} "
+            "disengagements)")
+    return f"{head}; {s['wall_s']:.0f} s{stuck_text(s)}"
 
 
 def run_cell(key: RunKey, workdir: Path, max_steps: int, budget_min: float | None = None,

@@ -8,12 +8,14 @@ it can still be fragile (we saw Dreamer drive its first 3 laps with policy v6 an
 30 steps with v7). So a copy of the Task 1 run goes on training, one episode at a time (at
 most ``--max-extra`` episodes), until its fixed policy drives a full episode on its training
 track under conditions (seed) that the evaluation does not use. The extra episodes are
-reported. Needs the Task 1 run folders under ``--work``; one JSON per Task 1 run under
-``<out>/task2/runs/``: resumable like Task 1.
+reported. Needs the Task 1 run folders under ``--work`` (with ``--ray`` the driver ships what
+a run starts from to its worker); one JSON per Task 1 run under ``<out>/task2/runs/``:
+resumable like Task 1.
 """
 
 from __future__ import annotations
 
+import functools
 import json
 import shutil
 from collections.abc import Callable
@@ -25,7 +27,7 @@ from ..trainer.loop import POLICY_FILE, LoopConfig, run_loop
 from . import task1
 from .evaluate import evaluate_returns, load_policy_file
 from .meta import run_meta, write_json
-from .suite import L2D_TRACKS, RunKey, check_tracks, grid, pending
+from .suite import L2D_TRACKS, Log, RayOptions, Run, RunKey, check_tracks, finished, grid, run_suite
 
 TASK = "task2"
 
@@ -36,9 +38,8 @@ CHECK_SEED = 500  #: sim seed of the "is it trained" check (evaluation uses 1000
 def run_task2(agents: list[str], tracks: list[str], seeds: int = 3, first_seed: int = 0,
               episodes: int = 5, max_extra: int = 10, out: str | Path = "results",
               work: str | Path = "runs/bench", progress: bool = True,
-              log: Callable[[str], object] = print, threads: int | None = None) -> dict:
-    from tqdm import tqdm
-
+              log: Callable[[str], object] = print, threads: int | None = None,
+              ray: RayOptions | None = None) -> dict:
     check_tracks(tracks)
     if episodes < 1:
         raise ValueError("--episodes must be >= 1")
@@ -46,26 +47,41 @@ def run_task2(agents: list[str], tracks: list[str], seeds: int = 3, first_seed: 
     keys = list(grid(agents, tracks, seeds, first_seed))
     task1.require(out, keys, "Task 2 evaluates Task 1's policies",
                   "run `donkey-l2d bench task1` with the same --agents/--tracks/--seeds first")
-    by_name = {k.name: k for k in keys}
-    runs = [(k.name, out / TASK / "runs" / f"{k.name}.json") for k in keys]
-    for label, path in pending(runs, log):
-        key = by_name[path.stem]
-        run = json.loads(task1.run_path(out, key).read_text())
-        look = run.get("look", "clean")  # Task 1 runs from before the room look: clean
-        weights, extra = trained_policy(key, run.get("preset"), work, max_extra, log, threads,
-                                        look)
-        policy = load_policy_file(weights)
-        per_track = {}
-        for test in tqdm(L2D_TRACKS, desc=label, unit="track", disable=not progress,
-                         leave=False):
-            per_track[test] = evaluate_returns(policy, test, episodes=episodes, look=look)
-        write_json(path, {"bench": TASK, "agent": key.agent, "train_track": key.track,
-                          "seed": key.seed, "episodes": episodes, "weights": str(weights),
-                          "policy_version": policy.version, "extra_episodes": extra,
-                          "trained": extra is not None, "look": look, "meta": run_meta(),
-                          "tracks": per_track})
-        log(f"{label}: " + ", ".join(f"T{t} {r['mean_pct']:.0f}%" for t, r in per_track.items()))
-    return aggregate(out)
+    runs = [_run(key, out, episodes, max_extra, threads) for key in keys]
+    failed = run_suite(runs, work, progress, log, ray)
+    return finished(aggregate(out), failed)
+
+
+def _run(key: RunKey, out: Path, episodes: int, max_extra: int, threads: int | None) -> Run:
+    """Task 2's run of one Task 1 run, which it starts from: the look and preset that run
+    trained with (from its JSON, here) and its run folder (:func:`task1.carried`)."""
+    t1 = json.loads(task1.run_path(out, key).read_text())
+    job = functools.partial(_run_job, key, preset=t1.get("preset"),
+                            look=t1.get("look", "clean"),  # runs from before the room look
+                            episodes=episodes, max_extra=max_extra, threads=threads)
+    return Run(key.name, out / TASK / "runs" / f"{key.name}.json", job, _run_line,
+               needs=task1.carried(key), keeps=(str(Path(TASK) / key.name / POLICY_FILE),))
+
+
+def _run_job(key: RunKey, work: Path, label: str, progress: bool, log: Log, *,
+             preset: str | None, look: str, episodes: int, max_extra: int,
+             threads: int | None) -> dict:
+    from tqdm import tqdm
+
+    weights, extra = trained_policy(key, preset, work, max_extra, log, threads, look)
+    policy = load_policy_file(weights)
+    per_track = {}
+    for test in tqdm(L2D_TRACKS, desc=label, unit="track", disable=not progress, leave=False):
+        per_track[test] = evaluate_returns(policy, test, episodes=episodes, look=look)
+    return {"bench": TASK, "agent": key.agent, "train_track": key.track,
+            "seed": key.seed, "episodes": episodes, "weights": str(weights),
+            "policy_version": policy.version, "extra_episodes": extra,
+            "trained": extra is not None, "look": look, "meta": run_meta(),
+            "tracks": per_track}
+
+
+def _run_line(run: dict) -> str:
+    return ", ".join(f"T{t} {r['mean_pct']:.0f}%" for t, r in run["tracks"].items())
 
 
 def trained_policy(key: RunKey, preset: str | None, work: Path, max_extra: int,

@@ -11,7 +11,8 @@ paper's Table II:
   the web controller gives);
 - the RL agents (one row per seed).
 
-One JSON per row under ``<out>/task3/runs/``, resumable like Task 1.
+One JSON per row under ``<out>/task3/runs/``, resumable like Task 1; with ``--ray`` each row
+is a Ray task, an RL row's worker getting its Task 1 checkpoint from the driver.
 """
 
 from __future__ import annotations
@@ -31,10 +32,15 @@ from ..trainer.loop import POLICY_FILE, LoopConfig, car_config, converged, run_l
 from . import paper, task1
 from .evaluate import expert, lap_times, load_policy_file
 from .meta import run_meta, write_json
-from .suite import RunKey, pending
+from .suite import Log, RayOptions, Run, RunKey, finished, run_suite
 
 TASK = "task3"
 TRACK = "1"  #: the paper drove Task 3 on Track 1
+
+#: a row's driving: ``row(work root, progress bars, log)`` -> its part of the row's JSON
+Row = Callable[[Path, bool, Log], dict]
+#: the imitation CNN's weights, relative to the work root
+IMITATION_WEIGHTS = f"{TASK}/imitation/imitation.l2dw"
 
 
 def _row_path(out: Path, name: str) -> Path:
@@ -45,7 +51,8 @@ def run_task3(agents: list[str], seeds: int = 1, first_seed: int = 0, max_steps:
               budget_min: float | None = None, converge: int = 3, laps: int = 5,
               imitation_steps: int = 10_000, out: str | Path = "results",
               work: str | Path = "runs/bench", progress: bool = True,
-              log: Callable[[str], object] = print, threads: int | None = None) -> dict:
+              log: Callable[[str], object] = print, threads: int | None = None,
+              ray: RayOptions | None = None) -> dict:
     if laps < 1 or max_steps < 1 or imitation_steps < MAX_EPISODE_STEPS or converge < 1:
         raise ValueError("--laps, --max-steps, --converge must be >= 1 and --imitation-steps "
                          f">= {MAX_EPISODE_STEPS} (one episode)")
@@ -54,19 +61,40 @@ def run_task3(agents: list[str], seeds: int = 1, first_seed: int = 0, max_steps:
     task1.require(out, keys, "Task 3 starts from Task 1's Track 1 weights",
                   "run `donkey-l2d bench task1 --tracks 1` first")
     look = _task1_look(out, keys)
-    rows: dict[str, Callable[[], dict]] = {
-        k.name: functools.partial(_agent_row, k, work, max_steps, budget_min, converge, laps,
-                                  progress, threads, look) for k in keys}
-    rows["expert"] = lambda: _expert_row(laps, look)
-    rows["imitation"] = lambda: _imitation_row(work, laps, imitation_steps, progress, log, look)
-    for label, path in pending([(name, _row_path(out, name)) for name in rows], log):
-        row = rows[path.stem]()
-        write_json(path, {"bench": TASK, "name": path.stem, "track": TRACK, "laps": laps,
-                          "look": look, "meta": run_meta(), **row})
-        got = row["laps_result"]["mean_lap_s"]
-        log(f"{label}: " + (f"mean flying lap {got:.2f} s" if got else
-            f"{row['laps_result']['flying_laps']} of {laps} flying laps (left the track)"))
-    return aggregate(out)
+    agent = functools.partial(_agent_row, max_steps=max_steps, budget_min=budget_min,
+                              converge=converge, laps=laps, threads=threads, look=look)
+    rows: list[tuple[str, Row, tuple[str, ...], tuple[str, ...]]] = [
+        (k.name, functools.partial(agent, k), (task1_learner(k),), (_policy(k.name),))
+        for k in keys]
+    rows.append(("expert", functools.partial(_expert_row, laps=laps, look=look), (), ()))
+    rows.append(("imitation", functools.partial(_imitation_row, laps=laps, steps=imitation_steps,
+                                                look=look), (), (IMITATION_WEIGHTS,)))
+    runs = [Run(name, _row_path(out, name), functools.partial(_row_job, name, row, laps, look),
+                _row_line, needs=needs, keeps=keeps) for name, row, needs, keeps in rows]
+    failed = run_suite(runs, work, progress, log, ray)
+    return finished(aggregate(out), failed)
+
+
+def task1_learner(key: RunKey) -> str:
+    """The learner checkpoint of a Task 1 run (relative to the work root): a row starts from
+    it."""
+    return str(task1.work_path(Path(), key) / "trainer" / "checkpoint" / "learner")
+
+
+def _policy(name: str) -> str:
+    return str(Path(TASK) / name / POLICY_FILE)
+
+
+def _row_job(name: str, row: Row, laps: int, look: str, work: Path, label: str, progress: bool,
+             log: Log) -> dict:
+    return {"bench": TASK, "name": name, "track": TRACK, "laps": laps, "look": look,
+            "meta": run_meta(), **row(work, progress, log)}
+
+
+def _row_line(run: dict) -> str:
+    got = run["laps_result"]["mean_lap_s"]
+    return (f"mean flying lap {got:.2f} s" if got else
+            f"{run['laps_result']['flying_laps']} of {run['laps']} flying laps (left the track)")
 
 
 def _task1_look(out: Path, keys: list[RunKey]) -> str:
@@ -79,22 +107,22 @@ def _task1_look(out: Path, keys: list[RunKey]) -> str:
     return looks.pop() if looks else "room"
 
 
-def _expert_row(laps: int, look: str) -> dict:
+def _expert_row(work: Path, progress: bool, log: Log, *, laps: int, look: str) -> dict:
     return {"driver": "expert",
             "laps_result": lap_times(expert("speed"), TRACK, laps=laps, look=look)}
 
 
-def _imitation_row(work: Path, laps: int, steps: int, progress: bool,
-                   log: Callable[[str], object], look: str) -> dict:
+def _imitation_row(work: Path, progress: bool, log: Log, *, laps: int, steps: int, look: str
+                   ) -> dict:
     from ..agents.imitation.train import train_imitation
 
-    folder = work / TASK / "imitation"
+    weights = work / IMITATION_WEIGHTS
+    folder = weights.parent
     shutil.rmtree(folder, ignore_errors=True)
     episodes = math.ceil(steps / MAX_EPISODE_STEPS)
     log(f"imitation: the expert drives {episodes} Task 3 episodes through the car's loop "
           "(recorded as tubs), then the CNN trains on them")
     tubs = record_expert_tubs(folder / "car", episodes=episodes, look=look)
-    weights = folder / "imitation.l2dw"
     report = train_imitation(tubs, weights, task="speed", progress=progress)
     policy = load_policy_file(weights, task="speed")
     return {"driver": "imitation", "training": report, "tubs": len(tubs),
@@ -115,12 +143,12 @@ def record_expert_tubs(car: Path, episodes: int, seed: int = 0, look: str = "roo
     return list(result.tubs)
 
 
-def _agent_row(key: RunKey, work: Path, max_steps: int, budget_min: float | None,
-               converge: int, laps: int, progress: bool, threads: int | None, look: str
-               ) -> dict:
+def _agent_row(key: RunKey, work: Path, progress: bool, log: Log, *, max_steps: int,
+               budget_min: float | None, converge: int, laps: int, threads: int | None,
+               look: str) -> dict:
     from tqdm import tqdm
 
-    start = task1.work_path(work, key) / "trainer" / "checkpoint" / "learner"
+    start = work / task1_learner(key)
     if not start.is_dir():
         raise ValueError(f"no Task 1 checkpoint at {start}: the Task 1 run folder is gone "
                          "(rerun bench task1 for it)")

@@ -1,6 +1,7 @@
 """The L2D results: ``donkey-l2d bench task1``, ``task2`` and ``task3`` (the paper's three
-tasks, resumable), ``bench report`` (a results folder -> REPORT.md) and ``bench compare``
-(the real car's numbers beside one results folder per sim look)."""
+tasks, resumable, here or on a Ray cluster with ``--ray``), ``bench report`` (a results folder
+-> REPORT.md) and ``bench compare`` (the real car's numbers beside one results folder per sim
+look)."""
 
 from __future__ import annotations
 
@@ -11,6 +12,7 @@ from typing import TYPE_CHECKING
 from .common import set_arg, stop_stuck_arg, threads_arg
 
 if TYPE_CHECKING:
+    from ..bench.suite import RayOptions
     from .common import Subparsers
 
 
@@ -24,6 +26,46 @@ def _suite_args(p: argparse.ArgumentParser, agents: str) -> None:
                    help="folder for the bulky run folders (tubs, checkpoints, final weights)")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     threads_arg(p)
+    _ray_args(p)
+
+
+def _ray_args(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group("on a Ray cluster (pip install 'donkey-l2d[ray]')")
+    g.add_argument("--ray", nargs="?", const="local", default=None, metavar="ADDRESS",
+                   help="run the runs as Ray tasks: alone, on a local Ray started for the suite; "
+                   "with auto or ray://HOST:PORT, on that cluster (the results folder stays "
+                   "here)")
+    g.add_argument("--cpus-per-run", type=float, default=2, metavar="N",
+                   help="CPUs each run asks Ray for (default 2)")
+    g.add_argument("--gpus-per-run", type=float, default=0, metavar="N",
+                   help="GPUs each run asks Ray for (default 0; the trainer uses one it gets)")
+    g.add_argument("--keep-artifacts", default=None, metavar="DIR",
+                   help="a folder every worker can write (shared storage): the workers' whole "
+                   "run folders go there, laid out as --work (default: only what later tasks "
+                   "start from comes back to --work)")
+
+
+def _ray(args: argparse.Namespace) -> RayOptions | None:
+    """The Ray options of a suite command (None: without --ray); no Ray installed is said
+    before anything runs."""
+    from importlib.util import find_spec
+    from pathlib import Path
+
+    from ..bench.suite import RAY_MISSING, RayOptions
+
+    if args.ray is None:
+        if args.keep_artifacts is not None:
+            raise ValueError("--keep-artifacts is for --ray: without it the run folders stay "
+                             "in --work")
+        return None
+    if find_spec("ray") is None:
+        raise RuntimeError(RAY_MISSING)
+    if args.cpus_per_run <= 0 or args.gpus_per_run < 0:
+        raise ValueError("--cpus-per-run must be > 0 and --gpus-per-run >= 0")
+    return RayOptions(address=None if args.ray == "local" else args.ray,
+                      cpus_per_run=args.cpus_per_run, gpus_per_run=args.gpus_per_run,
+                      keep_artifacts=None if args.keep_artifacts is None
+                      else Path(args.keep_artifacts))
 
 
 # --- bench task1 ---------------------------------------------------------------------------------
@@ -56,7 +98,8 @@ def run_task1(args: argparse.Namespace) -> int:
                            budget_min=args.budget_min, out=args.out, work=args.work,
                            preset=args.preset, progress=not args.quiet,
                            threads=args.threads, look=args.look,
-                           overrides=parse_set(args.set), stop_stuck=args.stop_stuck)
+                           overrides=parse_set(args.set), stop_stuck=args.stop_stuck,
+                           ray=_ray(args))
     print(f"{summary['runs']} runs; table: {args.out}/task1/task1.json")
     return 0
 
@@ -83,7 +126,8 @@ def run_task2(args: argparse.Namespace) -> int:
     summary = run_the_task(agents, parse_list(args.tracks, "tracks"), seeds=args.seeds,
                            first_seed=args.first_seed, episodes=args.episodes,
                            max_extra=args.max_extra, out=args.out,
-                           work=args.work, progress=not args.quiet, threads=args.threads)
+                           work=args.work, progress=not args.quiet, threads=args.threads,
+                           ray=_ray(args))
     print(f"{summary['runs']} policies evaluated; table: {args.out}/task2/task2.json")
     return 0
 
@@ -113,7 +157,7 @@ def run_task3(args: argparse.Namespace) -> int:
                            max_steps=args.max_steps, budget_min=args.budget_min,
                            converge=args.converge, laps=args.laps,
                            imitation_steps=args.imitation_steps, out=args.out, work=args.work,
-                           progress=not args.quiet, threads=args.threads)
+                           progress=not args.quiet, threads=args.threads, ray=_ray(args))
     for row in summary["table"]:
         print(f"{row['driver']:>10}: mean flying lap {row['mean_lap_s']} s "
               f"({row['completed']} runs completed the laps; paper {row['paper_s']} s)")
