@@ -87,8 +87,9 @@ def _run(todo: list[tuple[str, Run, Claim]], total: int, work: Path, log: Log,
     task = ray.remote(_execute).options(num_cpus=opts.cpus_per_run, num_gpus=opts.gpus_per_run,
                                         max_retries=1, retry_exceptions=True)
     keep = None if opts.keep_artifacts is None else str(opts.keep_artifacts)
-    waiting = {task.remote(run.job, label, read_files(work, run.needs), run.keeps, str(work),
-                           keep): (label, run) for label, run, _ in todo}
+    waiting = {task.options(name=run.name).remote(  # the dashboard's name for it
+        run.job, label, read_files(work, run.needs), run.keeps, str(work), keep): (label, run)
+        for label, run, _ in todo}
     failed = []
     with tqdm(total=total, initial=total - len(todo), unit="run", desc="runs done",
               file=sys.stderr) as bar:
@@ -99,11 +100,13 @@ def _run(todo: list[tuple[str, Run, Claim]], total: int, work: Path, log: Log,
                 result, files = ray.get(ref)
             except RayError as e:
                 failed.append(run.name)
-                log(f"{label}: failed, also when retried: {_reason(e)}")
+                line = f"failed, also when retried: {_reason(e)}"
             else:
                 write_files(work, files)
                 write_json(run.result, result)
-                log(f"{label}: {run.line(result)}")
+                line = run.line(result)
+            with tqdm.external_write_mode():  # the line above the bar, not through it
+                log(f"{label}: {line}")
             bar.update()
     return failed
 

@@ -40,9 +40,9 @@ def _ray_args(p: argparse.ArgumentParser) -> None:
     g.add_argument("--gpus-per-run", type=float, default=0, metavar="N",
                    help="GPUs each run asks Ray for (default 0; the trainer uses one it gets)")
     g.add_argument("--keep-artifacts", default=None, metavar="DIR",
-                   help="a folder every worker can write (shared storage): the workers' whole "
-                   "run folders go there, laid out as --work (default: only what later tasks "
-                   "start from comes back to --work)")
+                   help="a folder every worker can write at the same path (shared storage): "
+                   "the workers' whole run folders go there, laid out as --work (default: only "
+                   "what later tasks start from comes back to --work)")
 
 
 def _ray(args: argparse.Namespace) -> RayOptions | None:
@@ -64,8 +64,8 @@ def _ray(args: argparse.Namespace) -> RayOptions | None:
         raise ValueError("--cpus-per-run must be > 0 and --gpus-per-run >= 0")
     return RayOptions(address=None if args.ray == "local" else args.ray,
                       cpus_per_run=args.cpus_per_run, gpus_per_run=args.gpus_per_run,
-                      keep_artifacts=None if args.keep_artifacts is None
-                      else Path(args.keep_artifacts))
+                      keep_artifacts=None if args.keep_artifacts is None  # the workers' too
+                      else Path(args.keep_artifacts).resolve())
 
 
 # --- bench task1 ---------------------------------------------------------------------------------
