@@ -48,8 +48,10 @@ DIE_ONCE = "L2D_TEST_RAY_DIE_ONCE"
 Files = dict[str, bytes]  #: path relative to a work root -> content
 
 
-def run_on_ray(runs: list[Run], work: Path, log: Log, opts: RayOptions) -> list[str]:
-    """Every run without a result JSON, as a Ray task; the names of those that failed."""
+def run_on_ray(runs: list[Run], work: Path, progress: bool, log: Log, opts: RayOptions
+               ) -> list[str]:
+    """Every run without a result JSON, as a Ray task (``progress``: a bar of the runs done);
+    the names of those that failed."""
     for run in runs:
         _check_needs(work, run)
     todo = []
@@ -62,7 +64,7 @@ def run_on_ray(runs: list[Run], work: Path, log: Log, opts: RayOptions) -> list[
             return []
         ours = _connect(opts.address)
         try:
-            return _run(todo, len(runs), work, log, opts)
+            return _run(todo, len(runs), work, progress, log, opts)
         finally:
             if ours:
                 ray.shutdown()
@@ -80,19 +82,19 @@ def _connect(address: str | None) -> bool:
     return True
 
 
-def _run(todo: list[tuple[str, Run, Claim]], total: int, work: Path, log: Log,
+def _run(todo: list[tuple[str, Run, Claim]], total: int, work: Path, progress: bool, log: Log,
          opts: RayOptions) -> list[str]:
     from tqdm import tqdm
 
-    task = ray.remote(_execute).options(num_cpus=opts.cpus_per_run, num_gpus=opts.gpus_per_run,
-                                        max_retries=1, retry_exceptions=True)
+    task = ray.remote(max_retries=1, retry_exceptions=True)(_execute)
     keep = None if opts.keep_artifacts is None else str(opts.keep_artifacts)
-    waiting = {task.options(name=run.name).remote(  # the dashboard's name for it
+    waiting = {task.options(name=run.name,  # the dashboard's name for it
+                            num_cpus=opts.cpus_per_run, num_gpus=opts.gpus_per_run).remote(
         run.job, label, read_files(work, run.needs), run.keeps, str(work), keep): (label, run)
         for label, run, _ in todo}
     failed = []
     with tqdm(total=total, initial=total - len(todo), unit="run", desc="runs done",
-              file=sys.stderr) as bar:
+              file=sys.stderr, disable=not progress) as bar:
         while waiting:
             [ref], _ = ray.wait(list(waiting), num_returns=1)
             label, run = waiting.pop(ref)

@@ -158,7 +158,7 @@ def run_suite(runs: list[Run], work: Path, progress: bool, log: Log,
     tasks (a failure after its retry is reported and the suite goes on). The names of the runs
     that failed."""
     if ray is not None:
-        return _ray_engine()(runs, work, log, ray)
+        return _ray_engine()(runs, work, progress, log, ray)
     by_path = {r.result: r for r in runs}
     for label, path in pending([(r.name, r.result) for r in runs], log):
         run = by_path[path]
@@ -168,7 +168,7 @@ def run_suite(runs: list[Run], work: Path, progress: bool, log: Log,
     return []
 
 
-def _ray_engine() -> Callable[[list[Run], Path, Log, RayOptions], list[str]]:
+def _ray_engine() -> Callable[[list[Run], Path, bool, Log, RayOptions], list[str]]:
     """:mod:`.ray_suite`'s engine, imported only for ``--ray``: nothing else needs Ray."""
     try:
         from .ray_suite import run_on_ray
