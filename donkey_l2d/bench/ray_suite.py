@@ -166,6 +166,7 @@ def read_files(root: Path, paths: tuple[str, ...]) -> Files:
 
 
 def write_files(root: Path, files: Files) -> None:
+    """Put files from the other side under ``root``; a name that would leave it is refused."""
     for rel, data in files.items():
         if Path(rel).is_absolute() or ".." in Path(rel).parts:
             raise ValueError(f"a run's file {rel!r} is not inside its work folder")
