@@ -14,7 +14,8 @@ MODELS_PATH = os.path.join(CAR_PATH, "models")  # policy weights from the traine
 
 # --- simulator (no car needed) ---------------------------------------------------------------
 SIM = False            # True: the embedded simulator stands in for camera, motors and T265
-SIM_TRACK = "1"        # "1", "2", "3" (the L2D tracks) or "random:<seed>"
+SIM_TRACK = "1"        # "1", "2", "3" (the L2D tracks), "random:<seed>" or "file:mytrack.json"
+                       # (a twin: donkey-l2d twin fit)
 SIM_SEED = 0           # seeds lighting, trim, friction and the random policy
 SIM_REALTIME = False   # True: pace the sim at DRIVE_LOOP_HZ; False: as fast as the CPU allows
 SIM_LOOK = "room"      # the real camera's fisheye view of a sheet in a room; "clean": the old look

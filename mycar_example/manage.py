@@ -12,7 +12,7 @@ Options:
     --model=<name|file>    The policy to drive with: random, expert (sim only), or an agent
                            name / weights file. Default: L2D_MODEL in config.py/myconfig.py.
     --sim                  Drive the embedded simulator instead of the real car (also: SIM = True).
-    --track=<track>        Sim track: 1, 2, 3 or random:<seed>. Default: SIM_TRACK.
+    --track=<track>        Sim track: 1, 2, 3, random:<seed> or file:<twin.json>. Default: SIM_TRACK.
     --episodes=<n>         Stop cleanly after n episodes. Default: run until Ctrl-C.
     --broker=<url>         The trainer's MQTT broker, mqtt://host:port or mqtts://host:port.
                            Default: L2D_BROKER_URL. Credentials come from myconfig.py only.
