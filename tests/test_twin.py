@@ -326,3 +326,27 @@ def test_the_real_track_1_logs_reproduce_the_shipped_centerline(tmp_path):
     assert abs(steer["u0"]["value"] - 0.114) < 0.1
     # the T265 sits 0.15 m ahead of the rear axle (CarParams.cam_offset); measured 0.165
     assert steer["lever_arm_m"]["value"] == pytest.approx(CarParams().cam_offset, abs=0.04)
+
+
+def test_bench_task1_trains_on_a_twin_file_and_names_its_runs_by_the_file(twin_file, tmp_path,
+                                                                          monkeypatch):
+    """``bench task1 --tracks file:mytrack.json``: the run file is named by the twin's file
+    (``example-trackmytrack-seed0.json``) and keeps its track as an absolute file: spec, so
+    a relative one given from the twin's folder still names it; a bad one is one line."""
+    from donkey_l2d.bench import task1
+
+    monkeypatch.chdir(twin_file.parent)
+    task1.run_task1(["example"], [f"file:{twin_file.name}"], seeds=1, max_steps=60,
+                    out=tmp_path / "out", work=tmp_path / "work", progress=False,
+                    log=lambda line: None)
+    run = json.loads((tmp_path / "out" / "task1" / "runs" / "example-trackmytrack-seed0.json")
+                     .read_text())
+    assert run["track"] == f"file:{twin_file}" and run["result"]["driving_steps"] >= 60
+    assert (tmp_path / "out" / "task1" / "example-trackmytrack.png").is_file()
+    with pytest.raises(ValueError, match="no such file") as err:
+        task1.run_task1(["example"], ["file:nowhere.json"], seeds=1, out=tmp_path / "o2",
+                        work=tmp_path / "w2", progress=False, log=lambda line: None)
+    assert "\n" not in str(err.value)
+    with pytest.raises(ValueError, match="or a twin file: file:PATH"):
+        task1.run_task1(["example"], ["4"], seeds=1, out=tmp_path / "o3",
+                        work=tmp_path / "w3", progress=False, log=lambda line: None)

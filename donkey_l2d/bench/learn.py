@@ -20,7 +20,7 @@ import numpy as np
 
 from ..sim.report import plot_learning_curves
 from .meta import run_meta
-from .suite import RunKey
+from .suite import RunKey, track_label
 from .task1 import run_cell, stuck_streak
 
 
@@ -29,7 +29,8 @@ def bench_learn(agent: str, track: str = "1", seeds: int = 3, max_steps: int = 1
                 preset: str | None = None, progress: bool = True, first_seed: int = 0,
                 threads: int | None = None, overrides: dict[str, str] | None = None,
                 stop_stuck: int | None = None) -> dict:
-    out = Path(out or f"runs/learn-{agent}-track{track}-{time.strftime('%Y%m%d-%H%M%S')}")
+    stamp = time.strftime("%Y%m%d-%H%M%S")
+    out = Path(out or f"runs/learn-{agent}-track{track_label(track)}-{stamp}")
     out.mkdir(parents=True, exist_ok=True)
     per_seed = [run_cell(RunKey(agent, track, seed), out / f"seed{seed}", max_steps,
                          preset=preset, threads=threads, updates=updates, progress=progress,
@@ -52,5 +53,5 @@ def bench_learn(agent: str, track: str = "1", seeds: int = 3, max_steps: int = 1
     }
     (out / "learn.json").write_text(json.dumps(summary, indent=2))
     plot_learning_curves(per_seed, out / "learning_curve.png",
-                         f"{agent} on Track {track}: return vs driving time")
+                         f"{agent} on Track {track_label(track)}: return vs driving time")
     return summary

@@ -31,7 +31,15 @@ class RunKey:
 
     @property
     def name(self) -> str:
-        return f"{self.agent}-track{self.track}-seed{self.seed}"
+        return f"{self.agent}-track{track_label(self.track)}-seed{self.seed}"
+
+
+def track_label(track: str) -> str:
+    """A track in file names and titles: an L2D track by its number, a twin file
+    (``file:PATH``) by its file's stem."""
+    from ..sim.twin_track import PREFIX
+
+    return Path(track[len(PREFIX):]).stem if track.startswith(PREFIX) else track
 
 
 def parse_list(text: str, what: str) -> list[str]:
@@ -41,12 +49,26 @@ def parse_list(text: str, what: str) -> list[str]:
     return items
 
 
-def check_tracks(tracks: list[str]) -> list[str]:
-    bad = [t for t in tracks if t not in L2D_TRACKS]
-    if bad:
-        raise ValueError(f"unknown track(s) {', '.join(bad)}; the L2D tracks are "
-                         f"{', '.join(L2D_TRACKS)}")
-    return tracks
+def check_tracks(tracks: list[str], files: bool = False) -> list[str]:
+    """The L2D tracks; with ``files``, twin files too (``file:PATH``, checked by loading them,
+    kept with absolute paths so that a run's JSON still names its track from anywhere)."""
+    from ..sim.tracks import TrackError, load_track
+    from ..sim.twin_track import PREFIX
+
+    out = []
+    for track in tracks:
+        if files and track.startswith(PREFIX):
+            try:
+                load_track(track)
+            except TrackError as e:
+                raise ValueError(str(e)) from None
+            track = PREFIX + str(Path(track[len(PREFIX):]).expanduser().resolve())
+        elif track not in L2D_TRACKS:
+            raise ValueError(f"unknown track {track!r}; the L2D tracks are "
+                             f"{', '.join(L2D_TRACKS)}"
+                             + (", or a twin file: file:PATH" if files else ""))
+        out.append(track)
+    return out
 
 
 def grid(agents: list[str], tracks: list[str], seeds: int, first_seed: int = 0

@@ -33,7 +33,17 @@ from ..tasks import FULL_RETURN
 from ..trainer.loop import POLICY_FILE, LoopConfig, LoopResult, first_full, run_loop
 from ..trainer.stuck import run_stuck
 from .meta import run_meta, write_json
-from .suite import Log, RayOptions, Run, RunKey, check_tracks, finished, grid, run_suite
+from .suite import (
+    Log,
+    RayOptions,
+    Run,
+    RunKey,
+    check_tracks,
+    finished,
+    grid,
+    run_suite,
+    track_label,
+)
 
 if TYPE_CHECKING:
     from tqdm import tqdm
@@ -96,7 +106,7 @@ def run_task1(agents: list[str], tracks: list[str], seeds: int = 3, first_seed: 
               threads: int | None = None, look: str = "room",
               overrides: dict[str, str] | None = None, stop_stuck: int | None = None,
               ray: RayOptions | None = None) -> dict:
-    check_tracks(tracks)
+    tracks = check_tracks(tracks, files=True)
     if look not in LOOKS:
         raise ValueError(f"--look must be one of {', '.join(LOOKS)}, got {look!r}")
     if max_steps < 1:
@@ -241,7 +251,7 @@ def _figures(out: Path, runs: list[dict]) -> list[Path]:
             line, = ax.plot(minutes, mean, lw=1.8, label=f"{agent} ({len(cell)} seeds)")
             ax.fill_between(minutes, mean - std, mean + std, color=line.get_color(), alpha=0.15)
         ax.axhline(FULL_RETURN, color="green", ls="--", lw=1)
-        ax.set_title(f"Task 1, Track {track}")
+        ax.set_title(f"Task 1, Track {track_label(track)}")
         ax.set_xlabel(f"driving minutes (steps / {CONTROL_HZ:g} Hz)")
         ax.legend(fontsize=7, loc="lower right")
     axes[0][0].set_ylabel("episode return (mean ± std over seeds)")
@@ -254,8 +264,8 @@ def _figures(out: Path, runs: list[dict]) -> list[Path]:
             cell = [r["result"] for r in runs if r["agent"] == agent and r["track"] == track]
             if cell:
                 paths.append(plot_learning_curves(
-                    cell, folder / f"{agent}-track{track}.png",
-                    f"{agent} on Track {track}: return vs driving time"))
+                    cell, folder / f"{agent}-track{track_label(track)}.png",
+                    f"{agent} on Track {track_label(track)}: return vs driving time"))
     return paths
 
 

@@ -19,7 +19,8 @@ def add_learn(bsub: Subparsers) -> None:
     ln = bsub.add_parser("learn", allow_abbrev=False,
                          help="driving steps to the first full episode, per seed")
     ln.add_argument("--agent", required=True, help="the learning agent")
-    ln.add_argument("--track", default="1", help="the track driven (default 1)")
+    ln.add_argument("--track", default="1",
+                    help="the track driven: 1, 2, 3, random:<seed> or file:<twin.json> (default 1)")
     ln.add_argument("--seeds", type=int, default=3, help="how many seeds to run (default 3)")
     ln.add_argument("--first-seed", type=int, default=0,
                     help="seeds are first-seed .. first-seed + seeds - 1")

@@ -74,7 +74,9 @@ def add_task1(bsub: Subparsers) -> None:
                          help="L2D Task 1: steps to the first full episode and return "
                          "vs driving time, agents x tracks x seeds (resumable)")
     _suite_args(t1, "dreamer,sac,sac-pixels")
-    t1.add_argument("--tracks", default="1,2,3", help="comma-separated tracks to train on")
+    t1.add_argument("--tracks", default="1,2,3",
+                    help="comma-separated tracks to train on: 1, 2, 3, or a twin of your own "
+                    "track, file:<twin.json> (donkey-l2d twin fit)")
     t1.add_argument("--max-steps", type=int, default=10_000, help="driving-step budget per run")
     t1.add_argument("--budget-min", type=float, default=None,
                     help="wall-clock budget per run, minutes (default: none)")
