@@ -60,3 +60,16 @@ def test_a_run_of_another_agent_is_refused(tmp_path):
              tmp_path)
     with pytest.raises(ValueError, match="agent 'example'; the probe reads Dreamer runs"):
         probe_run(tmp_path)
+
+
+def test_task3s_speed_output_is_probed_as_the_steering_is():
+    """A speed mode near, not at, its minimum (tanh(-1.6) = -0.92) with exploration noise
+    clipped at the bound: the steps taken at the bound are counted, the mode's are not."""
+    import torch
+
+    from donkey_l2d.bench.actor_probe import _speed_of
+
+    taken = torch.tensor([-1.0, -1.0, -0.8, -0.95])
+    got = _speed_of(taken, torch.full((4,), -1.6), torch.full((4,), 0.5))
+    assert got["speed_saturated_taken"] == 0.5 and got["speed_saturated_mode"] == 0.0
+    assert got["speed_mean_pre_tanh"] == [-1.6] * 4 and got["speed_taken"][2] == -0.8

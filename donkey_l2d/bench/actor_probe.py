@@ -120,7 +120,19 @@ def probe_episode(learner: DreamerLearner, slots: np.ndarray) -> dict:
         "reward": [round(float(x), 3) for x in b["reward"][0]],
         "value": [round(float(x), 3) for x in value],
         "imagined_return_by_first_steering": points,
+        **(_speed_of(b["action"][0, :, 1], mean[:, 1], std[:, 1]) if mean.shape[-1] > 1 else {}),
     }
+
+
+def _speed_of(taken: torch.Tensor, mu: torch.Tensor, std: torch.Tensor) -> dict:
+    """Task 3's speed output along the episode, as the steering's above: a speed pinned at a
+    bound (the set-point's minimum or maximum) is the same saturation in the other action."""
+    return {"speed_taken": [round(float(x), 3) for x in taken],
+            "speed_mean_pre_tanh": [round(float(x), 3) for x in mu],
+            "speed_std_pre_tanh": [round(float(x), 4) for x in std],
+            "speed_saturated_taken": round(float((taken.abs() > SATURATED).float().mean()), 3),
+            "speed_saturated_mode": round(float((torch.tanh(mu).abs() > SATURATED).float()
+                                                .mean()), 3)}
 
 
 def probe_run(run: str | Path, episodes: int = 5) -> dict:
@@ -171,7 +183,12 @@ def _summary_line(p: dict) -> dict:
             "median_tanh_slope": round(float(np.median(p["tanh_slope"])), 4),
             "median_std_pre_tanh": round(float(np.median(p["steering_std_pre_tanh"])), 4),
             "continue_predicted_last3": last,
-            "imagined_return_by_first_steering": p["imagined_return_by_first_steering"]}
+            "imagined_return_by_first_steering": p["imagined_return_by_first_steering"],
+            **({"speed_median_mean_pre_tanh":
+                round(float(np.median(p["speed_mean_pre_tanh"])), 3),
+                "speed_saturated_taken": p["speed_saturated_taken"],
+                "speed_saturated_mode": p["speed_saturated_mode"]}
+               if "speed_mean_pre_tanh" in p else {})}
 
 
 def print_probe(result: dict) -> None:
@@ -186,6 +203,11 @@ def print_probe(result: dict) -> None:
               f"{100 * p['saturated_mode']:.0f}%); pre-tanh mean |{p['median_abs_mean_pre_tanh']}|"
               f" (tanh slope {p['median_tanh_slope']}), std {p['median_std_pre_tanh']}; "
               f"predicted continue on the last 3 steps: {cont}")
+        if "speed_median_mean_pre_tanh" in p:
+            print(f"    speed: pre-tanh mean {p['speed_median_mean_pre_tanh']} (median; -: the "
+                  f"set-point's minimum side), at its bound on "
+                  f"{100 * p['speed_saturated_taken']:.0f}% of steps (the mode on "
+                  f"{100 * p['speed_saturated_mode']:.0f}%)")
         for k, by in p["imagined_return_by_first_steering"].items():
             row = "  ".join(f"{a}: {r:.2f}" for a, r in by.items())
             print(f"    {k} steps before the end, imagined return by first steering: {row}")
