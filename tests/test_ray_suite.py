@@ -114,7 +114,17 @@ def test_an_interrupted_ray_suite_resumes_without_redoing_finished_runs(suites, 
 
 @needs_ray
 def test_a_run_whose_worker_is_killed_is_retried(suites, marker, tmp_path):
+    """...and the work root a dead worker left (it runs no ``finally``) is swept by the next
+    task on that machine."""
+    import tempfile
+
+    from donkey_l2d.bench.ray_suite import ROOT_PREFIX
+
     root, _ = suites
+    gone = subprocess.Popen([sys.executable, "-c", "pass"])
+    gone.wait()
+    left = Path(tempfile.gettempdir()) / f"{ROOT_PREFIX}{gone.pid}-test"
+    left.mkdir()
     marker.write_text("")
     logs: list[str] = []
     task1.run_task1(["example"], ["1"], seeds=1, max_steps=100, out=tmp_path, work=tmp_path,
@@ -124,6 +134,7 @@ def test_a_run_whose_worker_is_killed_is_retried(suites, marker, tmp_path):
     assert got["returns"] == _runs(root / "seq" / "out")["example-track1-seed0"]["result"][
         "returns"]
     assert not any("failed" in line for line in logs)
+    assert not left.exists()
 
 
 def test_without_ray_the_flag_says_how_to_install_it(monkeypatch, capsys, tmp_path):

@@ -39,13 +39,14 @@ import ray
 from ray.exceptions import RayError
 
 from .meta import write_json
-from .suite import Claim, Job, Log, RayOptions, Run, claim
+from .suite import Claim, Job, Log, RayOptions, Run, claim, pid_alive
 
 #: tests only: a worker that finds the marker file this names removes it and kills its own
 #: process (a real worker death, for Ray to retry). Unset, or the file absent: nothing happens
 DIE_ONCE = "L2D_TEST_RAY_DIE_ONCE"
 
 Files = dict[str, bytes]  #: path relative to a work root -> content
+ROOT_PREFIX = "l2d-run-"  #: a task's temporary work root: l2d-run-<worker pid>-<random>
 
 
 def run_on_ray(runs: list[Run], work: Path, progress: bool, log: Log, opts: RayOptions
@@ -118,7 +119,8 @@ def _execute(job: Job, label: str, needs: Files, keeps: tuple[str, ...], work: s
     """On the worker: the run in a temporary work root that holds what it needs; its result
     (paths in it moved to the driver's ``work``) and the files it keeps."""
     _die_if_marked()
-    root = Path(tempfile.mkdtemp(prefix="l2d-run-"))
+    _sweep_dead_roots()
+    root = Path(tempfile.mkdtemp(prefix=f"{ROOT_PREFIX}{os.getpid()}-"))
     try:
         write_files(root, needs)
         result = job(root, label, False, print)
@@ -127,6 +129,15 @@ def _execute(job: Job, label: str, needs: Files, keeps: tuple[str, ...], work: s
         return relocate(result, str(root), work), read_files(root, keeps)
     finally:
         shutil.rmtree(root, ignore_errors=True)
+
+
+def _sweep_dead_roots() -> None:
+    """Remove the work roots of tasks whose worker died (a killed worker runs no ``finally``):
+    each root is named by its worker's pid, so one whose process is gone is nobody's."""
+    for old in Path(tempfile.gettempdir()).glob(f"{ROOT_PREFIX}*-*"):
+        pid = old.name[len(ROOT_PREFIX):].split("-", 1)[0]
+        if pid.isdigit() and not pid_alive(int(pid)):
+            shutil.rmtree(old, ignore_errors=True)
 
 
 def _die_if_marked() -> None:

@@ -95,7 +95,7 @@ class Claim:
             try:
                 fd = os.open(self.path, os.O_CREAT | os.O_EXCL | os.O_WRONLY)
             except FileExistsError:
-                if _alive(self._owner()):
+                if pid_alive(self._owner()):
                     return False
                 self.path.unlink(missing_ok=True)  # stale: its process died
                 continue
@@ -210,7 +210,7 @@ def finished(summary: dict, failed: list[str]) -> dict:
     return summary
 
 
-def _alive(pid: int | None) -> bool:
+def pid_alive(pid: int | None) -> bool:
     if pid is None:
         return False
     try:
