@@ -3,6 +3,7 @@ PYTHON ?= $(shell command -v python3.11 || command -v python3)
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed-stamp
+TEST_STAMP := $(VENV)/.test-installed-stamp
 
 .PHONY: setup test demo bench lint typecheck clean
 
@@ -12,6 +13,12 @@ $(STAMP): setup.cfg setup.py pyproject.toml
 	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	@$(BIN)/python -c 'import sys; v = sys.version_info[:2]; sys.exit(0 if v == (3, 11) else f"donkey-l2d needs Python 3.11 (donkeycar 5.3.0: <3.12), .venv has {v}; rm -rf .venv and run make PYTHON=/path/to/python3.11")'
 	$(BIN)/python -m pip install -q --upgrade pip
+	$(BIN)/python -m pip install -q -e .
+	@touch $@
+
+# what the tests need beyond the package (pytest, linters, hypothesis, Ray, the fakes' deps):
+# only make test installs them, so make demo's first run does not wait for them
+$(TEST_STAMP): $(STAMP)
 	$(BIN)/python -m pip install -q -e '.[test]'
 	@touch $@
 
@@ -19,7 +26,7 @@ lint: typecheck
 	$(BIN)/ruff check donkey_l2d tests templates examples
 
 # the whole package; [tool.mypy]
-typecheck: $(STAMP)
+typecheck: $(TEST_STAMP)
 	$(BIN)/python -m mypy
 
 test: lint
