@@ -28,6 +28,7 @@ from typing import Any
 import numpy as np
 
 from .drives import OPEN_LOOP_STEERING, Drive
+from .jackknife import jackknife_se
 
 #: commands in the steering FIR (the sim uses 4; the calibration saw lobes to 8)
 STEER_LAGS = 6
@@ -203,9 +204,7 @@ def _lead_centroid(fir: np.ndarray) -> float:
 
 
 def _jackknife(values: list[dict[str, Any]], key: str) -> float:
-    x = np.array([v[key] for v in values], dtype=np.float64)
-    g = len(x)
-    return float(math.sqrt((g - 1) / g * ((x - x.mean(axis=0)) ** 2).sum()))
+    return float(jackknife_se(np.array([v[key] for v in values])))
 
 
 def _steering_data(drives: list[Drive]) -> tuple[list[Drive], _SteerRows, bool]:

@@ -19,6 +19,7 @@ import numpy as np
 from ..sim.tracks import DEFAULT_WIDTH_M, Pose, Track
 from .drives import KIND_KEY, Drive, read_drives
 from .dynamics import MIN_OPEN_LOOP_STEPS, fit_speed, fit_steering
+from .geometry import closed_length
 from .laps import FOURIER_ORDER, Centerline, find_laps, fit_centerline, residuals, start_pose
 
 #: the laps' band (twice their p99 lateral offset) may differ from the width by this factor
@@ -69,8 +70,7 @@ def _track_entry(name: str, line: Centerline, drives: list[Drive], laps_info: di
         "centerline_order": "starts at the projection of the start pose onto the centerline, "
                             "in driving direction",
         "driving_direction": _direction(line.points),
-        "length_m": round(float(np.hypot(*np.diff(np.vstack([line.points, line.points[:1]]),
-                                                  axis=0).T).sum()), 4),
+        "length_m": round(closed_length(line.points), 4),
         "length_se_m": round(line.length_se_m, 4),
         "centerline_se_m": {"median": round(float(np.median(se)), 4),
                             "p90": round(float(np.percentile(se, 90)), 4),

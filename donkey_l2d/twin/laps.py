@@ -30,6 +30,7 @@ from .geometry import (
     resample_closed,
     travelled,
 )
+from .jackknife import jackknife_se
 
 #: start-line crossings farther than this from the start are another part of the loop
 LAP_RADIUS_M = 0.8
@@ -210,11 +211,9 @@ def _jackknife(base: np.ndarray, profiles: np.ndarray, episodes: list[int], orde
     groups = np.array_split(np.unique(keys), min(10, len(np.unique(keys))))
     curves = np.stack([fourier_smooth(_median_curve(base, profiles[~np.isin(keys, g)]), order)
                        for g in groups])
-    g = len(groups)
-    spread = ((curves - curves.mean(axis=0)) ** 2).sum(axis=2).sum(axis=0)
+    per_axis = jackknife_se(curves)  # (points, 2): the x and y errors of each point
     lengths = np.array([closed_length(c) for c in curves])
-    return np.sqrt((g - 1) / g * spread), math.sqrt((g - 1) / g * ((lengths - lengths.mean())
-                                                                   ** 2).sum())
+    return np.hypot(per_axis[:, 0], per_axis[:, 1]), float(jackknife_se(lengths))
 
 
 def _corrections(aligned: _Aligned, laps: list[Lap]) -> dict[str, Any]:
